@@ -1,0 +1,74 @@
+//! The trilinear kernel `N(x)` of Eq. 3-6 on a face lattice, and its gradient.
+
+use super::face_offset;
+use glam::Vec3;
+
+/// The 8 nodes around a point on one lattice: base node, and per-axis fraction in [0, 1].
+#[derive(Clone, Copy, Debug)]
+pub struct Stencil {
+    pub base: [usize; 3],
+    pub frac: Vec3,
+}
+
+impl Stencil {
+    /// Stencil of `x` (m) on lattice `axis` with node dims `dims`. Points within half a
+    /// cell of a wall clamp to the outermost nodes, so weights always sum to one.
+    #[inline]
+    pub fn new(x: Vec3, inv_dx: f32, axis: usize, dims: [usize; 3]) -> Self {
+        let s = x * inv_dx - face_offset(axis);
+        let mut base = [0usize; 3];
+        let mut frac = Vec3::ZERO;
+        for d in 0..3 {
+            let hi = dims[d].saturating_sub(2) as f32;
+            let b = s[d].floor().clamp(0.0, hi);
+            base[d] = b as usize;
+            frac[d] = (s[d] - b).clamp(0.0, 1.0);
+        }
+        Self { base, frac }
+    }
+
+    /// Weight of corner `(di, dj, dk)` (each 0 or 1).
+    #[inline]
+    pub fn weight(&self, di: usize, dj: usize, dk: usize) -> f32 {
+        let f = self.frac;
+        let wx = if di == 0 { 1.0 - f.x } else { f.x };
+        let wy = if dj == 0 { 1.0 - f.y } else { f.y };
+        let wz = if dk == 0 { 1.0 - f.z } else { f.z };
+        wx * wy * wz
+    }
+
+    /// Gradient of the weight of corner `(di, dj, dk)` with respect to the particle's
+    /// position, 1/m (Eq. 6's `grad w`): `sum grad w u` is the gradient of the
+    /// interpolated field, exact for linear fields.
+    #[inline]
+    pub fn weight_grad(&self, di: usize, dj: usize, dk: usize, inv_dx: f32) -> Vec3 {
+        let f = self.frac;
+        let (wx, gx) = if di == 0 {
+            (1.0 - f.x, -1.0)
+        } else {
+            (f.x, 1.0)
+        };
+        let (wy, gy) = if dj == 0 {
+            (1.0 - f.y, -1.0)
+        } else {
+            (f.y, 1.0)
+        };
+        let (wz, gz) = if dk == 0 {
+            (1.0 - f.z, -1.0)
+        } else {
+            (f.z, 1.0)
+        };
+        Vec3::new(gx * wy * wz, wx * gy * wz, wx * wy * gz) * inv_dx
+    }
+
+    /// Position of corner `(di, dj, dk)`, m.
+    #[inline]
+    pub fn node_pos(&self, di: usize, dj: usize, dk: usize, dx: f32, axis: usize) -> Vec3 {
+        (Vec3::new(
+            (self.base[0] + di) as f32,
+            (self.base[1] + dj) as f32,
+            (self.base[2] + dk) as f32,
+        ) + face_offset(axis))
+            * dx
+    }
+}

@@ -1,0 +1,231 @@
+//! The MAC grid: face velocities and masses, cell labels and pressure, and the solids
+//! rasterised onto it.
+//!
+//! Cells are cubes of side `dx`; cell `(i, j, k)` spans `[i, i+1] dx` in x and so on, and
+//! arrays are x-fastest (`i + nx * (j + ny * k)`). Component `a` of velocity lives on the
+//! faces normal to axis `a`: lattice `a` has `n_a + 1` nodes along `a`, at `i dx`, and `n`
+//! along the others, at `(j + 1/2) dx`.
+
+pub mod kernel;
+
+use crate::params::Domain;
+use crate::solids::Collider;
+use glam::Vec3;
+pub use powder_pressure::Cell as Label;
+
+/// One velocity component on its face lattice.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FaceField {
+    /// Nodes along x, y, z.
+    pub dims: [usize; 3],
+    pub data: Vec<f32>,
+}
+
+impl FaceField {
+    pub fn new(dims: [usize; 3]) -> Self {
+        Self {
+            dims,
+            data: vec![0.0; dims[0] * dims[1] * dims[2]],
+        }
+    }
+
+    #[inline]
+    pub fn idx(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.dims[0] * (j + self.dims[1] * k)
+    }
+
+    #[inline]
+    pub fn at(&self, i: usize, j: usize, k: usize) -> f32 {
+        self.data[self.idx(i, j, k)]
+    }
+
+    /// Nodes in one z-slab.
+    pub fn slab(&self) -> usize {
+        self.dims[0] * self.dims[1]
+    }
+}
+
+/// Dimensions of lattice `axis` for a grid of `n` cells.
+pub fn face_dims(n: [usize; 3], axis: usize) -> [usize; 3] {
+    let mut d = n;
+    d[axis] += 1;
+    d
+}
+
+/// Offset, in cells, of node `(0, 0, 0)` of lattice `axis` from the origin.
+pub fn face_offset(axis: usize) -> Vec3 {
+    let mut o = Vec3::splat(0.5);
+    o[axis] = 0.0;
+    o
+}
+
+/// The MAC grid and everything that lives on it.
+#[derive(Clone, Debug)]
+pub struct MacGrid {
+    /// Cells along x, y, z.
+    pub n: [usize; 3],
+    /// Cell side, m.
+    pub dx: f32,
+    /// Velocity components, m/s, one lattice per axis.
+    pub vel: [FaceField; 3],
+    /// Mass gathered on each face by the transfer, kg (the face weights of Eq. 3).
+    pub mass: [FaceField; 3],
+    /// Velocity after the transfer, before forces of the grid (FLIP's old velocity).
+    pub vel_old: [FaceField; 3],
+    /// Cell pressure, Pa.
+    pub pressure: Vec<f32>,
+    pub label: Vec<Label>,
+    /// Cells whose centre is inside a collider (static part of `label`).
+    pub solid: Vec<bool>,
+    /// Coulomb coefficient of the solid in each Solid cell (Eq. 18).
+    pub solid_friction: Vec<f32>,
+    /// Coulomb coefficient of the domain walls.
+    pub wall_friction: f32,
+    /// Per side (`-x, +x, -y, +y, -z, +z`): open instead of a wall.
+    pub open: [bool; 6],
+}
+
+impl MacGrid {
+    pub fn new(domain: &Domain, colliders: &[Collider], wall_friction: f32) -> Self {
+        let n = domain.resolution;
+        let cells = n[0] * n[1] * n[2];
+        let lattice = |a| FaceField::new(face_dims(n, a));
+        let mut g = Self {
+            n,
+            dx: domain.cell_size,
+            vel: [lattice(0), lattice(1), lattice(2)],
+            mass: [lattice(0), lattice(1), lattice(2)],
+            vel_old: [lattice(0), lattice(1), lattice(2)],
+            pressure: vec![0.0; cells],
+            label: vec![Label::Air; cells],
+            solid: vec![false; cells],
+            solid_friction: vec![0.0; cells],
+            wall_friction,
+            open: domain.open,
+        };
+        g.rasterise_solids(colliders);
+        g
+    }
+
+    /// Marks the cells whose centre lies inside a collider, with that collider's friction.
+    pub fn rasterise_solids(&mut self, colliders: &[Collider]) {
+        let n = self.n;
+        let dx = self.dx;
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let c = self.cell(i, j, k);
+                    let p = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
+                    self.solid[c] = false;
+                    let mut best = 0.0f32;
+                    for col in colliders {
+                        let d = col.shape.sdf(p);
+                        if d < best {
+                            best = d;
+                            self.solid[c] = true;
+                            self.solid_friction[c] = col.friction;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[inline]
+    pub fn cell(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.n[0] * (j + self.n[1] * k)
+    }
+
+    #[inline]
+    pub fn cell_coords(&self, c: usize) -> [usize; 3] {
+        [
+            c % self.n[0],
+            (c / self.n[0]) % self.n[1],
+            c / (self.n[0] * self.n[1]),
+        ]
+    }
+
+    pub fn cell_count(&self) -> usize {
+        self.n[0] * self.n[1] * self.n[2]
+    }
+
+    /// The cell holding `x` (clamped into the grid).
+    #[inline]
+    pub fn cell_of(&self, x: Vec3) -> usize {
+        let s = x / self.dx;
+        let i = (s.x.max(0.0) as usize).min(self.n[0] - 1);
+        let j = (s.y.max(0.0) as usize).min(self.n[1] - 1);
+        let k = (s.z.max(0.0) as usize).min(self.n[2] - 1);
+        self.cell(i, j, k)
+    }
+
+    /// Domain size, m.
+    pub fn size(&self) -> Vec3 {
+        Vec3::new(self.n[0] as f32, self.n[1] as f32, self.n[2] as f32) * self.dx
+    }
+
+    /// Label of the cell at `(i, j, k) + step` along `axis`, where beyond the grid is a
+    /// wall (Solid) or, on an open side, Air.
+    #[inline]
+    pub fn label_beyond(&self, c: [usize; 3], axis: usize, forward: bool) -> Label {
+        let at_edge = if forward {
+            c[axis] + 1 == self.n[axis]
+        } else {
+            c[axis] == 0
+        };
+        if at_edge {
+            let side = 2 * axis + usize::from(forward);
+            return if self.open[side] {
+                Label::Air
+            } else {
+                Label::Solid
+            };
+        }
+        let mut d = c;
+        if forward {
+            d[axis] += 1
+        } else {
+            d[axis] -= 1
+        }
+        self.label[self.cell(d[0], d[1], d[2])]
+    }
+
+    /// The two cells a face of lattice `axis` at node `f = (i, j, k)` separates, as labels;
+    /// beyond the grid is Solid for a wall and Air for an open side.
+    #[inline]
+    pub fn face_sides(&self, axis: usize, f: [usize; 3]) -> (Label, Label) {
+        let n = self.n[axis];
+        let lo = if f[axis] == 0 {
+            if self.open[2 * axis] {
+                Label::Air
+            } else {
+                Label::Solid
+            }
+        } else {
+            let mut c = f;
+            c[axis] -= 1;
+            self.label[self.cell(c[0], c[1], c[2])]
+        };
+        let hi = if f[axis] == n {
+            if self.open[2 * axis + 1] {
+                Label::Air
+            } else {
+                Label::Solid
+            }
+        } else {
+            self.label[self.cell(f[0], f[1], f[2])]
+        };
+        (lo, hi)
+    }
+
+    /// Boundary of the Poisson problem: walls are Solid, open sides Air.
+    pub fn pressure_boundary(&self) -> [Label; 6] {
+        let mut b = [Label::Solid; 6];
+        for (s, b) in b.iter_mut().enumerate() {
+            if self.open[s] {
+                *b = Label::Air;
+            }
+        }
+        b
+    }
+}

@@ -1,0 +1,27 @@
+//! powder: the hybrid method for powdered materials of Gao et al. (VRST 2019).
+//!
+//! Grains and dust are particles on an APIC solver over a MAC grid with the
+//! sand-as-a-fluid plasticity of Zhu and Bridson; see `step` for the step in the order of
+//! the paper's Algorithm 1. The library prints nothing and touches no files.
+
+pub mod error;
+pub mod grid;
+pub mod ledger;
+pub mod params;
+pub mod particles;
+pub mod sampling;
+pub mod sim;
+pub mod solids;
+pub mod step;
+pub mod timing;
+pub mod transfer;
+
+pub use error::Error;
+pub use glam::{Mat3, Vec3};
+pub use ledger::Ledger;
+pub use params::{Domain, Material, Params, Solver, Time, TransferKind, SIDE_NAMES};
+pub use particles::{Kind, Particles};
+pub use sampling::{fill_body, BodyFill, Rng};
+pub use sim::{FrameReport, Simulation};
+pub use solids::{Collider, Shape};
+pub use timing::StageTimes;

@@ -1,0 +1,116 @@
+//! Struct-of-arrays particle store.
+
+use glam::{Mat3, Vec3};
+
+/// What a particle is (DESIGN §1). The discriminant is the PLY `kind` byte.
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    Grain = 0,
+    Dust = 1,
+}
+
+/// One `Vec` per attribute, all the same length.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Particles {
+    /// Position, m.
+    pub x: Vec<Vec3>,
+    /// Velocity, m/s.
+    pub v: Vec<Vec3>,
+    /// APIC affine matrix: row `a` is the paper's `c_pa` (Eq. 4, 6), 1/s. Stored so that
+    /// `c.row(a).dot(x_face - x_p)` is the affine part of component `a`.
+    pub c: Vec<Mat3>,
+    /// Mass, kg.
+    pub m: Vec<f32>,
+    pub kind: Vec<Kind>,
+    /// Stable identity across frames; a new particle gets a new id.
+    pub id: Vec<u32>,
+}
+
+impl Particles {
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+
+    pub fn push(&mut self, x: Vec3, v: Vec3, m: f32, kind: Kind, id: u32) {
+        self.x.push(x);
+        self.v.push(v);
+        self.c.push(Mat3::ZERO);
+        self.m.push(m);
+        self.kind.push(kind);
+        self.id.push(id);
+    }
+
+    /// Appends all of `other`.
+    pub fn append(&mut self, other: &mut Particles) {
+        self.x.append(&mut other.x);
+        self.v.append(&mut other.v);
+        self.c.append(&mut other.c);
+        self.m.append(&mut other.m);
+        self.kind.append(&mut other.kind);
+        self.id.append(&mut other.id);
+    }
+
+    /// Keeps the particles for which `keep[p]` is true, in order.
+    pub fn retain_mask(&mut self, keep: &[bool]) {
+        fn filter<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
+            let mut k = keep.iter();
+            v.retain(|_| *k.next().unwrap());
+        }
+        filter(&mut self.x, keep);
+        filter(&mut self.v, keep);
+        filter(&mut self.c, keep);
+        filter(&mut self.m, keep);
+        filter(&mut self.kind, keep);
+        filter(&mut self.id, keep);
+    }
+
+    /// Reorders every attribute so that particle `p` becomes `order[p]`-th old one.
+    pub fn permute(&mut self, order: &[u32]) {
+        fn gather<T: Copy + Send + Sync>(v: &mut Vec<T>, order: &[u32]) {
+            use rayon::prelude::*;
+            let new: Vec<T> = order.par_iter().map(|&i| v[i as usize]).collect();
+            *v = new;
+        }
+        gather(&mut self.x, order);
+        gather(&mut self.v, order);
+        gather(&mut self.c, order);
+        gather(&mut self.m, order);
+        gather(&mut self.kind, order);
+        gather(&mut self.id, order);
+    }
+
+    /// Total mass, kg, summed in f64.
+    pub fn total_mass(&self) -> f64 {
+        self.m.iter().map(|&m| m as f64).sum()
+    }
+
+    /// Total mass of one kind, kg.
+    pub fn mass_of(&self, kind: Kind) -> f64 {
+        self.m
+            .iter()
+            .zip(&self.kind)
+            .filter(|(_, k)| **k == kind)
+            .map(|(&m, _)| m as f64)
+            .sum()
+    }
+
+    /// Total linear momentum `sum m v`, kg m/s, in f64.
+    pub fn momentum(&self) -> [f64; 3] {
+        let mut p = [0.0f64; 3];
+        for (m, v) in self.m.iter().zip(&self.v) {
+            p[0] += (*m * v.x) as f64;
+            p[1] += (*m * v.y) as f64;
+            p[2] += (*m * v.z) as f64;
+        }
+        p
+    }
+
+    pub fn count_of(&self, kind: Kind) -> usize {
+        self.kind.iter().filter(|k| **k == kind).count()
+    }
+}

@@ -1,0 +1,267 @@
+//! Particle-grid transfers (Eq. 3-6): APIC, and FLIP and PIC as the same transfer without
+//! the affine term.
+//!
+//! Particle to grid is a scatter. To keep it parallel, deterministic and free of atomics,
+//! particles are sorted by cell (z slowest), split into fixed blocks of `BLOCK` z-slabs,
+//! and each block scatters into its own small buffer; the buffers are then summed slab by
+//! slab in block order. The result does not depend on the thread count.
+
+use crate::grid::kernel::Stencil;
+use crate::grid::{FaceField, MacGrid};
+use crate::params::{Solver, TransferKind};
+use crate::particles::Particles;
+use glam::{Mat3, Vec3};
+use rayon::prelude::*;
+
+/// z-slabs of cells per scatter block. A particle touches nodes at most one slab outside
+/// its block, so a block's buffer holds `BLOCK + 2` slabs.
+pub const BLOCK: usize = 4;
+
+/// Sorts particles by cell index (stable counting sort) and returns `cell_start`, of
+/// length `cells + 1`: the particles of cell `c` are `cell_start[c]..cell_start[c + 1]`.
+pub fn sort_by_cell(particles: &mut Particles, grid: &MacGrid, cell_start: &mut Vec<u32>) {
+    let cells = grid.cell_count();
+    let keys: Vec<u32> = particles
+        .x
+        .par_iter()
+        .map(|&x| grid.cell_of(x) as u32)
+        .collect();
+    cell_start.clear();
+    cell_start.resize(cells + 1, 0);
+    for &k in &keys {
+        cell_start[k as usize + 1] += 1;
+    }
+    for c in 0..cells {
+        cell_start[c + 1] += cell_start[c];
+    }
+    let mut next = cell_start[..cells].to_vec();
+    let mut order = vec![0u32; keys.len()];
+    for (p, &k) in keys.iter().enumerate() {
+        order[next[k as usize] as usize] = p as u32;
+        next[k as usize] += 1;
+    }
+    particles.permute(&order);
+}
+
+/// One block's private accumulators for the three lattices.
+#[derive(Clone, Debug, Default)]
+pub struct BlockBuffer {
+    /// First global node slab held, per lattice.
+    first_slab: [usize; 3],
+    /// Slabs held, per lattice.
+    slabs: [usize; 3],
+    mass: [Vec<f32>; 3],
+    momentum: [Vec<f32>; 3],
+}
+
+/// Buffers reused across steps.
+#[derive(Clone, Debug, Default)]
+pub struct P2gScratch {
+    blocks: Vec<BlockBuffer>,
+}
+
+impl P2gScratch {
+    pub fn new(grid: &MacGrid) -> Self {
+        let nz = grid.n[2];
+        let nblocks = nz.div_ceil(BLOCK);
+        let blocks = (0..nblocks)
+            .map(|b| {
+                let mut buf = BlockBuffer::default();
+                for a in 0..3 {
+                    let dims = grid.vel[a].dims;
+                    let lo = (b * BLOCK).saturating_sub(1);
+                    let hi = ((b + 1) * BLOCK + 1).min(dims[2]);
+                    buf.first_slab[a] = lo;
+                    buf.slabs[a] = hi - lo;
+                    let len = (hi - lo) * dims[0] * dims[1];
+                    buf.mass[a] = vec![0.0; len];
+                    buf.momentum[a] = vec![0.0; len];
+                }
+                buf
+            })
+            .collect();
+        Self { blocks }
+    }
+}
+
+/// Eq. 3-4: face masses `m_ai = sum m_p w` and velocities from the momenta
+/// `sum m_p w (v_pa + c_pa . (x_ai - x_p))` (the affine term only for APIC). Also keeps
+/// the result in `vel_old` for FLIP. `cell_start` is from `sort_by_cell`.
+pub fn particles_to_grid(
+    particles: &Particles,
+    grid: &mut MacGrid,
+    cell_start: &[u32],
+    transfer: TransferKind,
+    scratch: &mut P2gScratch,
+) {
+    let n = grid.n;
+    let dx = grid.dx;
+    let inv_dx = 1.0 / dx;
+    let slab_cells = n[0] * n[1];
+    let dims = [grid.vel[0].dims, grid.vel[1].dims, grid.vel[2].dims];
+    let affine = transfer == TransferKind::Apic;
+
+    scratch
+        .blocks
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(b, buf)| {
+            for a in 0..3 {
+                buf.mass[a].fill(0.0);
+                buf.momentum[a].fill(0.0);
+            }
+            let c0 = (b * BLOCK).min(n[2]) * slab_cells;
+            let c1 = ((b + 1) * BLOCK).min(n[2]) * slab_cells;
+            let range = cell_start[c0] as usize..cell_start[c1] as usize;
+            for p in range {
+                let x = particles.x[p];
+                let v = particles.v[p];
+                let m = particles.m[p];
+                let c = particles.c[p];
+                for a in 0..3 {
+                    let st = Stencil::new(x, inv_dx, a, dims[a]);
+                    let row = if affine { c.row(a) } else { Vec3::ZERO };
+                    let d = dims[a];
+                    let k_first = buf.first_slab[a];
+                    for dk in 0..2 {
+                        for dj in 0..2 {
+                            for di in 0..2 {
+                                let w = st.weight(di, dj, dk);
+                                let xi = st.node_pos(di, dj, dk, dx, a);
+                                let local = st.base[0]
+                                    + di
+                                    + d[0] * (st.base[1] + dj + d[1] * (st.base[2] + dk - k_first));
+                                buf.mass[a][local] += m * w;
+                                buf.momentum[a][local] += m * w * (v[a] + row.dot(xi - x));
+                            }
+                        }
+                    }
+                }
+            }
+        });
+
+    let blocks = &scratch.blocks;
+    for a in 0..3 {
+        let slab = dims[a][0] * dims[a][1];
+        let (vel, mass, old) = (&mut grid.vel[a], &mut grid.mass[a], &mut grid.vel_old[a]);
+        vel.data
+            .par_chunks_mut(slab)
+            .zip(mass.data.par_chunks_mut(slab))
+            .zip(old.data.par_chunks_mut(slab))
+            .enumerate()
+            .for_each(|(s, ((vel, mass), old))| {
+                vel.fill(0.0);
+                mass.fill(0.0);
+                let b_lo = (s + 1).saturating_sub(BLOCK + 1) / BLOCK;
+                let b_hi = ((s + 1) / BLOCK).min(blocks.len().saturating_sub(1));
+                for buf in &blocks[b_lo..=b_hi] {
+                    let f = buf.first_slab[a];
+                    if s < f || s >= f + buf.slabs[a] {
+                        continue;
+                    }
+                    let off = (s - f) * slab;
+                    for q in 0..slab {
+                        mass[q] += buf.mass[a][off + q];
+                        vel[q] += buf.momentum[a][off + q];
+                    }
+                }
+                for q in 0..slab {
+                    vel[q] = if mass[q] > 0.0 { vel[q] / mass[q] } else { 0.0 };
+                    old[q] = vel[q];
+                }
+            });
+    }
+}
+
+/// Eq. 5-6: particle velocities (and for APIC the affine `C`) from the grid. FLIP adds the
+/// grid's change since the transfer to the particle's own velocity and blends with PIC.
+pub fn grid_to_particles(particles: &mut Particles, grid: &MacGrid, solver: &Solver) {
+    let dx = grid.dx;
+    let inv_dx = 1.0 / dx;
+    let transfer = solver.transfer;
+    let ratio = solver.flip_ratio;
+    let vel = &grid.vel;
+    let old = &grid.vel_old;
+    particles
+        .x
+        .par_iter()
+        .zip(particles.v.par_iter_mut())
+        .zip(particles.c.par_iter_mut())
+        .for_each(|((&x, v), c)| {
+            let mut rows = [Vec3::ZERO; 3];
+            let mut new_v = Vec3::ZERO;
+            let mut change = Vec3::ZERO;
+            for a in 0..3 {
+                let field: &FaceField = &vel[a];
+                let st = Stencil::new(x, inv_dx, a, field.dims);
+                let mut u = 0.0;
+                let mut du = 0.0;
+                let mut grad = Vec3::ZERO;
+                for dk in 0..2 {
+                    for dj in 0..2 {
+                        for di in 0..2 {
+                            let idx = field.idx(st.base[0] + di, st.base[1] + dj, st.base[2] + dk);
+                            let w = st.weight(di, dj, dk);
+                            let ui = field.data[idx];
+                            u += w * ui;
+                            match transfer {
+                                TransferKind::Apic => {
+                                    grad += st.weight_grad(di, dj, dk, inv_dx) * ui
+                                }
+                                TransferKind::Flip => du += w * (ui - old[a].data[idx]),
+                                TransferKind::Pic => {}
+                            }
+                        }
+                    }
+                }
+                new_v[a] = u;
+                change[a] = du;
+                rows[a] = grad;
+            }
+            match transfer {
+                TransferKind::Apic => {
+                    *v = new_v;
+                    *c = Mat3::from_cols(rows[0], rows[1], rows[2]).transpose();
+                }
+                TransferKind::Flip => {
+                    *v = (*v + change) * ratio + new_v * (1.0 - ratio);
+                    *c = Mat3::ZERO;
+                }
+                TransferKind::Pic => {
+                    *v = new_v;
+                    *c = Mat3::ZERO;
+                }
+            }
+        });
+}
+
+/// Angular momentum about `origin` carried by the grid, `sum m_f (x_f - origin) x u_f e_a`,
+/// kg m^2/s, in f64. With APIC, P2G preserves the particles' angular momentum including
+/// the affine part, so this is also the particles' (the conservation tests use it).
+pub fn grid_angular_momentum(grid: &MacGrid, origin: Vec3) -> [f64; 3] {
+    let mut l = [0.0f64; 3];
+    for a in 0..3 {
+        let f = &grid.vel[a];
+        let m = &grid.mass[a];
+        let off = crate::grid::face_offset(a);
+        for k in 0..f.dims[2] {
+            for j in 0..f.dims[1] {
+                for i in 0..f.dims[0] {
+                    let idx = f.idx(i, j, k);
+                    let mu = m.data[idx] as f64 * f.data[idx] as f64;
+                    if mu == 0.0 {
+                        continue;
+                    }
+                    let r = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx - origin;
+                    let r = [r.x as f64, r.y as f64, r.z as f64];
+                    let mut u = [0.0; 3];
+                    u[a] = mu;
+                    l[0] += r[1] * u[2] - r[2] * u[1];
+                    l[1] += r[2] * u[0] - r[0] * u[2];
+                    l[2] += r[0] * u[1] - r[1] * u[0];
+                }
+            }
+        }
+    }
+    l
+}
