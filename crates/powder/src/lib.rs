@@ -4,11 +4,15 @@
 //! sand-as-a-fluid plasticity of Zhu and Bridson; see `step` for the step in the order of
 //! the paper's Algorithm 1. The library prints nothing and touches no files.
 
+pub mod boundary;
 pub mod error;
+pub mod forces;
+pub mod granular;
 pub mod grid;
 pub mod ledger;
 pub mod params;
 pub mod particles;
+pub mod pressure;
 pub mod sampling;
 pub mod sim;
 pub mod solids;

@@ -44,7 +44,7 @@ pub struct Simulation {
     pub frame: u32,
     /// Next particle id to hand out.
     pub next_id: u32,
-    scratch: Scratch,
+    pub(crate) scratch: Scratch,
 }
 
 impl Simulation {
@@ -111,9 +111,6 @@ impl Simulation {
         report
     }
 
-    pub(crate) fn scratch_mut(&mut self) -> &mut Scratch {
-        &mut self.scratch
-    }
 }
 
 fn validate(p: &Params) -> Result<(), Error> {

@@ -229,3 +229,19 @@ impl MacGrid {
         b
     }
 }
+
+/// Labels every cell: Solid inside a collider, Material where a particle is, Air elsewhere.
+/// `cell_start` is the sorted-particle index of `transfer::sort_by_cell`.
+pub fn label_cells(grid: &mut MacGrid, cell_start: &[u32]) {
+    use rayon::prelude::*;
+    let solid = &grid.solid;
+    grid.label.par_iter_mut().enumerate().for_each(|(c, l)| {
+        *l = if solid[c] {
+            Label::Solid
+        } else if cell_start[c + 1] > cell_start[c] {
+            Label::Fluid
+        } else {
+            Label::Air
+        };
+    });
+}

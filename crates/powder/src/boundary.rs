@@ -1,0 +1,240 @@
+//! Boundary conditions: particles kept out of solids and inside the walls, material that
+//! leaves through open sides, solid faces, and the Coulomb friction of Eq. 18.
+
+use crate::grid::{Label, MacGrid};
+use crate::particles::Particles;
+use crate::solids::Collider;
+use glam::Vec3;
+use rayon::prelude::*;
+
+/// How far inside the domain walls particles are kept, in cells.
+const WALL_MARGIN: f32 = 1e-3;
+
+/// Alg. 1 line 1: `x += dt v`, then push particles that ended inside a collider back to
+/// its surface along the SDF gradient, keep them inside the walls, and remove those that
+/// crossed an open side. Returns the mass removed, kg.
+pub fn advect_particles(particles: &mut Particles, grid: &MacGrid, colliders: &[Collider], dt: f32) -> f64 {
+    let size = grid.size();
+    let margin = WALL_MARGIN * grid.dx;
+    let open = grid.open;
+    let h = 0.25 * grid.dx;
+    let keep: Vec<bool> = particles
+        .x
+        .par_iter_mut()
+        .zip(particles.v.par_iter_mut())
+        .map(|(x, v)| {
+            *x += *v * dt;
+            for col in colliders {
+                let d = col.shape.sdf(*x);
+                if d < 0.0 {
+                    let n = col.shape.normal(*x, h);
+                    *x -= n * (d - margin);
+                    // The solid takes the approaching part of the velocity.
+                    let vn = (*v - col.velocity_at(*x)).dot(n);
+                    if vn < 0.0 {
+                        *v -= n * vn;
+                    }
+                }
+            }
+            for a in 0..3 {
+                if x[a] < margin {
+                    if open[2 * a] && x[a] < 0.0 {
+                        return false;
+                    }
+                    if !open[2 * a] {
+                        x[a] = margin;
+                        v[a] = v[a].max(0.0);
+                    }
+                } else if x[a] > size[a] - margin {
+                    if open[2 * a + 1] && x[a] > size[a] {
+                        return false;
+                    }
+                    if !open[2 * a + 1] {
+                        x[a] = size[a] - margin;
+                        v[a] = v[a].min(0.0);
+                    }
+                }
+            }
+            x.is_finite()
+        })
+        .collect();
+    if keep.iter().all(|&k| k) {
+        return 0.0;
+    }
+    let removed: f64 = particles.m.iter().zip(&keep).filter(|(_, k)| !**k).map(|(&m, _)| m as f64).sum();
+    particles.retain_mask(&keep);
+    removed
+}
+
+/// Sets every face with a Solid side to the solid's velocity (zero for the walls and static
+/// colliders): `u . n = u_solid . n`.
+pub fn enforce_solid_faces(grid: &mut MacGrid) {
+    for a in 0..3 {
+        let mut vel = std::mem::take(&mut grid.vel[a].data);
+        let g = &*grid;
+        let dims = g.vel[a].dims;
+        vel.par_chunks_mut(dims[0] * dims[1]).enumerate().for_each(|(k, row)| {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let (lo, hi) = g.face_sides(a, [i, j, k]);
+                    if lo == Label::Solid || hi == Label::Solid {
+                        row[i + dims[0] * j] = 0.0;
+                    }
+                }
+            }
+        });
+        grid.vel[a].data = vel;
+    }
+}
+
+/// Eq. 18, the Coulomb frictional boundary: on the faces of every Material cell that
+/// touches a solid, the tangential velocity (relative to the solid) loses at most `mu`
+/// times the normal velocity the solid removed in this step:
+/// `u_T <- max(0, 1 - mu du_n / |u_T|) u_T`.
+///
+/// `du_n` is the normal impulse per unit mass the solid delivered to the cell: the
+/// pressure it pushed back with, `dt p / (rho dx)`, plus the approach speed it took from
+/// the wall face itself (in `vel_old`, weighted by that face's share of the cell's mass).
+/// Using the normal velocity after the wall condition (zero) would make friction vanish.
+pub fn apply_friction(grid: &mut MacGrid, density: f32, dt: f32) {
+    let n = grid.n;
+    let cell_mass = density * grid.dx.powi(3);
+    let g = &*grid;
+    let factors: Vec<[f32; 3]> = (0..g.cell_count())
+        .into_par_iter()
+        .map(|c| {
+            let mut fac = [1.0f32; 3];
+            if g.label[c] != Label::Fluid {
+                return fac;
+            }
+            let ijk = g.cell_coords(c);
+            for a in 0..3 {
+                for forward in [false, true] {
+                    if g.label_beyond(ijk, a, forward) != Label::Solid {
+                        continue;
+                    }
+                    let mu = solid_friction(g, ijk, a, forward);
+                    if mu <= 0.0 {
+                        continue;
+                    }
+                    // Wall face between the cell and the solid; its normal points into the solid.
+                    let mut f = ijk;
+                    if forward {
+                        f[a] += 1;
+                    }
+                    let fidx = g.vel[a].idx(f[0], f[1], f[2]);
+                    let into = if forward { 1.0 } else { -1.0 };
+                    let approach = (g.vel_old[a].data[fidx] * into).max(0.0);
+                    let share = (g.mass[a].data[fidx] / cell_mass).min(1.0);
+                    let dun = dt * g.pressure[c].max(0.0) / (density * g.dx) + share * approach;
+                    let (t1, t2) = ((a + 1) % 3, (a + 2) % 3);
+                    let ut = Vec3::new(cell_centre(g, t1, ijk), cell_centre(g, t2, ijk), 0.0).length();
+                    let s = if ut > 0.0 { (1.0 - mu * dun / ut).max(0.0) } else { 0.0 };
+                    fac[t1] *= s;
+                    fac[t2] *= s;
+                }
+            }
+            fac
+        })
+        .collect();
+    for a in 0..3 {
+        let dims = grid.vel[a].dims;
+        let mut vel = std::mem::take(&mut grid.vel[a].data);
+        let g = &*grid;
+        vel.par_chunks_mut(dims[0] * dims[1]).enumerate().for_each(|(k, row)| {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let mut s = 1.0f32;
+                    let mut lo = [i, j, k];
+                    if lo[a] > 0 {
+                        lo[a] -= 1;
+                        s = s.min(factors[g.cell(lo[0], lo[1], lo[2])][a]);
+                    }
+                    if [i, j, k][a] < n[a] {
+                        s = s.min(factors[g.cell(i, j, k)][a]);
+                    }
+                    if s < 1.0 {
+                        row[i + dims[0] * j] *= s;
+                    }
+                }
+            }
+        });
+        grid.vel[a].data = vel;
+    }
+}
+
+/// Friction coefficient of the solid beyond cell `c` along `axis`.
+fn solid_friction(g: &MacGrid, c: [usize; 3], axis: usize, forward: bool) -> f32 {
+    let at_edge = if forward { c[axis] + 1 == g.n[axis] } else { c[axis] == 0 };
+    if at_edge {
+        return g.wall_friction;
+    }
+    let mut d = c;
+    if forward {
+        d[axis] += 1
+    } else {
+        d[axis] -= 1
+    }
+    g.solid_friction[g.cell(d[0], d[1], d[2])]
+}
+
+/// Component `axis` of the velocity at the centre of cell `c`: the mean of its two faces.
+#[inline]
+pub fn cell_centre(g: &MacGrid, axis: usize, c: [usize; 3]) -> f32 {
+    let f = &g.vel[axis];
+    let mut hi = c;
+    hi[axis] += 1;
+    0.5 * (f.at(c[0], c[1], c[2]) + f.at(hi[0], hi[1], hi[2]))
+}
+
+/// One layer of velocity extrapolation: faces with neither a Material nor a Solid side take
+/// the mean of their valid neighbours on the same lattice, so particles at the free
+/// surface sample solved velocities only.
+pub fn extrapolate_velocity(grid: &mut MacGrid) {
+    for a in 0..3 {
+        let g = &*grid;
+        let dims = g.vel[a].dims;
+        let valid = |f: [usize; 3]| {
+            let (lo, hi) = g.face_sides(a, f);
+            lo != Label::Air || hi != Label::Air
+        };
+        let src = &g.vel[a];
+        let new: Vec<f32> = (0..src.data.len())
+            .into_par_iter()
+            .map(|idx| {
+                let f = [idx % dims[0], (idx / dims[0]) % dims[1], idx / (dims[0] * dims[1])];
+                if valid(f) {
+                    return src.data[idx];
+                }
+                let mut sum = 0.0;
+                let mut count = 0;
+                for d in 0..3 {
+                    for forward in [false, true] {
+                        let mut q = f;
+                        if forward {
+                            if q[d] + 1 >= dims[d] {
+                                continue;
+                            }
+                            q[d] += 1;
+                        } else {
+                            if q[d] == 0 {
+                                continue;
+                            }
+                            q[d] -= 1;
+                        }
+                        if valid(q) {
+                            sum += src.at(q[0], q[1], q[2]);
+                            count += 1;
+                        }
+                    }
+                }
+                if count > 0 {
+                    sum / count as f32
+                } else {
+                    src.data[idx]
+                }
+            })
+            .collect();
+        grid.vel[a].data = new;
+    }
+}
