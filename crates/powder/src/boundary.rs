@@ -1,6 +1,7 @@
 //! Boundary conditions: particles kept out of solids and inside the walls, material that
 //! leaves through open sides, solid faces, and the Coulomb friction of Eq. 18.
 
+use crate::granular::{face_group, NO_GROUP};
 use crate::grid::{Label, MacGrid};
 use crate::particles::Particles;
 use crate::solids::Collider;
@@ -96,7 +97,7 @@ pub fn enforce_solid_faces(grid: &mut MacGrid) {
 /// pressure it pushed back with, `dt p / (rho dx)`, plus the approach speed it took from
 /// the wall face itself (in `vel_old`, weighted by that face's share of the cell's mass).
 /// Using the normal velocity after the wall condition (zero) would make friction vanish.
-pub fn apply_friction(grid: &mut MacGrid, density: f32, dt: f32) {
+pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) {
     let n = grid.n;
     let cell_mass = density * grid.dx.powi(3);
     let g = &*grid;
@@ -137,6 +138,20 @@ pub fn apply_friction(grid: &mut MacGrid, density: f32, dt: f32) {
             fac
         })
         .collect();
+    // Per-face factor: the smaller of the two cells' it separates.
+    let face_factor = |g: &MacGrid, a: usize, f: [usize; 3]| {
+        let mut s = 1.0f32;
+        if f[a] > 0 {
+            let mut lo = f;
+            lo[a] -= 1;
+            s = s.min(factors[g.cell(lo[0], lo[1], lo[2])][a]);
+        }
+        if f[a] < n[a] {
+            s = s.min(factors[g.cell(f[0], f[1], f[2])][a]);
+        }
+        s
+    };
+    // Faces of rigid groups had their friction as bodies (`granular`).
     for a in 0..3 {
         let dims = grid.vel[a].dims;
         let mut vel = std::mem::take(&mut grid.vel[a].data);
@@ -144,15 +159,10 @@ pub fn apply_friction(grid: &mut MacGrid, density: f32, dt: f32) {
         vel.par_chunks_mut(dims[0] * dims[1]).enumerate().for_each(|(k, row)| {
             for j in 0..dims[1] {
                 for i in 0..dims[0] {
-                    let mut s = 1.0f32;
-                    let mut lo = [i, j, k];
-                    if lo[a] > 0 {
-                        lo[a] -= 1;
-                        s = s.min(factors[g.cell(lo[0], lo[1], lo[2])][a]);
+                    if face_group(g, group, a, [i, j, k]) != NO_GROUP {
+                        continue;
                     }
-                    if [i, j, k][a] < n[a] {
-                        s = s.min(factors[g.cell(i, j, k)][a]);
-                    }
+                    let s = face_factor(g, a, [i, j, k]);
                     if s < 1.0 {
                         row[i + dims[0] * j] *= s;
                     }

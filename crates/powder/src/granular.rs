@@ -29,7 +29,7 @@ pub fn frobenius(s: &Sym) -> f32 {
 }
 
 /// No group.
-const NONE: u32 = u32::MAX;
+pub const NO_GROUP: u32 = u32::MAX;
 
 /// Buffers reused across steps.
 #[derive(Default)]
@@ -38,6 +38,13 @@ pub struct GranularScratch {
     sigma: Vec<Sym>,
     group: Vec<u32>,
     stack: Vec<usize>,
+}
+
+impl GranularScratch {
+    /// Rigid group of each cell from the last `apply`, `NO_GROUP` for none.
+    pub fn groups(&self) -> &[u32] {
+        &self.group
+    }
 }
 
 /// What the yield test found.
@@ -91,7 +98,7 @@ pub fn apply(grid: &mut MacGrid, scratch: &mut GranularScratch, material: &Mater
     let dx = grid.dx;
     scratch.rigid.resize(cells, false);
     scratch.sigma.resize(cells, [0.0; 6]);
-    scratch.group.resize(cells, NONE);
+    scratch.group.resize(cells, NO_GROUP);
 
     // Eq. 8-10: frictional and rigid stress, and the yield test.
     {
@@ -130,11 +137,11 @@ pub fn apply(grid: &mut MacGrid, scratch: &mut GranularScratch, material: &Mater
 /// Labels 6-connected rigid cells with group ids; returns the count and each group's
 /// reference point (mean cell centre), m.
 fn flood_fill(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
-    s.group.fill(NONE);
+    s.group.fill(NO_GROUP);
     let mut refs = Vec::new();
     let n = grid.n;
     for seed in 0..grid.cell_count() {
-        if !s.rigid[seed] || s.group[seed] != NONE {
+        if !s.rigid[seed] || s.group[seed] != NO_GROUP {
             continue;
         }
         let id = refs.len() as u32;
@@ -148,7 +155,7 @@ fn flood_fill(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
             sum += Vec3::new(i as f32, j as f32, k as f32) + 0.5;
             count += 1;
             let mut visit = |q: usize| {
-                if s.rigid[q] && s.group[q] == NONE {
+                if s.rigid[q] && s.group[q] == NO_GROUP {
                     s.group[q] = id;
                     s.stack.push(q);
                 }
@@ -180,14 +187,14 @@ fn flood_fill(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
 /// The group a face belongs to: that of a rigid cell on either side, unless it touches a
 /// solid (whose velocity it keeps).
 #[inline]
-fn face_group(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3]) -> u32 {
+pub fn face_group(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3]) -> u32 {
     let (lo, hi) = g.face_sides(a, f);
     if lo == Label::Solid || hi == Label::Solid {
-        return NONE;
+        return NO_GROUP;
     }
     if f[a] < g.n[a] {
         let id = group[g.cell(f[0], f[1], f[2])];
-        if id != NONE {
+        if id != NO_GROUP {
             return id;
         }
     }
@@ -196,7 +203,7 @@ fn face_group(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3]) -> u32 {
         c[a] -= 1;
         return group[g.cell(c[0], c[1], c[2])];
     }
-    NONE
+    NO_GROUP
 }
 
 /// Rigid-motion basis of component `a` at offset `r`: `u_a = phi . [u_bar; omega]`,
@@ -214,33 +221,60 @@ fn basis(a: usize, r: Vec3) -> [f64; 6] {
     phi
 }
 
+/// A face between a rigid group's cell and a solid.
+struct Contact {
+    group: u32,
+    axis: usize,
+    /// +1 when the solid is on the high side of the face, -1 when on the low side.
+    sign: f32,
+    r: Vec3,
+    mu: f32,
+    /// Momentum the solid took from this face by pinning it, kg m/s (>= 0).
+    pinned: f64,
+}
+
 /// Eq. 11: each group's face velocities become the rigid motion `u_bar + omega x (x - x_bar)`
-/// closest to them in the face-mass norm (a 6x6 least-squares solve). Being a projection in
-/// that norm, it keeps each group's linear and angular momentum exactly.
+/// closest to them in the face-mass norm (a 6x6 least-squares solve), which keeps the
+/// group's linear and angular momentum. Two things make it a rigid body among solids:
+///
+/// - Contacts: the projection lets a free-sided heap spread like a liquid, so its mean
+///   velocity still sinks; a plain fit would carry that into the floor. Contacts the fit
+///   would push into a solid are made to hold (`u . n = 0` there, by a stiff penalty).
+/// - Friction (Eq. 18 for the body as a whole): the tangential momentum drops by at most
+///   `mu` times the normal impulse the solids gave the group this step. Braking only the
+///   faces that touch would make the next fit tip the body into the floor.
 fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[Vec3]) {
     if groups == 0 {
         return;
     }
-    let mut gram = vec![[0.0f64; 36]; groups as usize];
-    let mut rhs = vec![[0.0f64; 6]; groups as usize];
+    let ng = groups as usize;
+    let mut gram = vec![[0.0f64; 36]; ng];
+    let mut rhs = vec![[0.0f64; 6]; ng];
+    let mut old_momentum = vec![[0.0f64; 3]; ng];
+    let mut contacts = Vec::new();
     for a in 0..3 {
         let dims = grid.vel[a].dims;
         let off = crate::grid::face_offset(a);
         for k in 0..dims[2] {
             for j in 0..dims[1] {
                 for i in 0..dims[0] {
-                    let id = face_group(grid, group, a, [i, j, k]);
-                    if id == NONE {
-                        continue;
-                    }
+                    let f = [i, j, k];
+                    let pos = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx;
                     let idx = grid.vel[a].idx(i, j, k);
                     let m = grid.mass[a].data[idx] as f64;
+                    let id = face_group(grid, group, a, f);
+                    if id == NO_GROUP {
+                        if let Some(c) = contact(grid, group, a, f, pos, refs) {
+                            contacts.push(Contact { pinned: m * (grid.vel_old[a].data[idx] * c.sign).max(0.0) as f64, ..c });
+                        }
+                        continue;
+                    }
                     if m == 0.0 {
                         continue;
                     }
-                    let r = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx - refs[id as usize];
-                    let phi = basis(a, r);
+                    let phi = basis(a, pos - refs[id as usize]);
                     let u = grid.vel[a].data[idx] as f64;
+                    old_momentum[id as usize][a] += m * grid.vel_old[a].data[idx] as f64;
                     let (gm, rh) = (&mut gram[id as usize], &mut rhs[id as usize]);
                     for p in 0..6 {
                         rh[p] += m * u * phi[p];
@@ -252,17 +286,88 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
             }
         }
     }
-    let motion: Vec<[f64; 6]> = gram.iter().zip(&rhs).map(|(g, r)| solve_psd6(g, r)).collect();
+    let mut motion: Vec<[f64; 6]> = gram.iter().zip(&rhs).map(|(g, r)| solve_psd6(g, r)).collect();
+
+    // Contacts the free fit drives into a solid hold: penalty rows `W (phi_n . x)^2`.
+    let mut constrained = gram.clone();
+    let mut touched = vec![false; ng];
+    for c in &contacts {
+        let gid = c.group as usize;
+        let phi = basis(c.axis, c.r);
+        let un: f64 = (0..6).map(|p| phi[p] * motion[gid][p]).sum();
+        if un * c.sign as f64 > 0.0 {
+            let w = 1e6 * gram[gid][0].max(gram[gid][7]).max(gram[gid][14]);
+            for p in 0..6 {
+                for q in 0..6 {
+                    constrained[gid][p * 6 + q] += w * phi[p] * phi[q];
+                }
+            }
+            touched[gid] = true;
+        }
+    }
+    for gid in 0..ng {
+        if touched[gid] {
+            motion[gid] = solve_psd6(&constrained[gid], &rhs[gid]);
+        }
+    }
+
+    // Coulomb friction of each group against each axis' contacts.
+    let mut normal_impulse = vec![[0.0f64; 3]; ng];
+    let mut mu_sum = vec![[0.0f64; 3]; ng];
+    let mut count = vec![[0u32; 3]; ng];
+    let mut lever = vec![[0.0f64; 3]; ng];
+    for c in &contacts {
+        let gid = c.group as usize;
+        normal_impulse[gid][c.axis] += c.pinned;
+        mu_sum[gid][c.axis] += c.mu as f64;
+        count[gid][c.axis] += 1;
+        let mut in_plane = c.r;
+        in_plane[c.axis] = 0.0;
+        lever[gid][c.axis] += in_plane.length() as f64;
+    }
+    for gid in 0..ng {
+        let g = &gram[gid];
+        let momentum = |x: &[f64; 6], a: usize| (0..6).map(|q| g[a * 6 + q] * x[q]).sum::<f64>();
+        for a in 0..3 {
+            if count[gid][a] == 0 {
+                continue;
+            }
+            let jn = normal_impulse[gid][a] + (momentum(&motion[gid], a) - old_momentum[gid][a]).abs();
+            let mu = mu_sum[gid][a] / count[gid][a] as f64;
+            let (t1, t2) = ((a + 1) % 3, (a + 2) % 3);
+            let (p1, p2) = (momentum(&motion[gid], t1), momentum(&motion[gid], t2));
+            let pt = (p1 * p1 + p2 * p2).sqrt();
+            if pt > 0.0 {
+                let drop = (mu * jn).min(pt);
+                for (t, pt_t) in [(t1, p1), (t2, p2)] {
+                    if g[t * 6 + t] > 0.0 {
+                        motion[gid][t] -= pt_t / pt * drop / g[t * 6 + t];
+                    }
+                }
+            }
+            // Spin about the contact normal meets the same friction at the contacts'
+            // mean lever arm (torsional friction), or a heap would turn forever.
+            let spin = 3 + a;
+            let l = momentum(&motion[gid], spin);
+            let arm = lever[gid][a] / count[gid][a] as f64;
+            if l != 0.0 && g[spin * 6 + spin] > 0.0 {
+                let drop = (mu * jn * arm).min(l.abs());
+                motion[gid][spin] -= l.signum() * drop / g[spin * 6 + spin];
+            }
+        }
+    }
+
     for a in 0..3 {
         let dims = grid.vel[a].dims;
         let off = crate::grid::face_offset(a);
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
+        let motion = &motion;
         vel.par_chunks_mut(dims[0] * dims[1]).enumerate().for_each(|(k, row)| {
             for j in 0..dims[1] {
                 for i in 0..dims[0] {
                     let id = face_group(g, group, a, [i, j, k]);
-                    if id == NONE {
+                    if id == NO_GROUP {
                         continue;
                     }
                     let r = (Vec3::new(i as f32, j as f32, k as f32) + off) * g.dx - refs[id as usize];
@@ -274,6 +379,35 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
         });
         grid.vel[a].data = vel;
     }
+}
+
+/// The contact a face of lattice `a` makes if it lies between a rigid cell and a solid.
+fn contact(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3], pos: Vec3, refs: &[Vec3]) -> Option<Contact> {
+    let (lo, hi) = g.face_sides(a, f);
+    let (cell, sign, solid) = match (lo, hi) {
+        (Label::Fluid, Label::Solid) => {
+            let mut c = f;
+            c[a] -= 1;
+            (c, 1.0, if f[a] == g.n[a] { None } else { Some(f) })
+        }
+        (Label::Solid, Label::Fluid) => {
+            let mut s = f;
+            let solid = if f[a] == 0 {
+                None
+            } else {
+                s[a] -= 1;
+                Some(s)
+            };
+            (f, -1.0, solid)
+        }
+        _ => return None,
+    };
+    let id = group[g.cell(cell[0], cell[1], cell[2])];
+    if id == NO_GROUP {
+        return None;
+    }
+    let mu = solid.map_or(g.wall_friction, |s| g.solid_friction[g.cell(s[0], s[1], s[2])]);
+    Some(Contact { group: id, axis: a, sign, r: pos - refs[id as usize], mu, pinned: 0.0 })
 }
 
 /// Solves the 6x6 normal equations `G x = r` (G symmetric positive semi-definite) by
@@ -359,7 +493,7 @@ fn apply_frictional_stress(grid: &mut MacGrid, sigma: &[Sym], group: &[u32], k: 
                     if lo == Label::Solid || hi == Label::Solid || (lo != Label::Fluid && hi != Label::Fluid) {
                         continue;
                     }
-                    if face_group(g, group, a, f) != NONE {
+                    if face_group(g, group, a, f) != NO_GROUP {
                         continue;
                     }
                     let h = [ii as isize, jj as isize, kk as isize];

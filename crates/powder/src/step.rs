@@ -77,7 +77,7 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
     let gran = timed(&mut t.granular, || granular::apply(grid, &mut scratch.granular, &params.material, dt));
     // Line 9: frictional boundary (Eq. 18), then grid to particles (Eq. 5-6).
     timed(&mut t.g2p, || {
-        boundary::apply_friction(grid, rho, dt);
+        boundary::apply_friction(grid, scratch.granular.groups(), rho, dt);
         boundary::extrapolate_velocity(grid);
         transfer::grid_to_particles(particles, grid, &params.solver);
     });
