@@ -14,7 +14,12 @@ const WALL_MARGIN: f32 = 1e-3;
 /// Alg. 1 line 1: `x += dt v`, then push particles that ended inside a collider back to
 /// its surface along the SDF gradient, keep them inside the walls, and remove those that
 /// crossed an open side. Returns the mass removed, kg.
-pub fn advect_particles(particles: &mut Particles, grid: &MacGrid, colliders: &[Collider], dt: f32) -> f64 {
+pub fn advect_particles(
+    particles: &mut Particles,
+    grid: &MacGrid,
+    colliders: &[Collider],
+    dt: f32,
+) -> f64 {
     let size = grid.size();
     let margin = WALL_MARGIN * grid.dx;
     let open = grid.open;
@@ -62,7 +67,13 @@ pub fn advect_particles(particles: &mut Particles, grid: &MacGrid, colliders: &[
     if keep.iter().all(|&k| k) {
         return 0.0;
     }
-    let removed: f64 = particles.m.iter().zip(&keep).filter(|(_, k)| !**k).map(|(&m, _)| m as f64).sum();
+    let removed: f64 = particles
+        .m
+        .iter()
+        .zip(&keep)
+        .filter(|(_, k)| !**k)
+        .map(|(&m, _)| m as f64)
+        .sum();
     particles.retain_mask(&keep);
     removed
 }
@@ -74,16 +85,18 @@ pub fn enforce_solid_faces(grid: &mut MacGrid) {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
         let dims = g.vel[a].dims;
-        vel.par_chunks_mut(dims[0] * dims[1]).enumerate().for_each(|(k, row)| {
-            for j in 0..dims[1] {
-                for i in 0..dims[0] {
-                    let (lo, hi) = g.face_sides(a, [i, j, k]);
-                    if lo == Label::Solid || hi == Label::Solid {
-                        row[i + dims[0] * j] = 0.0;
+        vel.par_chunks_mut(dims[0] * dims[1])
+            .enumerate()
+            .for_each(|(k, row)| {
+                for j in 0..dims[1] {
+                    for i in 0..dims[0] {
+                        let (lo, hi) = g.face_sides(a, [i, j, k]);
+                        if lo == Label::Solid || hi == Label::Solid {
+                            row[i + dims[0] * j] = 0.0;
+                        }
                     }
                 }
-            }
-        });
+            });
         grid.vel[a].data = vel;
     }
 }
@@ -129,8 +142,13 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
                     let share = (g.mass[a].data[fidx] / cell_mass).min(1.0);
                     let dun = dt * g.pressure[c].max(0.0) / (density * g.dx) + share * approach;
                     let (t1, t2) = ((a + 1) % 3, (a + 2) % 3);
-                    let ut = Vec3::new(cell_centre(g, t1, ijk), cell_centre(g, t2, ijk), 0.0).length();
-                    let s = if ut > 0.0 { (1.0 - mu * dun / ut).max(0.0) } else { 0.0 };
+                    let ut =
+                        Vec3::new(cell_centre(g, t1, ijk), cell_centre(g, t2, ijk), 0.0).length();
+                    let s = if ut > 0.0 {
+                        (1.0 - mu * dun / ut).max(0.0)
+                    } else {
+                        0.0
+                    };
                     fac[t1] *= s;
                     fac[t2] *= s;
                 }
@@ -156,26 +174,32 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         let dims = grid.vel[a].dims;
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
-        vel.par_chunks_mut(dims[0] * dims[1]).enumerate().for_each(|(k, row)| {
-            for j in 0..dims[1] {
-                for i in 0..dims[0] {
-                    if face_group(g, group, a, [i, j, k]) != NO_GROUP {
-                        continue;
-                    }
-                    let s = face_factor(g, a, [i, j, k]);
-                    if s < 1.0 {
-                        row[i + dims[0] * j] *= s;
+        vel.par_chunks_mut(dims[0] * dims[1])
+            .enumerate()
+            .for_each(|(k, row)| {
+                for j in 0..dims[1] {
+                    for i in 0..dims[0] {
+                        if face_group(g, group, a, [i, j, k]) != NO_GROUP {
+                            continue;
+                        }
+                        let s = face_factor(g, a, [i, j, k]);
+                        if s < 1.0 {
+                            row[i + dims[0] * j] *= s;
+                        }
                     }
                 }
-            }
-        });
+            });
         grid.vel[a].data = vel;
     }
 }
 
 /// Friction coefficient of the solid beyond cell `c` along `axis`.
 fn solid_friction(g: &MacGrid, c: [usize; 3], axis: usize, forward: bool) -> f32 {
-    let at_edge = if forward { c[axis] + 1 == g.n[axis] } else { c[axis] == 0 };
+    let at_edge = if forward {
+        c[axis] + 1 == g.n[axis]
+    } else {
+        c[axis] == 0
+    };
     if at_edge {
         return g.wall_friction;
     }
@@ -212,7 +236,11 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
         let new: Vec<f32> = (0..src.data.len())
             .into_par_iter()
             .map(|idx| {
-                let f = [idx % dims[0], (idx / dims[0]) % dims[1], idx / (dims[0] * dims[1])];
+                let f = [
+                    idx % dims[0],
+                    (idx / dims[0]) % dims[1],
+                    idx / (dims[0] * dims[1]),
+                ];
                 if valid(f) {
                     return src.data[idx];
                 }

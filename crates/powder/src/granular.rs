@@ -25,7 +25,8 @@ fn sym_index(a: usize, b: usize) -> usize {
 /// Frobenius norm of a symmetric tensor.
 #[inline]
 pub fn frobenius(s: &Sym) -> f32 {
-    (s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + 2.0 * (s[3] * s[3] + s[4] * s[4] + s[5] * s[5])).sqrt()
+    (s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + 2.0 * (s[3] * s[3] + s[4] * s[4] + s[5] * s[5]))
+        .sqrt()
 }
 
 /// No group.
@@ -91,7 +92,12 @@ pub fn strain_rate(g: &MacGrid, c: [usize; 3]) -> Sym {
 }
 
 /// Eq. 7-12 on the projected grid velocity. `pressure` is the projection's, Pa.
-pub fn apply(grid: &mut MacGrid, scratch: &mut GranularScratch, material: &Material, dt: f32) -> GranularReport {
+pub fn apply(
+    grid: &mut MacGrid,
+    scratch: &mut GranularScratch,
+    material: &Material,
+    dt: f32,
+) -> GranularReport {
     let cells = grid.cell_count();
     let rho = material.density;
     let sin_phi = material.friction_angle.to_radians().sin();
@@ -103,35 +109,43 @@ pub fn apply(grid: &mut MacGrid, scratch: &mut GranularScratch, material: &Mater
     // Eq. 8-10: frictional and rigid stress, and the yield test.
     {
         let g = &*grid;
-        scratch.rigid.par_iter_mut().zip(scratch.sigma.par_iter_mut()).enumerate().for_each(|(c, (rigid, sigma))| {
-            *rigid = false;
-            *sigma = [0.0; 6];
-            if g.label[c] != Label::Fluid {
-                return;
-            }
-            let d = strain_rate(g, g.cell_coords(c));
-            let norm_d = frobenius(&d);
-            let p = g.pressure[c].max(0.0);
-            // |sigma_rigid|_F = rho |D|_F dx^2 / dt; friction supplies up to sqrt(3) sin(phi) p + c.
-            let rigid_scale = rho * dx * dx / dt;
-            // Signs: Eq. 12 adds `dt / rho div(sigma)`, and for that to resist deformation
-            // (as friction must) the stress points along +D. The paper's minus signs in
-            // Eq. 8-9 belong to Zhu and Bridson's opposite stress convention; taken with
-            // Eq. 12 as printed they would speed shear up. Only magnitudes enter Eq. 10.
-            if rigid_scale * norm_d <= 3f32.sqrt() * sin_phi * p + material.cohesion {
-                *rigid = true;
-                *sigma = d.map(|x| rigid_scale * x);
-            } else if norm_d > 0.0 && p > 0.0 {
-                let s = sin_phi * p / (norm_d * (1.0f32 / 3.0).sqrt());
-                *sigma = d.map(|x| s * x);
-            }
-        });
+        scratch
+            .rigid
+            .par_iter_mut()
+            .zip(scratch.sigma.par_iter_mut())
+            .enumerate()
+            .for_each(|(c, (rigid, sigma))| {
+                *rigid = false;
+                *sigma = [0.0; 6];
+                if g.label[c] != Label::Fluid {
+                    return;
+                }
+                let d = strain_rate(g, g.cell_coords(c));
+                let norm_d = frobenius(&d);
+                let p = g.pressure[c].max(0.0);
+                // |sigma_rigid|_F = rho |D|_F dx^2 / dt; friction supplies up to sqrt(3) sin(phi) p + c.
+                let rigid_scale = rho * dx * dx / dt;
+                // Signs: Eq. 12 adds `dt / rho div(sigma)`, and for that to resist deformation
+                // (as friction must) the stress points along +D. The paper's minus signs in
+                // Eq. 8-9 belong to Zhu and Bridson's opposite stress convention; taken with
+                // Eq. 12 as printed they would speed shear up. Only magnitudes enter Eq. 10.
+                if rigid_scale * norm_d <= 3f32.sqrt() * sin_phi * p + material.cohesion {
+                    *rigid = true;
+                    *sigma = d.map(|x| rigid_scale * x);
+                } else if norm_d > 0.0 && p > 0.0 {
+                    let s = sin_phi * p / (norm_d * (1.0f32 / 3.0).sqrt());
+                    *sigma = d.map(|x| s * x);
+                }
+            });
     }
 
     let (groups, refs) = flood_fill(grid, scratch);
     project_rigid_groups(grid, &scratch.group, groups, &refs);
     apply_frictional_stress(grid, &scratch.sigma, &scratch.group, dt / rho);
-    GranularReport { rigid_cells: scratch.rigid.iter().filter(|&&r| r).count() as u32, groups }
+    GranularReport {
+        rigid_cells: scratch.rigid.iter().filter(|&&r| r).count() as u32,
+        groups,
+    }
 }
 
 /// Labels 6-connected rigid cells with group ids; returns the count and each group's
@@ -265,7 +279,10 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
                     let id = face_group(grid, group, a, f);
                     if id == NO_GROUP {
                         if let Some(c) = contact(grid, group, a, f, pos, refs) {
-                            contacts.push(Contact { pinned: m * (grid.vel_old[a].data[idx] * c.sign).max(0.0) as f64, ..c });
+                            contacts.push(Contact {
+                                pinned: m * (grid.vel_old[a].data[idx] * c.sign).max(0.0) as f64,
+                                ..c
+                            });
                         }
                         continue;
                     }
@@ -286,7 +303,11 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
             }
         }
     }
-    let mut motion: Vec<[f64; 6]> = gram.iter().zip(&rhs).map(|(g, r)| solve_psd6(g, r)).collect();
+    let mut motion: Vec<[f64; 6]> = gram
+        .iter()
+        .zip(&rhs)
+        .map(|(g, r)| solve_psd6(g, r))
+        .collect();
 
     // Contacts the free fit drives into a solid hold: penalty rows `W (phi_n . x)^2`.
     let mut constrained = gram.clone();
@@ -332,7 +353,8 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
             if count[gid][a] == 0 {
                 continue;
             }
-            let jn = normal_impulse[gid][a] + (momentum(&motion[gid], a) - old_momentum[gid][a]).abs();
+            let jn =
+                normal_impulse[gid][a] + (momentum(&motion[gid], a) - old_momentum[gid][a]).abs();
             let mu = mu_sum[gid][a] / count[gid][a] as f64;
             let (t1, t2) = ((a + 1) % 3, (a + 2) % 3);
             let (p1, p2) = (momentum(&motion[gid], t1), momentum(&motion[gid], t2));
@@ -363,26 +385,36 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
         let motion = &motion;
-        vel.par_chunks_mut(dims[0] * dims[1]).enumerate().for_each(|(k, row)| {
-            for j in 0..dims[1] {
-                for i in 0..dims[0] {
-                    let id = face_group(g, group, a, [i, j, k]);
-                    if id == NO_GROUP {
-                        continue;
+        vel.par_chunks_mut(dims[0] * dims[1])
+            .enumerate()
+            .for_each(|(k, row)| {
+                for j in 0..dims[1] {
+                    for i in 0..dims[0] {
+                        let id = face_group(g, group, a, [i, j, k]);
+                        if id == NO_GROUP {
+                            continue;
+                        }
+                        let r = (Vec3::new(i as f32, j as f32, k as f32) + off) * g.dx
+                            - refs[id as usize];
+                        let phi = basis(a, r);
+                        let sol = &motion[id as usize];
+                        row[i + dims[0] * j] = (0..6).map(|p| phi[p] * sol[p]).sum::<f64>() as f32;
                     }
-                    let r = (Vec3::new(i as f32, j as f32, k as f32) + off) * g.dx - refs[id as usize];
-                    let phi = basis(a, r);
-                    let sol = &motion[id as usize];
-                    row[i + dims[0] * j] = (0..6).map(|p| phi[p] * sol[p]).sum::<f64>() as f32;
                 }
-            }
-        });
+            });
         grid.vel[a].data = vel;
     }
 }
 
 /// The contact a face of lattice `a` makes if it lies between a rigid cell and a solid.
-fn contact(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3], pos: Vec3, refs: &[Vec3]) -> Option<Contact> {
+fn contact(
+    g: &MacGrid,
+    group: &[u32],
+    a: usize,
+    f: [usize; 3],
+    pos: Vec3,
+    refs: &[Vec3],
+) -> Option<Contact> {
     let (lo, hi) = g.face_sides(a, f);
     let (cell, sign, solid) = match (lo, hi) {
         (Label::Fluid, Label::Solid) => {
@@ -406,8 +438,17 @@ fn contact(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3], pos: Vec3, refs:
     if id == NO_GROUP {
         return None;
     }
-    let mu = solid.map_or(g.wall_friction, |s| g.solid_friction[g.cell(s[0], s[1], s[2])]);
-    Some(Contact { group: id, axis: a, sign, r: pos - refs[id as usize], mu, pinned: 0.0 })
+    let mu = solid.map_or(g.wall_friction, |s| {
+        g.solid_friction[g.cell(s[0], s[1], s[2])]
+    });
+    Some(Contact {
+        group: id,
+        axis: a,
+        sign,
+        r: pos - refs[id as usize],
+        mu,
+        pinned: 0.0,
+    })
 }
 
 /// Solves the 6x6 normal equations `G x = r` (G symmetric positive semi-definite) by
@@ -485,38 +526,46 @@ fn apply_frictional_stress(grid: &mut MacGrid, sigma: &[Sym], group: &[u32], k: 
             }
             sigma[g.cell(c[0] as usize, c[1] as usize, c[2] as usize)][comp]
         };
-        vel.par_chunks_mut(dims[0] * dims[1]).enumerate().for_each(|(kk, row)| {
-            for jj in 0..dims[1] {
-                for ii in 0..dims[0] {
-                    let f = [ii, jj, kk];
-                    let (lo, hi) = g.face_sides(a, f);
-                    if lo == Label::Solid || hi == Label::Solid || (lo != Label::Fluid && hi != Label::Fluid) {
-                        continue;
+        vel.par_chunks_mut(dims[0] * dims[1])
+            .enumerate()
+            .for_each(|(kk, row)| {
+                for jj in 0..dims[1] {
+                    for ii in 0..dims[0] {
+                        let f = [ii, jj, kk];
+                        let (lo, hi) = g.face_sides(a, f);
+                        if lo == Label::Solid
+                            || hi == Label::Solid
+                            || (lo != Label::Fluid && hi != Label::Fluid)
+                        {
+                            continue;
+                        }
+                        if face_group(g, group, a, f) != NO_GROUP {
+                            continue;
+                        }
+                        let h = [ii as isize, jj as isize, kk as isize];
+                        let mut l = h;
+                        l[a] -= 1;
+                        let aa = sym_index(a, a);
+                        let mut div = (s_at(h, aa) - s_at(l, aa)) * inv_dx;
+                        for b in (0..3).filter(|&b| b != a) {
+                            let ab = sym_index(a, b);
+                            let shift = |c: [isize; 3], d: isize| {
+                                let mut q = c;
+                                q[b] += d;
+                                q
+                            };
+                            let edge = |d: isize| {
+                                0.25 * (s_at(l, ab)
+                                    + s_at(h, ab)
+                                    + s_at(shift(l, d), ab)
+                                    + s_at(shift(h, d), ab))
+                            };
+                            div += (edge(1) - edge(-1)) * inv_dx;
+                        }
+                        row[ii + dims[0] * jj] += k * div;
                     }
-                    if face_group(g, group, a, f) != NO_GROUP {
-                        continue;
-                    }
-                    let h = [ii as isize, jj as isize, kk as isize];
-                    let mut l = h;
-                    l[a] -= 1;
-                    let aa = sym_index(a, a);
-                    let mut div = (s_at(h, aa) - s_at(l, aa)) * inv_dx;
-                    for b in (0..3).filter(|&b| b != a) {
-                        let ab = sym_index(a, b);
-                        let shift = |c: [isize; 3], d: isize| {
-                            let mut q = c;
-                            q[b] += d;
-                            q
-                        };
-                        let edge = |d: isize| {
-                            0.25 * (s_at(l, ab) + s_at(h, ab) + s_at(shift(l, d), ab) + s_at(shift(h, d), ab))
-                        };
-                        div += (edge(1) - edge(-1)) * inv_dx;
-                    }
-                    row[ii + dims[0] * jj] += k * div;
                 }
-            }
-        });
+            });
         grid.vel[a].data = vel;
     }
 }

@@ -4,6 +4,9 @@
 //! sand-as-a-fluid plasticity of Zhu and Bridson; see `step` for the step in the order of
 //! the paper's Algorithm 1. The library prints nothing and touches no files.
 
+// Loops over the axis `a` index several per-axis arrays at once; iterators would hide that.
+#![allow(clippy::needless_range_loop)]
+
 pub mod boundary;
 pub mod error;
 pub mod forces;

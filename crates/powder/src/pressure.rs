@@ -27,7 +27,8 @@ impl Projection {
 pub fn divergence(grid: &MacGrid, c: usize) -> f32 {
     let [i, j, k] = grid.cell_coords(c);
     let (u, v, w) = (&grid.vel[0], &grid.vel[1], &grid.vel[2]);
-    (u.at(i + 1, j, k) - u.at(i, j, k) + v.at(i, j + 1, k) - v.at(i, j, k) + w.at(i, j, k + 1) - w.at(i, j, k))
+    (u.at(i + 1, j, k) - u.at(i, j, k) + v.at(i, j + 1, k) - v.at(i, j, k) + w.at(i, j, k + 1)
+        - w.at(i, j, k))
         / grid.dx
 }
 
@@ -35,17 +36,40 @@ pub fn divergence(grid: &MacGrid, c: usize) -> f32 {
 /// is `dx^2` times the negative of the usual one) and subtracts `dt / rho grad p` from
 /// every face that has a Material side and no Solid side. Warm-starts from the last
 /// pressure. `density` is the continuum's density, kg/m^3.
-pub fn project(grid: &mut MacGrid, proj: &mut Projection, density: f32, dt: f32, tolerance: f64, max_iterations: u32) -> SolveStats {
+pub fn project(
+    grid: &mut MacGrid,
+    proj: &mut Projection,
+    density: f32,
+    dt: f32,
+    tolerance: f64,
+    max_iterations: u32,
+) -> SolveStats {
     let scale = (density * grid.dx * grid.dx / dt) as f64;
     {
         let g = &*grid;
         proj.rhs.par_iter_mut().enumerate().for_each(|(c, b)| {
-            *b = if g.label[c] == Label::Fluid { -(divergence(g, c) as f64) * scale } else { 0.0 };
+            *b = if g.label[c] == Label::Fluid {
+                -(divergence(g, c) as f64) * scale
+            } else {
+                0.0
+            };
         });
-        proj.p.par_iter_mut().enumerate().for_each(|(c, p)| *p = g.pressure[c] as f64);
+        proj.p
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(c, p)| *p = g.pressure[c] as f64);
     }
-    let stats = proj.solver.solve(&grid.label, &proj.rhs, &mut proj.p, tolerance, max_iterations);
-    grid.pressure.par_iter_mut().zip(proj.p.par_iter()).for_each(|(o, p)| *o = *p as f32);
+    let stats = proj.solver.solve(
+        &grid.label,
+        &proj.rhs,
+        &mut proj.p,
+        tolerance,
+        max_iterations,
+    );
+    grid.pressure
+        .par_iter_mut()
+        .zip(proj.p.par_iter())
+        .for_each(|(o, p)| *o = *p as f32);
     apply_pressure_gradient(grid, density, dt);
     stats
 }
@@ -54,7 +78,7 @@ pub fn project(grid: &mut MacGrid, proj: &mut Projection, density: f32, dt: f32,
 fn apply_pressure_gradient(grid: &mut MacGrid, density: f32, dt: f32) {
     let k = dt / (density * grid.dx);
     for a in 0..3 {
-        let mut vel = std::mem::replace(&mut grid.vel[a].data, Vec::new());
+        let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
         let dims = g.vel[a].dims;
         let slab = dims[0] * dims[1];
@@ -63,11 +87,22 @@ fn apply_pressure_gradient(grid: &mut MacGrid, density: f32, dt: f32) {
                 for ii in 0..dims[0] {
                     let f = [ii, jj, kk];
                     let (lo, hi) = g.face_sides(a, f);
-                    if lo == Label::Solid || hi == Label::Solid || (lo != Label::Fluid && hi != Label::Fluid) {
+                    if lo == Label::Solid
+                        || hi == Label::Solid
+                        || (lo != Label::Fluid && hi != Label::Fluid)
+                    {
                         continue;
                     }
-                    let p_lo = if lo == Label::Fluid { g.pressure[cell_below(g, a, f)] } else { 0.0 };
-                    let p_hi = if hi == Label::Fluid { g.pressure[g.cell(ii, jj, kk)] } else { 0.0 };
+                    let p_lo = if lo == Label::Fluid {
+                        g.pressure[cell_below(g, a, f)]
+                    } else {
+                        0.0
+                    };
+                    let p_hi = if hi == Label::Fluid {
+                        g.pressure[g.cell(ii, jj, kk)]
+                    } else {
+                        0.0
+                    };
                     row[ii + dims[0] * jj] -= k * (p_hi - p_lo);
                 }
             }

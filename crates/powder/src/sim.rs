@@ -110,7 +110,6 @@ impl Simulation {
         report.time = self.time;
         report
     }
-
 }
 
 fn validate(p: &Params) -> Result<(), Error> {
@@ -127,13 +126,13 @@ fn validate(p: &Params) -> Result<(), Error> {
             format!("{}: must be > 0", p.domain.cell_size),
         );
     }
-    if !(p.time.fps > 0.0) {
+    if p.time.fps.is_nan() || p.time.fps <= 0.0 {
         return bad("time.fps", format!("{}: must be > 0", p.time.fps));
     }
-    if !(p.time.cfl > 0.0) {
+    if p.time.cfl.is_nan() || p.time.cfl <= 0.0 {
         return bad("time.cfl", format!("{}: must be > 0", p.time.cfl));
     }
-    if !(p.material.density > 0.0) {
+    if p.material.density.is_nan() || p.material.density <= 0.0 {
         return bad(
             "material.density",
             format!("{}: must be > 0", p.material.density),

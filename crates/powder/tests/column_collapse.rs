@@ -9,14 +9,23 @@ const CENTRE: Vec3 = Vec3::new(0.24, 0.0, 0.24);
 fn column(friction_angle: f32) -> Simulation {
     let mut p = params([48, 24, 48], 0.01);
     p.material.friction_angle = friction_angle;
-    let shape = Shape::Cylinder { base: CENTRE, radius: 0.05, height: 0.15 };
+    let shape = Shape::Cylinder {
+        base: CENTRE,
+        radius: 0.05,
+        height: 0.15,
+    };
     let parts = grains(&p, shape, Vec3::ZERO, Vec3::ZERO, 11);
     sim(p, vec![], parts)
 }
 
 /// Radius that 99% of the grains lie within, m (robust to a few strays).
 fn runout(s: &Simulation) -> f32 {
-    let mut r: Vec<f32> = s.particles.x.iter().map(|x| Vec3::new(x.x - CENTRE.x, 0.0, x.z - CENTRE.z).length()).collect();
+    let mut r: Vec<f32> = s
+        .particles
+        .x
+        .iter()
+        .map(|x| Vec3::new(x.x - CENTRE.x, 0.0, x.z - CENTRE.z).length())
+        .collect();
     r.sort_by(f32::total_cmp);
     r[r.len() * 99 / 100]
 }
@@ -49,13 +58,22 @@ fn column_with_friction_comes_to_rest_and_spreads_less_than_without() {
     assert!(r2 - r1 < 0.005, "the heap is still spreading: {r1} -> {r2}");
     // The bulk is rigid and still; a thin toe of single grains can creep at a few cm/s
     // (free-surface cells carry almost no pressure, hence almost no friction).
-    assert!(v50 < 1e-3, "the heap has not come to rest: median speed {v50}");
+    assert!(
+        v50 < 1e-3,
+        "the heap has not come to rest: median speed {v50}"
+    );
     assert!(v99 < 0.1, "grains still fly: p99 speed {v99}");
 
     let mut fluid = column(0.0);
     run_for(&mut fluid, 1.0);
     let r0 = runout(&fluid);
-    println!("phi = 0: runout {r0:.3} m at 1 s, height {:.3} m", height(&fluid));
+    println!(
+        "phi = 0: runout {r0:.3} m at 1 s, height {:.3} m",
+        height(&fluid)
+    );
     // Frictionless sand runs out to the walls (0.24 m away), which stop it.
-    assert!(r0 > 0.22 && r0 > 1.35 * r1, "without friction it should spread much further: {r0} vs {r1}");
+    assert!(
+        r0 > 0.22 && r0 > 1.35 * r1,
+        "without friction it should spread much further: {r0} vs {r1}"
+    );
 }

@@ -9,14 +9,23 @@ fn sliding_block(mu: f32) -> Simulation {
     p.material.wall_friction = mu;
     // A cohesive block stays one rigid body, so Eq. 18 alone decides how it slows down.
     p.material.cohesion = 1e5;
-    let block = Shape::Box { min: Vec3::new(0.04, 0.0, 0.04), max: Vec3::new(0.12, 0.06, 0.12) };
+    let block = Shape::Box {
+        min: Vec3::new(0.04, 0.0, 0.04),
+        max: Vec3::new(0.12, 0.06, 0.12),
+    };
     let parts = grains(&p, block, Vec3::new(1.0, 0.0, 0.0), Vec3::ZERO, 4);
     sim(p, vec![], parts)
 }
 
 fn mean_vx(s: &Simulation) -> f64 {
     let m: f64 = s.particles.m.iter().map(|&m| m as f64).sum();
-    s.particles.v.iter().zip(&s.particles.m).map(|(v, &m)| v.x as f64 * m as f64).sum::<f64>() / m
+    s.particles
+        .v
+        .iter()
+        .zip(&s.particles.m)
+        .map(|(v, &m)| v.x as f64 * m as f64)
+        .sum::<f64>()
+        / m
 }
 
 #[test]
@@ -31,8 +40,15 @@ fn block_decelerates_at_mu_g_and_stops() {
     let (t1, v1) = (s.time, mean_vx(&s));
     let decel = (v0 - v1) / (t1 - t0);
     println!("mu = {mu}: v {v0:.3} -> {v1:.3} m/s over {:.3} s, deceleration {decel:.3} m/s^2 (mu g = {:.3})", t1 - t0, mu as f64 * g);
-    assert!(v1 > 0.05, "the block must still slide in the measured window");
-    assert!((decel / (mu as f64 * g) - 1.0).abs() < 0.1, "deceleration {decel:.3} vs mu g {:.3}", mu as f64 * g);
+    assert!(
+        v1 > 0.05,
+        "the block must still slide in the measured window"
+    );
+    assert!(
+        (decel / (mu as f64 * g) - 1.0).abs() < 0.1,
+        "deceleration {decel:.3} vs mu g {:.3}",
+        mu as f64 * g
+    );
     run_for(&mut s, 1.0);
     let v = max_speed(&s.particles);
     println!("after 1 s: max speed {v:.2e}");
@@ -47,5 +63,8 @@ fn frictionless_block_keeps_sliding() {
     run_for(&mut s, 0.3);
     let v1 = mean_vx(&s);
     println!("mu = 0: v {v0:.4} -> {v1:.4} m/s");
-    assert!(v1 > 0.95 * v0, "a frictionless block lost speed: {v0} -> {v1}");
+    assert!(
+        v1 > 0.95 * v0,
+        "a frictionless block lost speed: {v0} -> {v1}"
+    );
 }

@@ -10,25 +10,68 @@ use powder::{boundary, Collider, Shape, TransferKind, Vec3};
 fn projection_leaves_divergence_below_tolerance() {
     let mut p = params([24, 24, 24], 0.01);
     p.solver.pressure_tolerance = 1e-6;
-    let collider = Collider { shape: Shape::Sphere { center: Vec3::new(0.12, 0.05, 0.12), radius: 0.04 }, friction: 0.5 };
+    let collider = Collider {
+        shape: Shape::Sphere {
+            center: Vec3::new(0.12, 0.05, 0.12),
+            radius: 0.04,
+        },
+        friction: 0.5,
+    };
     // A spinning ball thrown down onto a sphere: compressive, shearing, touching a solid.
-    let mut parts = grains(&p, Shape::Sphere { center: Vec3::new(0.12, 0.14, 0.12), radius: 0.06 }, Vec3::new(0.5, -2.0, 0.0), Vec3::new(0.0, 0.0, 10.0), 9);
+    let mut parts = grains(
+        &p,
+        Shape::Sphere {
+            center: Vec3::new(0.12, 0.14, 0.12),
+            radius: 0.06,
+        },
+        Vec3::new(0.5, -2.0, 0.0),
+        Vec3::new(0.0, 0.0, 10.0),
+        9,
+    );
     let mut grid = MacGrid::new(&p.domain, std::slice::from_ref(&collider), 0.6);
     let mut scratch = P2gScratch::new(&grid);
     let mut proj = Projection::new(&grid);
     let mut cell_start = Vec::new();
     sort_by_cell(&mut parts, &grid, &mut cell_start);
-    particles_to_grid(&parts, &mut grid, &cell_start, TransferKind::Apic, &mut scratch);
+    particles_to_grid(
+        &parts,
+        &mut grid,
+        &cell_start,
+        TransferKind::Apic,
+        &mut scratch,
+    );
     label_cells(&mut grid, &cell_start);
     boundary::enforce_solid_faces(&mut grid);
-    let fluid: Vec<usize> = (0..grid.cell_count()).filter(|&c| grid.label[c] == Label::Fluid).collect();
-    let norm = |g: &MacGrid| fluid.iter().map(|&c| (divergence(g, c) as f64).powi(2)).sum::<f64>().sqrt();
+    let fluid: Vec<usize> = (0..grid.cell_count())
+        .filter(|&c| grid.label[c] == Label::Fluid)
+        .collect();
+    let norm = |g: &MacGrid| {
+        fluid
+            .iter()
+            .map(|&c| (divergence(g, c) as f64).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
     let before = norm(&grid);
-    let stats = project(&mut grid, &mut proj, p.material.density, 0.005, p.solver.pressure_tolerance, 500);
+    let stats = project(
+        &mut grid,
+        &mut proj,
+        p.material.density,
+        0.005,
+        p.solver.pressure_tolerance,
+        500,
+    );
     let after = norm(&grid);
-    println!("divergence {before:.3e} -> {after:.3e} 1/s ({} iterations, residual {:.2e})", stats.iterations, stats.relative_residual);
+    println!(
+        "divergence {before:.3e} -> {after:.3e} 1/s ({} iterations, residual {:.2e})",
+        stats.iterations, stats.relative_residual
+    );
     assert!(stats.converged);
     // f32 face velocities limit how far the discrete divergence can fall; allow rounding.
-    assert!(after <= 2.0 * p.solver.pressure_tolerance * before, "relative divergence {:.2e}", after / before);
+    assert!(
+        after <= 2.0 * p.solver.pressure_tolerance * before,
+        "relative divergence {:.2e}",
+        after / before
+    );
     assert!(before > 1.0, "the test scene must start divergent");
 }

@@ -6,7 +6,10 @@ use powder::{Shape, Vec3};
 #[test]
 fn settled_layer_stays_at_rest_for_one_second() {
     let p = params([24, 12, 24], 0.01);
-    let layer = Shape::Box { min: Vec3::ZERO, max: Vec3::new(0.24, 0.05, 0.24) };
+    let layer = Shape::Box {
+        min: Vec3::ZERO,
+        max: Vec3::new(0.24, 0.05, 0.24),
+    };
     let parts = grains(&p, layer, Vec3::ZERO, Vec3::ZERO, 5);
     let mut s = sim(p, vec![], parts);
     let x0 = s.particles.x.clone();
@@ -20,6 +23,12 @@ fn settled_layer_stays_at_rest_for_one_second() {
     for (x, id) in x0.iter().zip(&ids0) {
         start[*id as usize] = *x;
     }
-    let drift = s.particles.x.iter().zip(&s.particles.id).map(|(x, id)| (*x - start[*id as usize]).length()).fold(0.0, f32::max);
+    let drift = s
+        .particles
+        .x
+        .iter()
+        .zip(&s.particles.id)
+        .map(|(x, id)| (*x - start[*id as usize]).length())
+        .fold(0.0, f32::max);
     assert!(drift < 1e-3, "a particle drifted {drift} m");
 }

@@ -1,7 +1,9 @@
 //! Helpers shared by the physics tests: small scenes built in code.
 #![allow(dead_code)]
 
-use powder::{fill_body, BodyFill, Collider, Kind, Params, Particles, Rng, Shape, Simulation, Vec3};
+use powder::{
+    fill_body, BodyFill, Collider, Kind, Params, Particles, Rng, Shape, Simulation, Vec3,
+};
 
 /// Params for an `n`-cell box of `dx` cells, dry sand, everything else default.
 pub fn params(n: [usize; 3], dx: f32) -> Params {
@@ -12,11 +14,30 @@ pub fn params(n: [usize; 3], dx: f32) -> Params {
 }
 
 /// Fills `shape` with grains moving at `velocity`.
-pub fn grains(p: &Params, shape: Shape, velocity: Vec3, angular_velocity: Vec3, seed: u64) -> Particles {
-    let body = BodyFill { shape, kind: Kind::Grain, velocity, angular_velocity };
+pub fn grains(
+    p: &Params,
+    shape: Shape,
+    velocity: Vec3,
+    angular_velocity: Vec3,
+    seed: u64,
+) -> Particles {
+    let body = BodyFill {
+        shape,
+        kind: Kind::Grain,
+        velocity,
+        angular_velocity,
+    };
     let dx = p.domain.cell_size;
     let m = p.material.grain_mass(dx);
-    fill_body(&body, dx, p.material.particles_per_cell, m, p.domain.size(), &mut Rng::new(seed), 0)
+    fill_body(
+        &body,
+        dx,
+        p.material.particles_per_cell,
+        m,
+        p.domain.size(),
+        &mut Rng::new(seed),
+        0,
+    )
 }
 
 pub fn sim(p: Params, colliders: Vec<Collider>, particles: Particles) -> Simulation {
