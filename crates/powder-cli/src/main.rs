@@ -1,1 +1,138 @@
-fn main() {}
+//! `powder`: run, check and benchmark scenes.
+//!
+//! Exit codes: 0 success; 2 a bad scene or bad arguments (one line on stderr); 1 a run
+//! that failed (one line naming the path or the cause).
+
+mod bench;
+mod run;
+mod validate;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "powder",
+    version,
+    about = "Simulate powdered materials: grains, dust and smog (Gao et al. 2019)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scene and write its frames (the built-in column of sand without SCENE).
+    Run(RunArgs),
+    /// Check a scene and print what a run of it will cost.
+    Validate {
+        /// Scene file (TOML).
+        scene: PathBuf,
+    },
+    /// Time the solver on the paper's Throwing size (64^3 cells, 240k grains).
+    Bench(BenchArgs),
+}
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Scene file (TOML); without one the built-in default scene runs.
+    pub scene: Option<PathBuf>,
+    /// Output folder [default: out/<scene name>].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Frames to run, instead of the scene's `time.frames`.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub frames: Option<u32>,
+    /// Worker threads [default: one per core].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    pub threads: Option<u16>,
+    /// No progress bar or summary; only errors are printed.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// A small version (32^3 cells, 30k grains, 3 frames) for a quick check.
+    #[arg(long)]
+    pub quick: bool,
+    /// Worker threads [default: one per core].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    pub threads: Option<u16>,
+    /// Frames to run [default: 10, or 3 with --quick].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub frames: Option<u32>,
+}
+
+/// Why a command failed, and so its exit code.
+pub enum Failure {
+    /// Bad scene or arguments: exit 2. The message is printed as it is (a scene error
+    /// starts with `file:line:column:` so that editors can jump to it).
+    Input(String),
+    /// The run itself failed: exit 1.
+    Run(String),
+}
+
+impl Failure {
+    fn report(self) -> ExitCode {
+        match self {
+            Failure::Input(m) => {
+                eprintln!("{m}");
+                ExitCode::from(2)
+            }
+            Failure::Run(m) => {
+                eprintln!("error: {m}");
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+/// The scene-file spelling of a transfer scheme.
+pub fn transfer_name(t: powder::TransferKind) -> &'static str {
+    match t {
+        powder::TransferKind::Apic => "apic",
+        powder::TransferKind::Flip => "flip",
+        powder::TransferKind::Pic => "pic",
+    }
+}
+
+/// Builds the global thread pool once, before any parallel work.
+pub fn set_threads(threads: Option<u16>) -> Result<(), Failure> {
+    if let Some(n) = threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n as usize)
+            .build_global()
+            .map_err(|e| Failure::Run(format!("cannot start {n} threads: {e}")))?;
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    // A bug must still end in one line rather than a backtrace dump.
+    std::panic::set_hook(Box::new(|info| {
+        let at = info
+            .location()
+            .map(|l| format!(" at {}:{}", l.file(), l.line()))
+            .unwrap_or_default();
+        let msg = info
+            .payload()
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| info.payload().downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        eprintln!("error: internal error{at}: {msg} (this is a bug in powder)");
+    }));
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => run::run(&args),
+        Command::Validate { scene } => validate::validate(&scene),
+        Command::Bench(args) => bench::bench(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => f.report(),
+    }
+}

@@ -1,1 +1,100 @@
+//! Output files of a powder run: atomic writes, PLY particle frames, `stats.jsonl`.
+//!
+//! Layout of an output folder (DESIGN §6):
+//! ```text
+//! DIR/scene.toml            the scene as resolved
+//! DIR/particles/0001.ply    one file per frame, numbered from 1
+//! DIR/stats.jsonl           one JSON object per frame
+//! ```
 
+pub mod atomic;
+pub mod ply;
+pub mod stats;
+
+pub use atomic::{write_atomic, write_atomic_with};
+pub use ply::{read_ply, write_ply, PlyFrame};
+pub use stats::{FrameStats, StatsWriter};
+
+use std::path::{Path, PathBuf};
+
+/// An I/O failure, naming what was being done and to which path.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot {action} `{}`: {source}", path.display())]
+pub struct IoError {
+    pub action: &'static str,
+    pub path: PathBuf,
+    #[source]
+    pub source: std::io::Error,
+}
+
+impl IoError {
+    pub fn new(action: &'static str, path: &Path, source: std::io::Error) -> Self {
+        Self {
+            action,
+            path: path.to_owned(),
+            source,
+        }
+    }
+}
+
+/// A frame's file stem: four digits from 1 (`0001`), as Blender's sequence import expects.
+pub fn frame_name(frame: u32) -> String {
+    format!("{frame:04}")
+}
+
+/// The paths of an output folder.
+#[derive(Clone, Debug)]
+pub struct OutputDir {
+    pub root: PathBuf,
+}
+
+impl OutputDir {
+    /// Creates `root` and `root/particles` if they are missing.
+    pub fn create(root: &Path) -> Result<Self, IoError> {
+        let dir = Self {
+            root: root.to_owned(),
+        };
+        let particles = dir.particles_dir();
+        std::fs::create_dir_all(&particles)
+            .map_err(|e| IoError::new("create the output folder", &particles, e))?;
+        Ok(dir)
+    }
+
+    pub fn scene_path(&self) -> PathBuf {
+        self.root.join("scene.toml")
+    }
+
+    pub fn stats_path(&self) -> PathBuf {
+        self.root.join("stats.jsonl")
+    }
+
+    pub fn particles_dir(&self) -> PathBuf {
+        self.root.join("particles")
+    }
+
+    pub fn particles_path(&self, frame: u32) -> PathBuf {
+        self.particles_dir()
+            .join(format!("{}.ply", frame_name(frame)))
+    }
+
+    /// Removes `particles/NNNN.ply` files numbered above `frames`, left by an earlier,
+    /// longer run, so that a sequence import does not pick them up. Touches nothing else.
+    pub fn remove_frames_after(&self, frames: u32) -> Result<(), IoError> {
+        let dir = self.particles_dir();
+        let entries =
+            std::fs::read_dir(&dir).map_err(|e| IoError::new("list the folder", &dir, e))?;
+        for entry in entries.flatten() {
+            let name = entry.file_name();
+            let Some(stem) = name.to_str().and_then(|n| n.strip_suffix(".ply")) else {
+                continue;
+            };
+            let numbered = stem.len() >= 4 && stem.bytes().all(|b| b.is_ascii_digit());
+            if numbered && stem.parse::<u64>().is_ok_and(|n| n > frames as u64) {
+                let path = entry.path();
+                std::fs::remove_file(&path)
+                    .map_err(|e| IoError::new("remove the old frame", &path, e))?;
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,1 +1,357 @@
+//! Scene files for powder: parse a TOML scene, check it with errors that point at the
+//! line and key, and build the initial state.
+//!
+//! ```
+//! let scene = powder_scene::Scene::from_str(powder_scene::DEFAULT_SCENE, "column.toml").unwrap();
+//! assert_eq!(scene.name, "column");
+//! let particles = scene.particles();
+//! assert!(particles.len() > 10_000);
+//! ```
 
+pub mod error;
+pub mod locate;
+pub mod schema;
+mod validate;
+
+pub use error::{Invalid, SceneError};
+pub use validate::bytes;
+
+use locate::{line_col, path_at, KeyPath};
+use powder::{fill_body, BodyFill, Collider, Kind, Params, Particles, Rng};
+use schema::{
+    open_names, wide, wide3, BodyTable, ColliderTable, DomainTable, KindName, MaterialTable,
+    PhysicsTable, SceneFile, ShapeTable, SolverTable, TimeTable,
+};
+use std::path::Path;
+use toml_edit::{ImDocument, Item, Value};
+use validate::Ctx;
+
+/// The built-in scene that `powder run` runs without a file (also `scenes/column.toml`).
+pub const DEFAULT_SCENE: &str = r#"# A column of dry sand collapsing onto the floor: the built-in default scene.
+name = "column"
+seed = 1
+
+[domain]
+resolution = [64, 32, 64]
+cell_size = 0.01
+
+[time]
+fps = 30
+frames = 60
+
+[material]
+density = 1600.0
+friction_angle = 30.0
+wall_friction = 0.6
+particles_per_cell = 8
+
+[[body]]
+kind = "grain"
+shape = { type = "cylinder", base = [0.32, 0.0, 0.32], radius = 0.08, height = 0.16 }
+"#;
+
+/// Rough memory of one grid cell over a run (face velocities, masses and old velocities,
+/// labels, pressure and the solver's vectors), bytes.
+pub const BYTES_PER_CELL: u64 = 128;
+/// Rough memory of one particle (SoA attributes and sorting scratch), bytes.
+pub const BYTES_PER_PARTICLE: u64 = 160;
+/// Scenes whose estimate exceeds this are refused before anything is allocated.
+pub const MAX_MEMORY_BYTES: u64 = 16 << 30;
+/// PLY bytes per particle: 8 floats, a uchar and a uint.
+pub const PLY_BYTES_PER_PARTICLE: u64 = 37;
+
+/// A checked scene: the library's parameters and the initial bodies and colliders.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scene {
+    /// Names the default output folder `out/<name>`.
+    pub name: String,
+    pub params: Params,
+    /// Output frames to run (`time.frames`).
+    pub frames: u32,
+    pub bodies: Vec<BodyFill>,
+    pub colliders: Vec<Collider>,
+}
+
+/// What a run of the scene will cost, roughly.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Estimate {
+    pub cells: u64,
+    pub particles: u64,
+    pub memory_bytes: u64,
+    /// One `particles/NNNN.ply` plus one `stats.jsonl` line.
+    pub frame_bytes: u64,
+}
+
+impl Scene {
+    /// Reads and checks the scene at `path`; errors name the path as given.
+    pub fn from_file(path: &Path) -> Result<Scene, SceneError> {
+        let file = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|source| SceneError::Read {
+            file: file.clone(),
+            source,
+        })?;
+        let text = match String::from_utf8(bytes) {
+            Ok(t) => t,
+            Err(e) => {
+                let at = e.utf8_error().valid_up_to();
+                let src = String::from_utf8_lossy(e.as_bytes());
+                let (line, column) = line_col(&src, at);
+                return Err(SceneError::Invalid(Box::new(Invalid {
+                    file,
+                    line,
+                    column,
+                    key: String::new(),
+                    found: None,
+                    message: "the file is not UTF-8 text".into(),
+                })));
+            }
+        };
+        Self::from_str(&text, &file)
+    }
+
+    /// Parses and checks scene text. `file` names it in errors, and its stem is the
+    /// scene's name unless the text sets `name`.
+    #[allow(clippy::should_implement_trait)] // needs the file name, so not `FromStr`
+    pub fn from_str(src: &str, file: &str) -> Result<Scene, SceneError> {
+        let doc = ImDocument::parse(src.to_owned()).map_err(|e| {
+            let (line, column) = e.span().map_or((1, 1), |s| line_col(src, s.start));
+            let message = e
+                .message()
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .collect::<Vec<_>>()
+                .join("; ");
+            SceneError::Invalid(Box::new(Invalid {
+                file: file.to_owned(),
+                line,
+                column,
+                key: String::new(),
+                found: None,
+                message: format!("invalid TOML: {message}"),
+            }))
+        })?;
+        let root = doc.as_table();
+        let ctx = Ctx {
+            file,
+            src,
+            root: root as &dyn toml_edit::TableLike,
+        };
+        let parsed: SceneFile = toml_edit::de::from_document(doc.clone()).map_err(|e| {
+            let span = e.span();
+            let path = span
+                .as_ref()
+                .map_or_else(KeyPath::root, |s| path_at(root, s.start));
+            let mut t = error::translate(e.message(), path.last_key());
+            if t.extra_key.as_deref() == Some("type") {
+                let types: Vec<&str> = schema::SHAPE_KEYS.iter().map(|(t, _)| *t).collect();
+                t.message = format!(
+                    "missing key: every shape needs a type ({})",
+                    types.join(", ")
+                );
+            }
+            let (line, column) = span.as_ref().map_or((1, 1), |s| line_col(src, s.start));
+            let key = match &t.extra_key {
+                Some(k) => path.key(k),
+                None => path.clone(),
+            };
+            // Show the value for type and range errors, not for a key that is unknown or absent.
+            let found = match (&t.extra_key, &span) {
+                (None, Some(s)) if !t.message.starts_with("unknown key") => {
+                    src.get(s.clone()).map(error::excerpt)
+                }
+                _ => None,
+            };
+            SceneError::Invalid(Box::new(Invalid {
+                file: file.to_owned(),
+                line,
+                column,
+                key: if key.is_root() {
+                    String::new()
+                } else {
+                    key.to_string()
+                },
+                found,
+                message: t.message,
+            }))
+        })?;
+        validate::build(&ctx, &parsed, &default_name(file))
+    }
+
+    /// The built-in default scene.
+    pub fn default_scene() -> Scene {
+        // DEFAULT_SCENE is tested to parse; a failure here is a bug in this crate.
+        Self::from_str(DEFAULT_SCENE, "column.toml").expect("the built-in scene is valid")
+    }
+
+    /// Every body filled with particles, in order: grain masses from the material (dust
+    /// bodies too, for now), one random stream from `seed`, ids consecutive from 0.
+    pub fn particles(&self) -> Particles {
+        let mut all = Particles::default();
+        self.fill(|p| all.append(p));
+        all
+    }
+
+    /// Particles each body samples, without keeping them.
+    pub fn body_counts(&self) -> Vec<usize> {
+        let mut counts = Vec::with_capacity(self.bodies.len());
+        self.fill(|p| counts.push(p.len()));
+        counts
+    }
+
+    fn fill(&self, mut each: impl FnMut(&mut Particles)) {
+        let d = &self.params.domain;
+        let m = &self.params.material;
+        let mass = m.grain_mass(d.cell_size);
+        let mut rng = Rng::new(self.params.seed);
+        let mut next_id = 0u32;
+        for body in &self.bodies {
+            let mut p = fill_body(
+                body,
+                d.cell_size,
+                m.particles_per_cell,
+                mass,
+                d.size(),
+                &mut rng,
+                next_id,
+            );
+            next_id += p.len() as u32;
+            each(&mut p);
+        }
+    }
+
+    /// Cost of a run that starts with `particles` particles.
+    pub fn estimate(&self, particles: usize) -> Estimate {
+        // Saturating: a scene built in code skips the checks of a file.
+        let cells = self
+            .params
+            .domain
+            .resolution
+            .iter()
+            .fold(1u64, |a, &n| a.saturating_mul(n as u64));
+        let particles = particles as u64;
+        Estimate {
+            cells,
+            particles,
+            memory_bytes: cells
+                .saturating_mul(BYTES_PER_CELL)
+                .saturating_add(particles.saturating_mul(BYTES_PER_PARTICLE)),
+            frame_bytes: particles.saturating_mul(PLY_BYTES_PER_PARTICLE) + 1400,
+        }
+    }
+
+    /// The scene in file form with every default filled in; it parses back to `self`.
+    pub fn resolved_toml(&self) -> String {
+        let header = format!(
+            "# Scene `{}` as resolved by powder: every default filled in.\n",
+            self.name
+        );
+        match toml_edit::ser::to_document(&self.to_file()) {
+            Ok(mut doc) => {
+                expand_tables(doc.as_table_mut());
+                format!("{header}{doc}")
+            }
+            // Only a seed beyond TOML's i64 (a scene built in code) gets here.
+            Err(e) => format!("{header}# cannot be written as TOML: {e}\n"),
+        }
+    }
+
+    fn to_file(&self) -> SceneFile {
+        let p = &self.params;
+        SceneFile {
+            name: Some(self.name.clone()),
+            seed: p.seed,
+            domain: DomainTable {
+                resolution: p.domain.resolution,
+                cell_size: wide(p.domain.cell_size),
+                open: open_names(&p.domain.open),
+            },
+            time: TimeTable {
+                fps: wide(p.time.fps),
+                frames: self.frames,
+                cfl: wide(p.time.cfl),
+                max_substeps: p.time.max_substeps,
+            },
+            physics: PhysicsTable {
+                gravity: wide3(p.gravity),
+            },
+            solver: SolverTable {
+                transfer: p.solver.transfer,
+                flip_ratio: wide(p.solver.flip_ratio),
+                pressure_tolerance: p.solver.pressure_tolerance,
+                pressure_max_iterations: p.solver.pressure_max_iterations,
+            },
+            material: MaterialTable {
+                density: wide(p.material.density),
+                friction_angle: wide(p.material.friction_angle),
+                cohesion: wide(p.material.cohesion),
+                wall_friction: wide(p.material.wall_friction),
+                particles_per_cell: p.material.particles_per_cell,
+            },
+            bodies: self
+                .bodies
+                .iter()
+                .map(|b| BodyTable {
+                    kind: match b.kind {
+                        Kind::Grain => KindName::Grain,
+                        Kind::Dust => KindName::Dust,
+                    },
+                    shape: ShapeTable::from_shape(&b.shape),
+                    velocity: wide3(b.velocity),
+                    angular_velocity: wide3(b.angular_velocity),
+                })
+                .collect(),
+            colliders: self
+                .colliders
+                .iter()
+                .map(|c| ColliderTable {
+                    shape: ShapeTable::from_shape(&c.shape),
+                    friction: Some(wide(c.friction)),
+                })
+                .collect(),
+        }
+    }
+}
+
+/// The serializer writes everything inline; write top-level tables as `[table]` and
+/// arrays of tables as `[[body]]`, keeping shapes inline as a user writes them.
+fn expand_tables(root: &mut toml_edit::Table) {
+    for (_, item) in root.iter_mut() {
+        let taken = std::mem::take(item);
+        *item = match taken {
+            Item::Value(Value::InlineTable(t)) => Item::Table(t.into_table()),
+            Item::Value(Value::Array(a))
+                if a.iter().all(|v| v.is_inline_table()) && !a.is_empty() =>
+            {
+                match Item::Value(Value::Array(a)).into_array_of_tables() {
+                    Ok(aot) => Item::ArrayOfTables(aot),
+                    Err(other) => other,
+                }
+            }
+            other => other,
+        };
+    }
+}
+
+/// The scene name from a file name: its stem, reduced to folder-safe characters.
+fn default_name(file: &str) -> String {
+    let stem = Path::new(file)
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let name: String = stem
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    if name.is_empty() {
+        "scene".into()
+    } else {
+        name
+    }
+}

@@ -68,6 +68,7 @@ pub fn span_of(root: &dyn TableLike, path: &KeyPath) -> (Option<Range<usize>>, b
         Table(&'a dyn TableLike),
         Value(&'a Value),
         Tables(&'a toml_edit::ArrayOfTables),
+        Leaf,
     }
     let mut node = Node::Table(root);
     let mut span = None;
@@ -79,7 +80,7 @@ pub fn span_of(root: &dyn TableLike, path: &KeyPath) -> (Option<Range<usize>>, b
                     Item::Value(v) => Node::Value(v),
                     Item::Table(t) => Node::Table(t),
                     Item::ArrayOfTables(a) => Node::Tables(a),
-                    Item::None => Node::Value(&NONE),
+                    Item::None => Node::Leaf,
                 };
                 (s, n)
             }),
@@ -88,7 +89,7 @@ pub fn span_of(root: &dyn TableLike, path: &KeyPath) -> (Option<Range<usize>>, b
                     let s = item.span().or_else(|| key.span());
                     let n = match item {
                         Item::Value(v) => Node::Value(v),
-                        _ => Node::Value(&NONE),
+                        _ => Node::Leaf,
                     };
                     (s, n)
                 })
@@ -111,9 +112,6 @@ pub fn span_of(root: &dyn TableLike, path: &KeyPath) -> (Option<Range<usize>>, b
     }
     (span, true)
 }
-
-// A stand-in node for items that have no children to descend into.
-static NONE: Value = Value::Boolean(toml_edit::Formatted::new(false));
 
 /// The key path of the innermost key or value whose span holds byte `offset`.
 pub fn path_at(root: &dyn TableLike, offset: usize) -> KeyPath {
@@ -139,23 +137,24 @@ fn search_table(t: &dyn TableLike, offset: usize, path: &KeyPath) -> Option<KeyP
                     return Some(search_value(v, offset, p));
                 }
             }
-            // A standard table's span is its header; its keys lie elsewhere in the text.
+            // A table's keys may lie outside its span (`[a.b]` after `[a]`), and a key
+            // inside it is a better answer than the table: look inside first.
             Item::Table(t) => {
-                if holds(t.span(), offset) {
-                    return Some(p);
-                }
                 if let Some(q) = search_table(t, offset, &p) {
                     return Some(q);
+                }
+                if holds(t.span(), offset) {
+                    return Some(p);
                 }
             }
             Item::ArrayOfTables(a) => {
                 for (i, t) in a.iter().enumerate() {
                     let pi = p.index(i);
-                    if holds(t.span(), offset) {
-                        return Some(pi);
-                    }
                     if let Some(q) = search_table(t, offset, &pi) {
                         return Some(q);
+                    }
+                    if holds(t.span(), offset) {
+                        return Some(pi);
                     }
                 }
             }

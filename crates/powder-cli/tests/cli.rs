@@ -1,0 +1,260 @@
+//! The `powder` command end to end: files written, exit codes, one-line errors.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const BIN: &str = env!("CARGO_BIN_EXE_powder");
+
+/// 16^3 cells of 1 cm, a cylinder of about 2k grains, 3 frames.
+const TINY: &str = r#"
+name = "tiny"
+[domain]
+resolution = [16, 16, 16]
+cell_size = 0.01
+[time]
+frames = 3
+[[body]]
+kind = "grain"
+shape = { type = "cylinder", base = [0.08, 0.0, 0.08], radius = 0.04, height = 0.05 }
+"#;
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("powder-cli-{name}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn powder(args: &[&str], cwd: &Path) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .current_dir(cwd)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap()
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn frames_in(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir.join("particles"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn a_tiny_scene_runs_and_writes_every_file() {
+    let dir = scratch("tiny");
+    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
+    let o = powder(&["run", "tiny.toml", "--quiet"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    assert!(
+        o.stdout.is_empty() && o.stderr.is_empty(),
+        "--quiet printed something"
+    );
+    let out = dir.join("out/tiny");
+    assert_eq!(frames_in(&out), ["0001.ply", "0002.ply", "0003.ply"]);
+    let stats = std::fs::read_to_string(out.join("stats.jsonl")).unwrap();
+    let lines: Vec<&str> = stats.lines().collect();
+    assert_eq!(lines.len(), 3);
+    for (i, l) in lines.iter().enumerate() {
+        let v: serde_json::Value = serde_json::from_str(l).unwrap();
+        assert_eq!(v["frame"], i as u64 + 1);
+        assert!(
+            v["mass"]["total"].is_f64() && v["ms"]["pressure"].is_f64(),
+            "{v}"
+        );
+    }
+    let v: serde_json::Value = serde_json::from_str(lines[0]).unwrap();
+    let n = v["particles"].as_u64().unwrap() as usize;
+    assert!((1000..4000).contains(&n), "{n} particles");
+    let frame = powder_io::read_ply(&out.join("particles/0003.ply")).unwrap();
+    assert_eq!(frame.particles.len(), n);
+    // The resolved scene is a complete scene file.
+    let resolved = std::fs::read_to_string(out.join("scene.toml")).unwrap();
+    assert!(
+        resolved.contains("pressure_max_iterations = 500"),
+        "{resolved}"
+    );
+}
+
+#[test]
+fn the_resolved_scene_runs_again_to_the_same_scene() {
+    let dir = scratch("again");
+    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
+    let o = powder(&["run", "tiny.toml", "-q", "--out", "first"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let o = powder(&["run", "first/scene.toml", "-q", "--out", "second"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let a = std::fs::read_to_string(dir.join("first/scene.toml")).unwrap();
+    let b = std::fs::read_to_string(dir.join("second/scene.toml")).unwrap();
+    assert_eq!(a, b);
+    assert_eq!(frames_in(&dir.join("second")).len(), 3);
+}
+
+#[test]
+fn frames_on_the_command_line_override_the_scene() {
+    let dir = scratch("frames");
+    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
+    let o = powder(
+        &[
+            "run",
+            "tiny.toml",
+            "--frames",
+            "2",
+            "--threads",
+            "1",
+            "--out",
+            "o",
+        ],
+        &dir,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    assert_eq!(frames_in(&dir.join("o")), ["0001.ply", "0002.ply"]);
+    let stats = std::fs::read_to_string(dir.join("o/stats.jsonl")).unwrap();
+    assert_eq!(stats.lines().count(), 2);
+    let resolved = std::fs::read_to_string(dir.join("o/scene.toml")).unwrap();
+    assert!(resolved.contains("frames = 2"), "{resolved}");
+    // Not quiet and not a terminal: a line per frame and a summary, on stderr only.
+    assert!(o.stdout.is_empty());
+    assert!(
+        text(&o.stderr).contains("wrote 2 frames"),
+        "{}",
+        text(&o.stderr)
+    );
+    // A shorter run in the same folder removes the frames it did not write.
+    let o = powder(
+        &["run", "tiny.toml", "--frames", "1", "-q", "--out", "o"],
+        &dir,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    assert_eq!(frames_in(&dir.join("o")), ["0001.ply"]);
+}
+
+#[test]
+fn bad_scenes_exit_2_with_one_located_line() {
+    let dir = scratch("bad");
+    let cases = [
+        (
+            "unknown-key.toml",
+            "[domain]\nresolution = [16, 16, 16]\ncelsize = 0.01\n",
+            3,
+            "domain.celsize",
+        ),
+        (
+            "negative-cell.toml",
+            "\n[domain]\ncell_size = -0.01\n",
+            3,
+            "domain.cell_size",
+        ),
+        (
+            "zero-resolution.toml",
+            "[domain]\nresolution = [16, 0, 16]\n",
+            2,
+            "domain.resolution[1]",
+        ),
+        (
+            "missing-field.toml",
+            "[[body]]\nshape = { type = \"box\", min = [0, 0, 0] }\n",
+            2,
+            "body[0].shape.max",
+        ),
+        ("syntax.toml", "[domain\nresolution = 3\n", 1, ""),
+    ];
+    for (file, body, line, key) in cases {
+        std::fs::write(dir.join(file), body).unwrap();
+        for cmd in ["run", "validate"] {
+            let o = powder(
+                &[cmd, file, "--out", "o"][..if cmd == "run" { 4 } else { 2 }],
+                &dir,
+            );
+            let err = text(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{cmd} {file}: {err}");
+            assert_eq!(err.lines().count(), 1, "{cmd} {file}: {err}");
+            assert!(
+                err.starts_with(&format!("{file}:{line}:")),
+                "{cmd} {file}: {err}"
+            );
+            assert!(err.contains(key), "{cmd} {file}: {err}");
+            assert!(!err.contains("panicked"), "{err}");
+        }
+    }
+    assert!(
+        !dir.join("o").exists(),
+        "a bad scene must not create output"
+    );
+    let o = powder(&["run", "no-such-file.toml"], &dir);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("no-such-file.toml"));
+}
+
+#[test]
+fn bad_arguments_exit_2() {
+    let dir = scratch("args");
+    for args in [
+        &["run", "--frames", "0"][..],
+        &["run", "--threads", "0"],
+        &["run", "--frames", "many"],
+        &["run", "--bogus"],
+        &["frobnicate"],
+        &["validate"],
+        &[],
+    ] {
+        let o = powder(args, &dir);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o.stderr));
+    }
+    let o = powder(&["--help"], &dir);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(text(&o.stdout).contains("run"));
+}
+
+#[test]
+fn an_unwritable_output_folder_exits_1_naming_the_path() {
+    let dir = scratch("unwritable");
+    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
+    std::fs::write(dir.join("a-file"), b"").unwrap();
+    let o = powder(&["run", "tiny.toml", "-q", "--out", "a-file/out"], &dir);
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("a-file/out"), "{err}");
+}
+
+#[test]
+fn validate_prints_the_cost_of_a_run() {
+    let dir = scratch("validate");
+    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
+    let o = powder(&["validate", "tiny.toml"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    for word in ["particles", "4096 cells", "frames", "memory", "per frame"] {
+        assert!(s.contains(word), "`{word}` missing:\n{s}");
+    }
+    assert!(!dir.join("out").exists(), "validate must not write output");
+}
+
+#[test]
+fn without_a_scene_the_built_in_column_runs() {
+    let dir = scratch("default");
+    let o = powder(&["run", "--frames", "1", "-q"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    assert_eq!(frames_in(&dir.join("out/column")), ["0001.ply"]);
+    let resolved = std::fs::read_to_string(dir.join("out/column/scene.toml")).unwrap();
+    assert!(resolved.contains("name = \"column\""), "{resolved}");
+}
+
+#[test]
+fn the_quick_bench_prints_a_table() {
+    let dir = scratch("bench");
+    let o = powder(&["bench", "--quick", "--frames", "1"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    for word in ["30000 grains", "ms/substep", "pressure", "med", "peak RSS"] {
+        assert!(s.contains(word), "`{word}` missing:\n{s}");
+    }
+}

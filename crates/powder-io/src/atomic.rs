@@ -1,0 +1,75 @@
+//! Atomic file writes: a reader sees the old file or the whole new one, never a part.
+//!
+//! The bytes go to a temporary name in the same folder (so the rename stays on one file
+//! system), are flushed and fsynced, and the file is renamed over the target; the folder
+//! is fsynced too so that the rename itself survives a crash.
+
+use crate::IoError;
+use std::fs::{self, File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Writes `bytes` to `path` atomically.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
+    write_atomic_with(path, |w| w.write_all(bytes))
+}
+
+/// Writes to `path` atomically through a buffered writer given to `write`.
+pub fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), IoError> {
+    let tmp = temp_name(path);
+    let result = write_then_rename(path, &tmp, write);
+    if result.is_err() {
+        // Best effort: a failed write must not leave its temporary behind.
+        let _ = fs::remove_file(&tmp);
+    }
+    result
+}
+
+fn write_then_rename(
+    path: &Path,
+    tmp: &Path,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), IoError> {
+    let file = OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(tmp)
+        .map_err(|e| IoError::new("create", tmp, e))?;
+    let mut w = BufWriter::with_capacity(1 << 20, file);
+    write(&mut w).map_err(|e| IoError::new("write", path, e))?;
+    let file = w
+        .into_inner()
+        .map_err(|e| IoError::new("write", path, e.into_error()))?;
+    file.sync_all()
+        .map_err(|e| IoError::new("flush to disk", path, e))?;
+    drop(file);
+    fs::rename(tmp, path).map_err(|e| IoError::new("rename into place", path, e))?;
+    sync_parent(path);
+    Ok(())
+}
+
+/// `.NAME.PID.N.tmp` beside `path`: hidden, unique per process and call.
+fn temp_name(path: &Path) -> PathBuf {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.{}.{n}.tmp", std::process::id()))
+}
+
+/// Makes a rename durable. Not every platform can open a folder; that is not an error.
+fn sync_parent(path: &Path) {
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if let Ok(dir) = File::open(parent) {
+        let _ = dir.sync_all();
+    }
+}

@@ -1,0 +1,306 @@
+//! The scene file as written: one struct per TOML table, every field defaulted from
+//! `powder::Params::default()`. Numbers are f64 here (TOML's float) and become the
+//! library's f32 after validation, so that range checks see what the user wrote.
+//!
+//! A new table (`[smog]`, `[[emitter]]`, ...) is a new struct with
+//! `#[serde(deny_unknown_fields, default)]`, a field on `SceneFile`, and its checks in
+//! `validate.rs`.
+
+use powder::{Params, TransferKind};
+use serde::{Deserialize, Serialize};
+
+/// Frames a scene runs for when `time.frames` is not given.
+pub const DEFAULT_FRAMES: u32 = 60;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneFile {
+    /// Used for the default output folder `out/<name>`; defaults to the file's stem.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    pub seed: u64,
+    pub domain: DomainTable,
+    pub time: TimeTable,
+    pub physics: PhysicsTable,
+    pub solver: SolverTable,
+    pub material: MaterialTable,
+    #[serde(rename = "body", skip_serializing_if = "Vec::is_empty")]
+    pub bodies: Vec<BodyTable>,
+    #[serde(rename = "collider", skip_serializing_if = "Vec::is_empty")]
+    pub colliders: Vec<ColliderTable>,
+}
+
+impl Default for SceneFile {
+    fn default() -> Self {
+        let p = Params::default();
+        Self {
+            name: None,
+            seed: p.seed,
+            domain: DomainTable::default(),
+            time: TimeTable::default(),
+            physics: PhysicsTable::default(),
+            solver: SolverTable::default(),
+            material: MaterialTable::default(),
+            bodies: Vec::new(),
+            colliders: Vec::new(),
+        }
+    }
+}
+
+/// Shortest decimal that reads back as the same f32, so that `0.01f32` is written `0.01`
+/// rather than `0.009999999776482582`.
+pub fn wide(x: f32) -> f64 {
+    x.to_string().parse().unwrap_or(x as f64)
+}
+
+pub fn wide3(v: powder::Vec3) -> [f64; 3] {
+    [wide(v.x), wide(v.y), wide(v.z)]
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DomainTable {
+    /// Cells along x, y, z.
+    pub resolution: [usize; 3],
+    /// Cell side, m.
+    pub cell_size: f64,
+    /// Open sides, by name (`powder::SIDE_NAMES`).
+    pub open: Vec<String>,
+}
+
+impl Default for DomainTable {
+    fn default() -> Self {
+        let d = Params::default().domain;
+        Self {
+            resolution: d.resolution,
+            cell_size: wide(d.cell_size),
+            open: open_names(&d.open),
+        }
+    }
+}
+
+pub fn open_names(open: &[bool; 6]) -> Vec<String> {
+    powder::SIDE_NAMES
+        .iter()
+        .zip(open)
+        .filter(|(_, o)| **o)
+        .map(|(n, _)| n.to_string())
+        .collect()
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TimeTable {
+    /// Output frames per second.
+    pub fps: f64,
+    /// Frames to run.
+    pub frames: u32,
+    pub cfl: f64,
+    pub max_substeps: u32,
+}
+
+impl Default for TimeTable {
+    fn default() -> Self {
+        let t = Params::default().time;
+        Self {
+            fps: wide(t.fps),
+            frames: DEFAULT_FRAMES,
+            cfl: wide(t.cfl),
+            max_substeps: t.max_substeps,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PhysicsTable {
+    /// m/s^2; y is up.
+    pub gravity: [f64; 3],
+}
+
+impl Default for PhysicsTable {
+    fn default() -> Self {
+        Self {
+            gravity: wide3(Params::default().gravity),
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SolverTable {
+    pub transfer: TransferKind,
+    pub flip_ratio: f64,
+    pub pressure_tolerance: f64,
+    pub pressure_max_iterations: u32,
+}
+
+impl Default for SolverTable {
+    fn default() -> Self {
+        let s = Params::default().solver;
+        Self {
+            transfer: s.transfer,
+            flip_ratio: wide(s.flip_ratio),
+            pressure_tolerance: s.pressure_tolerance,
+            pressure_max_iterations: s.pressure_max_iterations,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaterialTable {
+    /// kg/m^3.
+    pub density: f64,
+    /// Degrees.
+    pub friction_angle: f64,
+    /// Pa.
+    pub cohesion: f64,
+    pub wall_friction: f64,
+    pub particles_per_cell: u32,
+}
+
+impl Default for MaterialTable {
+    fn default() -> Self {
+        let m = Params::default().material;
+        Self {
+            density: wide(m.density),
+            friction_angle: wide(m.friction_angle),
+            cohesion: wide(m.cohesion),
+            wall_friction: wide(m.wall_friction),
+            particles_per_cell: m.particles_per_cell,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KindName {
+    #[default]
+    Grain,
+    Dust,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyTable {
+    #[serde(default)]
+    pub kind: KindName,
+    pub shape: ShapeTable,
+    /// m/s.
+    #[serde(default)]
+    pub velocity: [f64; 3],
+    /// rad/s, about the body's centroid.
+    #[serde(default)]
+    pub angular_velocity: [f64; 3],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ColliderTable {
+    pub shape: ShapeTable,
+    /// Coulomb coefficient; defaults to `material.wall_friction`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub friction: Option<f64>,
+}
+
+/// A shape as written: `type` and the keys of that type. Kept flat (rather than a tagged
+/// enum) so that serde reports each key's own span, and checked in `validate.rs`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapeTable {
+    #[serde(rename = "type")]
+    pub kind: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub a: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub b: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub height: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub parts: Option<Vec<ShapeTable>>,
+}
+
+/// Shape types and the keys each one takes (besides `type`), in the order they are written.
+pub const SHAPE_KEYS: [(&str, &[&str]); 5] = [
+    ("box", &["min", "max"]),
+    ("sphere", &["center", "radius"]),
+    ("cylinder", &["base", "radius", "height"]),
+    ("capsule", &["a", "b", "radius"]),
+    ("union", &["parts"]),
+];
+
+impl ShapeTable {
+    /// The keys present in this table, besides `type`.
+    pub fn present(&self) -> Vec<&'static str> {
+        let mut v = Vec::new();
+        let flags = [
+            ("min", self.min.is_some()),
+            ("max", self.max.is_some()),
+            ("center", self.center.is_some()),
+            ("base", self.base.is_some()),
+            ("a", self.a.is_some()),
+            ("b", self.b.is_some()),
+            ("radius", self.radius.is_some()),
+            ("height", self.height.is_some()),
+            ("parts", self.parts.is_some()),
+        ];
+        for (k, p) in flags {
+            if p {
+                v.push(k);
+            }
+        }
+        v
+    }
+
+    /// The file form of a library shape.
+    pub fn from_shape(s: &powder::Shape) -> Self {
+        use powder::Shape;
+        let t = |k: &str| Self {
+            kind: k.to_owned(),
+            ..Default::default()
+        };
+        match s {
+            Shape::Box { min, max } => Self {
+                min: Some(wide3(*min)),
+                max: Some(wide3(*max)),
+                ..t("box")
+            },
+            Shape::Sphere { center, radius } => Self {
+                center: Some(wide3(*center)),
+                radius: Some(wide(*radius)),
+                ..t("sphere")
+            },
+            Shape::Cylinder {
+                base,
+                radius,
+                height,
+            } => Self {
+                base: Some(wide3(*base)),
+                radius: Some(wide(*radius)),
+                height: Some(wide(*height)),
+                ..t("cylinder")
+            },
+            Shape::Capsule { a, b, radius } => Self {
+                a: Some(wide3(*a)),
+                b: Some(wide3(*b)),
+                radius: Some(wide(*radius)),
+                ..t("capsule")
+            },
+            Shape::Union(parts) => Self {
+                parts: Some(parts.iter().map(Self::from_shape).collect()),
+                ..t("union")
+            },
+        }
+    }
+}

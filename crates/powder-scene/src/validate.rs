@@ -1,0 +1,592 @@
+//! From the file tables to a `Scene`, checking every value against the range the method
+//! needs. Each check names its key path; `Ctx::error` turns that into a line and column.
+
+use crate::error::{did_you_mean, excerpt, Invalid, SceneError};
+use crate::locate::{line_col, span_of, KeyPath};
+use crate::schema::{BodyTable, ColliderTable, KindName, SceneFile, ShapeTable, SHAPE_KEYS};
+use crate::{Scene, BYTES_PER_CELL, BYTES_PER_PARTICLE, MAX_MEMORY_BYTES};
+use powder::{
+    BodyFill, Collider, Domain, Kind, Material, Params, Shape, Solver, Time, Vec3, SIDE_NAMES,
+};
+use toml_edit::TableLike;
+
+pub(crate) type Result<T> = std::result::Result<T, SceneError>;
+
+/// What an error needs to point into the text.
+pub(crate) struct Ctx<'a> {
+    pub file: &'a str,
+    pub src: &'a str,
+    pub root: &'a dyn TableLike,
+}
+
+impl Ctx<'_> {
+    /// An error at `path`. `found` is the value as resolved; where the key is written in
+    /// the file its own text is shown instead, and where it is not, the value is marked
+    /// as the default.
+    pub fn error(&self, path: &KeyPath, found: Option<String>, message: String) -> SceneError {
+        let (span, exact) = span_of(self.root, path);
+        let (line, column) = span
+            .as_ref()
+            .map_or((1, 1), |s| line_col(self.src, s.start));
+        let found = found.map(
+            |f| match span.as_ref().and_then(|s| self.src.get(s.clone())) {
+                Some(text) if exact => excerpt(text),
+                _ => format!("{f} (default)"),
+            },
+        );
+        SceneError::Invalid(Box::new(Invalid {
+            file: self.file.to_owned(),
+            line,
+            column,
+            key: path.to_string(),
+            found,
+            message,
+        }))
+    }
+}
+
+/// Bounds of an allowed range; `what` says what the quantity is.
+#[derive(Clone, Copy)]
+enum Lim {
+    Any,
+    Above(f64),
+    AtLeast(f64),
+    Below(f64),
+    AtMost(f64),
+}
+
+impl Lim {
+    fn ok(self, v: f64) -> bool {
+        match self {
+            Lim::Any => true,
+            Lim::Above(l) => v > l,
+            Lim::AtLeast(l) => v >= l,
+            Lim::Below(h) => v < h,
+            Lim::AtMost(h) => v <= h,
+        }
+    }
+}
+
+fn range_text(lo: Lim, hi: Lim) -> String {
+    match (lo, hi) {
+        (Lim::Above(l), Lim::Any) => format!("must be > {l}"),
+        (Lim::AtLeast(l), Lim::Any) => format!("must be >= {l}"),
+        (l, h) => {
+            let a = match l {
+                Lim::Above(l) => format!("({l}"),
+                Lim::AtLeast(l) => format!("[{l}"),
+                _ => "(-inf".into(),
+            };
+            let b = match h {
+                Lim::Below(h) => format!("{h})"),
+                Lim::AtMost(h) => format!("{h}]"),
+                _ => "inf)".into(),
+            };
+            format!("must be in {a}, {b}")
+        }
+    }
+}
+
+fn fmt3(v: [f64; 3]) -> String {
+    format!("[{}, {}, {}]", v[0], v[1], v[2])
+}
+
+fn v3(v: [f64; 3]) -> Vec3 {
+    Vec3::new(v[0] as f32, v[1] as f32, v[2] as f32)
+}
+
+/// Human-readable bytes.
+pub fn bytes(b: f64) -> String {
+    const U: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
+    let mut v = b;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < U.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{v:.0} {}", U[u])
+    } else {
+        format!("{v:.1} {}", U[u])
+    }
+}
+
+impl Ctx<'_> {
+    /// A finite number within `lo`/`hi`, as the library's f32.
+    fn num(&self, path: &KeyPath, v: f64, lo: Lim, hi: Lim, what: &str) -> Result<f32> {
+        let shown = Some(v.to_string());
+        let narrow = v as f32;
+        if !v.is_finite() {
+            return Err(self.error(path, shown, format!("must be a finite number ({what})")));
+        }
+        if !narrow.is_finite() {
+            return Err(self.error(
+                path,
+                shown,
+                format!("is too large: at most {:e} in magnitude ({what})", f32::MAX),
+            ));
+        }
+        if !(lo.ok(v) && hi.ok(v)) {
+            return Err(self.error(path, shown, format!("{} ({what})", range_text(lo, hi))));
+        }
+        // A positive value too small for f32 would become 0.
+        if matches!(lo, Lim::Above(l) if l == 0.0) && narrow <= 0.0 {
+            return Err(self.error(path, shown, format!("is too small to represent ({what})")));
+        }
+        Ok(narrow)
+    }
+
+    fn int(&self, path: &KeyPath, v: u64, lo: u64, hi: Option<u64>, what: &str) -> Result<u64> {
+        let ok = v >= lo && !matches!(hi, Some(h) if v > h);
+        if !ok {
+            let range = match hi {
+                Some(h) => format!("must be in {lo}..={h}"),
+                None => format!("must be >= {lo}"),
+            };
+            return Err(self.error(path, Some(v.to_string()), format!("{range} ({what})")));
+        }
+        Ok(v)
+    }
+
+    fn vec3(&self, path: &KeyPath, v: [f64; 3], what: &str) -> Result<Vec3> {
+        for (i, c) in v.iter().enumerate() {
+            self.num(&path.index(i), *c, Lim::Any, Lim::Any, what)?;
+        }
+        Ok(v3(v))
+    }
+}
+
+/// Checks `file` and builds the scene. `default_name` is used when the file has no `name`.
+pub(crate) fn build(ctx: &Ctx, file: &SceneFile, default_name: &str) -> Result<Scene> {
+    let root = KeyPath::root();
+    let name = match &file.name {
+        Some(n) => {
+            let ok = !n.is_empty()
+                && !n.starts_with('.')
+                && n.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c));
+            if !ok {
+                return Err(ctx.error(
+                    &root.key("name"),
+                    Some(format!("{n:?}")),
+                    "must be a plain folder name: letters, digits, `-`, `_`, `.`, not starting with `.` (it names the output folder out/<name>)".into(),
+                ));
+            }
+            n.clone()
+        }
+        None => default_name.to_owned(),
+    };
+
+    let params = params(ctx, file)?;
+    let frames = ctx.int(
+        &root.key("time").key("frames"),
+        file.time.frames as u64,
+        1,
+        None,
+        "output frames to run",
+    )? as u32;
+
+    let bodies = file
+        .bodies
+        .iter()
+        .enumerate()
+        .map(|(i, b)| body(ctx, &root.key("body").index(i), b))
+        .collect::<Result<Vec<_>>>()?;
+    let colliders = file
+        .colliders
+        .iter()
+        .enumerate()
+        .map(|(i, c)| collider(ctx, &root.key("collider").index(i), c, &params))
+        .collect::<Result<Vec<_>>>()?;
+
+    let scene = Scene {
+        name,
+        params,
+        frames,
+        bodies,
+        colliders,
+    };
+    check_bodies(ctx, &scene)?;
+    Ok(scene)
+}
+
+fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
+    let root = KeyPath::root();
+    let d = root.key("domain");
+    let res = f.domain.resolution;
+    for (i, &n) in res.iter().enumerate() {
+        ctx.int(
+            &d.key("resolution").index(i),
+            n as u64,
+            2,
+            None,
+            "cells along this axis",
+        )?;
+    }
+    // In f64: three usize entries can overflow any integer product.
+    let cells: f64 = res.iter().map(|&n| n as f64).product();
+    let grid_bytes = cells * BYTES_PER_CELL as f64;
+    if grid_bytes > MAX_MEMORY_BYTES as f64 {
+        return Err(ctx.error(
+            &d.key("resolution"),
+            Some(format!("{res:?}")),
+            format!(
+                "{cells:.3e} cells need about {} for the grid alone; the limit is {} (about {:.3e} cells)",
+                bytes(grid_bytes),
+                bytes(MAX_MEMORY_BYTES as f64),
+                (MAX_MEMORY_BYTES / BYTES_PER_CELL) as f64
+            ),
+        ));
+    }
+    let cell_size = ctx.num(
+        &d.key("cell_size"),
+        f.domain.cell_size,
+        Lim::Above(0.0),
+        Lim::Any,
+        "a cell side in metres",
+    )?;
+    let mut open = [false; 6];
+    for (i, side) in f.domain.open.iter().enumerate() {
+        let path = d.key("open").index(i);
+        match SIDE_NAMES.iter().position(|s| s == side) {
+            Some(s) if open[s] => {
+                return Err(ctx.error(
+                    &path,
+                    Some(format!("{side:?}")),
+                    "this side is listed twice".into(),
+                ))
+            }
+            Some(s) => open[s] = true,
+            None => {
+                let names: Vec<String> = SIDE_NAMES.iter().map(|s| format!("\"{s}\"")).collect();
+                return Err(ctx.error(
+                    &path,
+                    Some(format!("{side:?}")),
+                    format!(
+                        "unknown side{} (sides: {})",
+                        did_you_mean(side, &SIDE_NAMES, "\""),
+                        names.join(", ")
+                    ),
+                ));
+            }
+        }
+    }
+
+    let t = root.key("time");
+    let fps = ctx.num(
+        &t.key("fps"),
+        f.time.fps,
+        Lim::Above(0.0),
+        Lim::Any,
+        "output frames per second",
+    )?;
+    let cfl = ctx.num(
+        &t.key("cfl"),
+        f.time.cfl,
+        Lim::Above(0.0),
+        Lim::AtMost(10.0),
+        "cells a particle may cross in one substep",
+    )?;
+    let max_substeps = ctx.int(
+        &t.key("max_substeps"),
+        f.time.max_substeps as u64,
+        1,
+        None,
+        "substeps allowed in one frame",
+    )? as u32;
+
+    let gravity = ctx.vec3(
+        &root.key("physics").key("gravity"),
+        f.physics.gravity,
+        "m/s^2",
+    )?;
+
+    let s = root.key("solver");
+    let flip_ratio = ctx.num(
+        &s.key("flip_ratio"),
+        f.solver.flip_ratio,
+        Lim::AtLeast(0.0),
+        Lim::AtMost(1.0),
+        "FLIP share of the FLIP/PIC blend",
+    )?;
+    let tol = f.solver.pressure_tolerance;
+    ctx.num(
+        &s.key("pressure_tolerance"),
+        tol,
+        Lim::Above(0.0),
+        Lim::Below(1.0),
+        "relative residual the pressure solve stops at",
+    )?;
+    let pressure_max_iterations = ctx.int(
+        &s.key("pressure_max_iterations"),
+        f.solver.pressure_max_iterations as u64,
+        1,
+        None,
+        "iteration cap of the pressure solve",
+    )? as u32;
+
+    let m = root.key("material");
+    let density = ctx.num(
+        &m.key("density"),
+        f.material.density,
+        Lim::Above(0.0),
+        Lim::Any,
+        "bulk density in kg/m^3",
+    )?;
+    let friction_angle = ctx.num(
+        &m.key("friction_angle"),
+        f.material.friction_angle,
+        Lim::AtLeast(0.0),
+        Lim::Below(90.0),
+        "internal friction angle in degrees",
+    )?;
+    let cohesion = ctx.num(
+        &m.key("cohesion"),
+        f.material.cohesion,
+        Lim::AtLeast(0.0),
+        Lim::Any,
+        "cohesion in Pa",
+    )?;
+    let wall_friction = ctx.num(
+        &m.key("wall_friction"),
+        f.material.wall_friction,
+        Lim::AtLeast(0.0),
+        Lim::Any,
+        "Coulomb coefficient against the domain walls",
+    )?;
+    let ppc_path = m.key("particles_per_cell");
+    let ppc = ctx.int(
+        &ppc_path,
+        f.material.particles_per_cell as u64,
+        1,
+        Some(64),
+        "particles sampled per cell",
+    )? as u32;
+    // Bodies are sampled on an s x s x s sub-grid per cell (powder::fill_body), while a
+    // grain's mass divides by particles_per_cell: anything but a cube would change the
+    // body's mass.
+    if ![1, 8, 27, 64].contains(&ppc) {
+        return Err(ctx.error(
+            &ppc_path,
+            Some(ppc.to_string()),
+            "must be 1, 8, 27 or 64 (bodies are sampled on an s x s x s sub-grid of each cell, so other counts would change the body's mass)".into(),
+        ));
+    }
+
+    Ok(Params {
+        seed: f.seed,
+        domain: Domain {
+            resolution: res,
+            cell_size,
+            open,
+        },
+        time: Time {
+            fps,
+            cfl,
+            max_substeps,
+        },
+        gravity,
+        solver: Solver {
+            transfer: f.solver.transfer,
+            flip_ratio,
+            pressure_tolerance: tol,
+            pressure_max_iterations,
+        },
+        material: Material {
+            density,
+            friction_angle,
+            cohesion,
+            wall_friction,
+            particles_per_cell: ppc,
+        },
+    })
+}
+
+fn body(ctx: &Ctx, path: &KeyPath, b: &BodyTable) -> Result<BodyFill> {
+    Ok(BodyFill {
+        shape: shape(ctx, &path.key("shape"), &b.shape)?,
+        kind: match b.kind {
+            KindName::Grain => Kind::Grain,
+            KindName::Dust => Kind::Dust,
+        },
+        velocity: ctx.vec3(&path.key("velocity"), b.velocity, "m/s")?,
+        angular_velocity: ctx.vec3(
+            &path.key("angular_velocity"),
+            b.angular_velocity,
+            "rad/s about the body's centroid",
+        )?,
+    })
+}
+
+fn collider(ctx: &Ctx, path: &KeyPath, c: &ColliderTable, p: &Params) -> Result<Collider> {
+    let friction = match c.friction {
+        Some(f) => ctx.num(
+            &path.key("friction"),
+            f,
+            Lim::AtLeast(0.0),
+            Lim::Any,
+            "Coulomb coefficient against this collider",
+        )?,
+        None => p.material.wall_friction,
+    };
+    Ok(Collider {
+        shape: shape(ctx, &path.key("shape"), &c.shape)?,
+        friction,
+    })
+}
+
+fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable) -> Result<Shape> {
+    let types: Vec<&str> = SHAPE_KEYS.iter().map(|(t, _)| *t).collect();
+    let Some((kind, keys)) = SHAPE_KEYS.iter().find(|(t, _)| *t == s.kind) else {
+        let list: Vec<String> = types.iter().map(|t| format!("\"{t}\"")).collect();
+        return Err(ctx.error(
+            &path.key("type"),
+            Some(format!("{:?}", s.kind)),
+            format!(
+                "unknown shape type{} (types: {})",
+                did_you_mean(&s.kind, &types, "\""),
+                list.join(", ")
+            ),
+        ));
+    };
+    let takes = keys
+        .iter()
+        .map(|k| format!("`{k}`"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    for k in s.present() {
+        if !keys.contains(&k) {
+            return Err(ctx.error(
+                &path.key(k),
+                None,
+                format!("a {kind} has no key `{k}` (a {kind} takes {takes})"),
+            ));
+        }
+    }
+    let need = |k: &str| {
+        ctx.error(
+            &path.key(k),
+            None,
+            format!("missing key (a {kind} needs {takes})"),
+        )
+    };
+    let point = |k: &str, v: Option<[f64; 3]>| -> Result<Vec3> {
+        let v = v.ok_or_else(|| need(k))?;
+        ctx.vec3(&path.key(k), v, "a point in metres")
+    };
+    let length = |k: &str, v: Option<f64>| -> Result<f32> {
+        let v = v.ok_or_else(|| need(k))?;
+        ctx.num(
+            &path.key(k),
+            v,
+            Lim::Above(0.0),
+            Lim::Any,
+            "a length in metres",
+        )
+    };
+    Ok(match *kind {
+        "box" => {
+            let min = point("min", s.min)?;
+            let max = point("max", s.max)?;
+            if !max.cmpgt(min).all() {
+                return Err(ctx.error(
+                    &path.key("max"),
+                    s.max.map(fmt3),
+                    format!(
+                        "must be greater than `min` = {} on every axis",
+                        s.min.map(fmt3).unwrap_or_default()
+                    ),
+                ));
+            }
+            Shape::Box { min, max }
+        }
+        "sphere" => Shape::Sphere {
+            center: point("center", s.center)?,
+            radius: length("radius", s.radius)?,
+        },
+        "cylinder" => Shape::Cylinder {
+            base: point("base", s.base)?,
+            radius: length("radius", s.radius)?,
+            height: length("height", s.height)?,
+        },
+        "capsule" => Shape::Capsule {
+            a: point("a", s.a)?,
+            b: point("b", s.b)?,
+            radius: length("radius", s.radius)?,
+        },
+        _ => {
+            let parts = s.parts.as_ref().ok_or_else(|| need("parts"))?;
+            if parts.is_empty() {
+                return Err(ctx.error(
+                    &path.key("parts"),
+                    Some("[]".into()),
+                    "a union needs at least one part".into(),
+                ));
+            }
+            Shape::Union(
+                parts
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| shape(ctx, &path.key("parts").index(i), p))
+                    .collect::<Result<_>>()?,
+            )
+        }
+    })
+}
+
+/// Every body must overlap the domain and sample at least one particle, and all of them
+/// together must fit the memory limit.
+fn check_bodies(ctx: &Ctx, scene: &Scene) -> Result<()> {
+    let d = &scene.params.domain;
+    let size = d.size();
+    let dx = d.cell_size;
+    let span = |a: usize| format!("[0, {}]", size[a]);
+    let domain = format!("{} x {} x {}", span(0), span(1), span(2));
+    let cells: u64 = d.resolution.iter().map(|&n| n as u64).product();
+    let s = (scene.params.material.particles_per_cell as f64)
+        .cbrt()
+        .round();
+    let mut estimate = 0.0f64;
+    for (i, b) in scene.bodies.iter().enumerate() {
+        let path = KeyPath::root().key("body").index(i).key("shape");
+        let (lo, hi) = b.shape.bounds();
+        let (clo, chi) = (lo.max(Vec3::ZERO), hi.min(size));
+        if !chi.cmpgt(clo).all() {
+            return Err(ctx.error(
+                &path,
+                None,
+                format!(
+                    "body[{i}] is outside the domain {domain} (its bounds are [{}, {}] x [{}, {}] x [{}, {}])",
+                    lo.x, hi.x, lo.y, hi.y, lo.z, hi.z
+                ),
+            ));
+        }
+        // Upper bound on the samples, from the clipped bounding box.
+        let boxed = (chi - clo) / dx * s as f32 + Vec3::splat(1.0);
+        estimate += boxed.x as f64 * boxed.y as f64 * boxed.z as f64;
+        let total = cells as f64 * BYTES_PER_CELL as f64 + estimate * BYTES_PER_PARTICLE as f64;
+        if total > MAX_MEMORY_BYTES as f64 {
+            return Err(ctx.error(
+                &path,
+                None,
+                format!(
+                    "the bodies up to here may sample about {estimate:.3e} particles, about {} with the grid; the limit is {}",
+                    bytes(total),
+                    bytes(MAX_MEMORY_BYTES as f64)
+                ),
+            ));
+        }
+    }
+    let counts = scene.body_counts();
+    if let Some(i) = counts.iter().position(|&n| n == 0) {
+        return Err(ctx.error(
+            &KeyPath::root().key("body").index(i).key("shape"),
+            None,
+            format!(
+                "body[{i}] samples no particles: inside the domain it is thinner than the particle spacing {} m",
+                dx / s as f32
+            ),
+        ));
+    }
+    Ok(())
+}

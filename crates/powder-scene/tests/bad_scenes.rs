@@ -1,0 +1,439 @@
+//! Every bad scene gives one line naming the file, the line, the key and the problem.
+
+use powder_scene::Scene;
+
+/// (what, scene text, line, key, a phrase the message must hold)
+const CASES: &[(&str, &str, usize, &str, &str)] = &[
+    (
+        "unknown key, with a suggestion",
+        "[domain]\nresolutoin = [16, 16, 16]\n",
+        2,
+        "domain.resolutoin",
+        "did you mean `resolution`?",
+    ),
+    (
+        "unknown table",
+        "seed = 3\n[domian]\ncell_size = 0.01\n",
+        2,
+        "domian",
+        "did you mean `domain`?",
+    ),
+    (
+        "unknown key, transposed letters",
+        "[time]\nfsp = 30\n",
+        2,
+        "time.fsp",
+        "did you mean `fps`?",
+    ),
+    (
+        "negative cell size",
+        "[domain]\nresolution = [16, 16, 16]\ncell_size = -0.01\n",
+        3,
+        "domain.cell_size",
+        "must be > 0",
+    ),
+    (
+        "zero resolution",
+        "[domain]\nresolution = [0, 16, 16]\n",
+        2,
+        "domain.resolution[0]",
+        "must be >= 2",
+    ),
+    (
+        "resolution of two entries",
+        "[domain]\nresolution = [16, 16]\n",
+        2,
+        "domain.resolution",
+        "3 entries",
+    ),
+    (
+        "resolution of a string",
+        "[domain]\n\nresolution = [16, \"a\", 16]\n",
+        3,
+        "domain.resolution[1]",
+        "expected a whole number",
+    ),
+    (
+        "resolution beyond memory",
+        "[domain]\nresolution = [4096, 4096, 4096]\n",
+        2,
+        "domain.resolution",
+        "GiB",
+    ),
+    (
+        "cell size not a number",
+        "[domain]\ncell_size = nan\n",
+        2,
+        "domain.cell_size",
+        "finite",
+    ),
+    (
+        "missing shape",
+        "seed = 1\n[[body]]\nkind = \"grain\"\n",
+        2,
+        "body[0].shape",
+        "missing key",
+    ),
+    (
+        "missing shape field",
+        "[[body]]\nshape = { type = \"sphere\", center = [0.3, 0.3, 0.3] }\n",
+        2,
+        "body[0].shape.radius",
+        "a sphere needs",
+    ),
+    (
+        "missing shape type",
+        "[[body]]\nshape = { center = [0.3, 0.3, 0.3], radius = 0.1 }\n",
+        2,
+        "body[0].shape.type",
+        "box, sphere, cylinder",
+    ),
+    (
+        "unknown shape key",
+        "[[body]]\nshape = { type = \"sphere\", centre = [0.3, 0.3, 0.3], radius = 0.1 }\n",
+        2,
+        "body[0].shape.centre",
+        "did you mean `center`?",
+    ),
+    (
+        "unknown shape type",
+        "[[body]]\nshape = { type = \"cone\", center = [0.3, 0.3, 0.3], radius = 0.1 }\n",
+        2,
+        "body[0].shape.type",
+        "\"box\", \"sphere\", \"cylinder\", \"capsule\", \"union\"",
+    ),
+    (
+        "key of another shape type",
+        "[[body]]\nshape = { type = \"box\", min = [0, 0, 0], max = [0.1, 0.1, 0.1], radius = 1 }\n",
+        2,
+        "body[0].shape.radius",
+        "a box takes `min`, `max`",
+    ),
+    (
+        "box with min above max",
+        "[[body]]\nshape = { type = \"box\", min = [0.2, 0, 0], max = [0.1, 0.1, 0.1] }\n",
+        2,
+        "body[0].shape.max",
+        "greater than `min`",
+    ),
+    (
+        "negative radius in a union part",
+        "[[body]]\nshape = { type = \"sphere\", center = [0.3, 0.3, 0.3], radius = 0.1 }\n[[body]]\nshape = { type = \"union\", parts = [\n  { type = \"box\", min = [0, 0, 0], max = [0.1, 0.1, 0.1] },\n  { type = \"sphere\", center = [0.3, 0.3, 0.3], radius = -1 },\n] }\n",
+        6,
+        "body[1].shape.parts[1].radius",
+        "must be > 0",
+    ),
+    (
+        "empty union",
+        "[[body]]\nshape = { type = \"union\", parts = [] }\n",
+        2,
+        "body[0].shape.parts",
+        "at least one part",
+    ),
+    (
+        "zero cylinder height",
+        "[[body]]\nshape = { type = \"cylinder\", base = [0.3, 0, 0.3], radius = 0.1, height = 0 }\n",
+        2,
+        "body[0].shape.height",
+        "must be > 0",
+    ),
+    (
+        "body outside the domain",
+        "[domain]\nresolution = [16, 16, 16]\n[[body]]\nshape = { type = \"sphere\", center = [3, 3, 3], radius = 0.1 }\n",
+        4,
+        "body[0].shape",
+        "outside the domain [0, 0.16] x [0, 0.16] x [0, 0.16]",
+    ),
+    (
+        "body too thin to sample",
+        "[[body]]\nshape = { type = \"sphere\", center = [0.3, 0.3, 0.3], radius = 0.001 }\n",
+        2,
+        "body[0].shape",
+        "samples no particles",
+    ),
+    (
+        "shape given as a string",
+        "[[body]]\nshape = \"sphere\"\n",
+        2,
+        "body[0].shape",
+        "expected a table, found a string",
+    ),
+    (
+        "unknown transfer",
+        "[solver]\ntransfer = \"flp\"\n",
+        2,
+        "solver.transfer",
+        "did you mean \"flip\"?",
+    ),
+    (
+        "unknown kind",
+        "[[body]]\nkind = \"sand\"\nshape = { type = \"sphere\", center = [0.3, 0.3, 0.3], radius = 0.1 }\n",
+        2,
+        "body[0].kind",
+        "\"grain\", \"dust\"",
+    ),
+    (
+        "unknown open side",
+        "[domain]\nopen = [\"+y\", \"top\"]\n",
+        2,
+        "domain.open[1]",
+        "\"-x\", \"+x\", \"-y\", \"+y\", \"-z\", \"+z\"",
+    ),
+    (
+        "negative frames",
+        "[time]\nframes = -1\n",
+        2,
+        "time.frames",
+        "whole number",
+    ),
+    (
+        "zero frames",
+        "[time]\nframes = 0\n",
+        2,
+        "time.frames",
+        "must be >= 1",
+    ),
+    (
+        "zero fps",
+        "[time]\nfps = 0\n",
+        2,
+        "time.fps",
+        "must be > 0",
+    ),
+    (
+        "cfl too large",
+        "[time]\ncfl = 11\n",
+        2,
+        "time.cfl",
+        "(0, 10]",
+    ),
+    (
+        "no substeps",
+        "[time]\nmax_substeps = 0\n",
+        2,
+        "time.max_substeps",
+        "must be >= 1",
+    ),
+    (
+        "flip ratio above one",
+        "[solver]\nflip_ratio = 1.5\n",
+        2,
+        "solver.flip_ratio",
+        "[0, 1]",
+    ),
+    (
+        "zero pressure tolerance",
+        "[solver]\npressure_tolerance = 0.0\n",
+        2,
+        "solver.pressure_tolerance",
+        "(0, 1)",
+    ),
+    (
+        "friction angle of 90 degrees, dotted key",
+        "material.friction_angle = 90\n",
+        1,
+        "material.friction_angle",
+        "[0, 90)",
+    ),
+    (
+        "zero density",
+        "[material]\ndensity = 0\n",
+        2,
+        "material.density",
+        "must be > 0",
+    ),
+    (
+        "negative cohesion",
+        "[material]\ncohesion = -5\n",
+        2,
+        "material.cohesion",
+        "must be >= 0",
+    ),
+    (
+        "too many particles per cell",
+        "[material]\nparticles_per_cell = 125\n",
+        2,
+        "material.particles_per_cell",
+        "1..=64",
+    ),
+    (
+        "particles per cell not a cube",
+        "[material]\nparticles_per_cell = 10\n",
+        2,
+        "material.particles_per_cell",
+        "1, 8, 27 or 64",
+    ),
+    (
+        "negative collider friction",
+        "[[collider]]\nshape = { type = \"box\", min = [0, 0, 0], max = [1, 0.05, 1] }\nfriction = -0.1\n",
+        3,
+        "collider[0].friction",
+        "must be >= 0",
+    ),
+    (
+        "velocity of two entries",
+        "[[body]]\nshape = { type = \"sphere\", center = [0.3, 0.3, 0.3], radius = 0.1 }\nvelocity = [1, 0]\n",
+        3,
+        "body[0].velocity",
+        "3 entries",
+    ),
+    (
+        "velocity beyond f32",
+        "[[body]]\nshape = { type = \"sphere\", center = [0.3, 0.3, 0.3], radius = 0.1 }\nvelocity = [0, 1e39, 0]\n",
+        3,
+        "body[0].velocity[1]",
+        "too large",
+    ),
+    (
+        "infinite gravity",
+        "[physics]\ngravity = [0, -inf, 0]\n",
+        2,
+        "physics.gravity[1]",
+        "finite",
+    ),
+    (
+        "negative seed",
+        "seed = -3\n",
+        1,
+        "seed",
+        "whole number >= 0",
+    ),
+    (
+        "name that is a path",
+        "name = \"../elsewhere\"\n",
+        1,
+        "name",
+        "plain folder name",
+    ),
+    (
+        "typo in the second body",
+        "[[body]]\nshape = { type = \"sphere\", center = [0.3, 0.3, 0.3], radius = 0.1 }\n\n[[body]]\nshape = { type = \"sphere\", center = [0.3, 0.3, 0.3], radius = 0.1 }\nvelocty = [1, 0, 0]\n",
+        6,
+        "body[1].velocty",
+        "did you mean `velocity`?",
+    ),
+    (
+        "missing key in a shape written as its own table",
+        "[[body]]\nkind = \"grain\"\n[body.shape]\ntype = \"box\"\nmin = [0, 0, 0]\n",
+        3,
+        "body[0].shape.max",
+        "a box needs `min`, `max`",
+    ),
+    (
+        "bodies beyond memory",
+        "[domain]\nresolution = [512, 512, 512]\n[[body]]\nshape = { type = \"box\", min = [0, 0, 0], max = [5.12, 5.12, 5.12] }\n",
+        4,
+        "body[0].shape",
+        "GiB",
+    ),
+];
+
+#[test]
+fn every_bad_scene_names_file_line_and_key() {
+    assert!(CASES.len() >= 20);
+    for (what, text, line, key, phrase) in CASES {
+        let err = match Scene::from_str(text, "scenes/bad.toml") {
+            Ok(_) => panic!("{what}: accepted\n{text}"),
+            Err(e) => e,
+        };
+        let msg = err.to_string();
+        assert!(!msg.contains('\n'), "{what}: more than one line: {msg}");
+        assert!(
+            msg.starts_with(&format!("scenes/bad.toml:{line}:")),
+            "{what}: wrong line: {msg}"
+        );
+        assert_eq!(err.line(), Some(*line), "{what}: {msg}");
+        assert_eq!(err.key(), Some(*key), "{what}: {msg}");
+        assert!(
+            msg.contains(&format!(": {key}")),
+            "{what}: key missing: {msg}"
+        );
+        assert!(msg.contains(phrase), "{what}: `{phrase}` missing: {msg}");
+    }
+}
+
+#[test]
+fn the_example_message_of_the_docs_is_exact() {
+    let text = "seed = 1\n[domain]\ncell_size = -0.01\n";
+    let err = Scene::from_str(text, "scenes/x.toml").unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "scenes/x.toml:3:13: domain.cell_size = -0.01: must be > 0 (a cell side in metres)"
+    );
+}
+
+#[test]
+fn syntax_errors_are_located() {
+    for (text, line) in [
+        ("[domain\n", 1),
+        ("seed = 1\nseed = 2\n", 2),
+        ("[time]\nfps = \n", 2),
+        ("[[body]]\nshape = { type = \"box\"\n", 2),
+    ] {
+        let msg = Scene::from_str(text, "s.toml").unwrap_err().to_string();
+        assert!(msg.starts_with(&format!("s.toml:{line}:")), "{msg}");
+        assert!(msg.contains("invalid TOML"), "{msg}");
+        assert!(!msg.contains('\n'), "{msg}");
+    }
+}
+
+#[test]
+fn columns_count_characters() {
+    // A two-byte character before the value must not shift the column.
+    let text = "[material] # sablé\ndensity = -1\n";
+    let err = Scene::from_str(text, "s.toml").unwrap_err();
+    let inv = err.invalid().unwrap();
+    assert_eq!((inv.line, inv.column), (2, 11), "{err}");
+    // Syntax errors too: toml_edit's spans are bytes.
+    let text = "name = \"sablé\" [\n";
+    let err = Scene::from_str(text, "s.toml").unwrap_err();
+    let inv = err.invalid().unwrap();
+    assert_eq!((inv.line, inv.column), (1, 16), "{err}");
+}
+
+#[test]
+fn unreadable_and_non_utf8_files_are_errors() {
+    let dir = std::env::temp_dir().join(format!("powder-scene-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let missing = dir.join("missing.toml");
+    let err = Scene::from_file(&missing).unwrap_err();
+    assert!(err.to_string().contains("missing.toml"), "{err}");
+    let bin = dir.join("bin.toml");
+    std::fs::write(&bin, b"seed = 1\n\xff\xfe\n").unwrap();
+    let err = Scene::from_file(&bin).unwrap_err();
+    assert_eq!(err.line(), Some(2), "{err}");
+    assert!(err.to_string().contains("UTF-8"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Cheap fuzzing: thousands of mutations of a valid scene never panic, and every error
+/// is one located line.
+#[test]
+fn mutated_scenes_never_panic() {
+    let base = "name = \"m\"\nseed = 7\n[domain]\nresolution = [8, 8, 8]\ncell_size = 0.02\nopen = [\"+y\"]\n[time]\nfps = 24\nframes = 3\n[[body]]\nkind = \"grain\"\nshape = { type = \"union\", parts = [{ type = \"box\", min = [0.02, 0.02, 0.02], max = [0.1, 0.1, 0.1] }, { type = \"capsule\", a = [0.05, 0.05, 0.05], b = [0.1, 0.1, 0.1], radius = 0.02 }] }\nvelocity = [1, 0, 0]\n[[collider]]\nshape = { type = \"sphere\", center = [0.1, 0.0, 0.1], radius = 0.03 }\nfriction = 0.3\n";
+    assert!(Scene::from_str(base, "m.toml").is_ok());
+    let alphabet: Vec<char> = "[]{}=,.\"'#\n -+0123456789eaxyz_".chars().collect();
+    let mut rng = powder::Rng::new(42);
+    for _ in 0..3000 {
+        let mut s: Vec<char> = base.chars().collect();
+        for _ in 0..1 + rng.next_u64() % 3 {
+            let at = (rng.next_u64() % s.len() as u64) as usize;
+            match rng.next_u64() % 3 {
+                0 => {
+                    s.remove(at);
+                }
+                1 => s.insert(
+                    at,
+                    alphabet[(rng.next_u64() % alphabet.len() as u64) as usize],
+                ),
+                _ => s[at] = alphabet[(rng.next_u64() % alphabet.len() as u64) as usize],
+            }
+        }
+        let text: String = s.into_iter().collect();
+        if let Err(e) = Scene::from_str(&text, "m.toml") {
+            let msg = e.to_string();
+            assert!(msg.starts_with("m.toml:"), "{msg}");
+            assert!(!msg.contains('\n'), "{msg}");
+        }
+    }
+}
