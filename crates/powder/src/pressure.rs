@@ -45,11 +45,13 @@ pub fn project(
     max_iterations: u32,
 ) -> SolveStats {
     let scale = (density * grid.dx * grid.dx / dt) as f64;
+    let rest_mass = density * grid.dx.powi(3);
     {
         let g = &*grid;
         proj.rhs.par_iter_mut().enumerate().for_each(|(c, b)| {
             *b = if g.label[c] == Label::Fluid {
-                -(divergence(g, c) as f64) * scale
+                let target = OVERFILL_RELAXATION * overfill(g, c, rest_mass) / dt;
+                -((divergence(g, c) - target) as f64) * scale
             } else {
                 0.0
             };
@@ -72,6 +74,32 @@ pub fn project(
         .for_each(|(o, p)| *o = *p as f32);
     apply_pressure_gradient(grid, density, dt);
     stats
+}
+
+/// Share of an over-full cell's excess removed per step by the volume correction.
+const OVERFILL_RELAXATION: f32 = 0.5;
+/// Fill above rest that is left alone: the jitter of sampling alone varies cell masses by
+/// about 13%, and correcting that would keep a resting pile moving.
+const OVERFILL_SLACK: f32 = 0.2;
+
+/// How far a cell is packed beyond its rest mass, as a fraction (0 when not beyond rest
+/// plus slack). Its mass is the mean of its six face masses (the transfer's smooth estimate).
+///
+/// A divergence-free grid velocity does not keep particles evenly spread: they drift and
+/// crowd into the bottom of a heap, which then loses volume and flattens. Asking such cells
+/// to expand, `div u = excess / dt` in part, pushes the particles apart again (a volume
+/// correction beyond the paper).
+fn overfill(g: &MacGrid, c: usize, rest_mass: f32) -> f32 {
+    let [i, j, k] = g.cell_coords(c);
+    let m = &g.mass;
+    let mass = (m[0].at(i, j, k)
+        + m[0].at(i + 1, j, k)
+        + m[1].at(i, j, k)
+        + m[1].at(i, j + 1, k)
+        + m[2].at(i, j, k)
+        + m[2].at(i, j, k + 1))
+        / 6.0;
+    (mass / rest_mass - 1.0 - OVERFILL_SLACK).max(0.0)
 }
 
 /// `u -= dt / (rho dx) (p_hi - p_lo)` on faces with a Material side and no Solid side.

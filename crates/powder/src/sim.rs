@@ -71,6 +71,11 @@ impl Simulation {
         })
     }
 
+    /// Rigid group of each cell in the last substep (Eq. 11); `granular::NO_GROUP` for none.
+    pub fn cell_groups(&self) -> &[u32] {
+        self.scratch.granular.groups()
+    }
+
     /// Advances one output frame of `1 / fps` seconds; a frame is a whole number of substeps.
     pub fn step_frame(&mut self) -> FrameReport {
         let frame_dt = 1.0 / self.params.time.fps as f64;
