@@ -8,12 +8,16 @@
 //! ```
 
 pub mod atomic;
+pub mod npy;
 pub mod ply;
 pub mod stats;
+pub mod vdb;
 
 pub use atomic::{write_atomic, write_atomic_with};
+pub use npy::{read_npy_f32, write_npy_f32};
 pub use ply::{read_ply, write_ply, PlyFrame};
 pub use stats::{FrameStats, StatsWriter};
+pub use vdb::{write_vdb, SmogVdb};
 
 use std::path::{Path, PathBuf};
 

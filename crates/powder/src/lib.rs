@@ -18,10 +18,12 @@ pub mod particles;
 pub mod pressure;
 pub mod sampling;
 pub mod sim;
+pub mod smog;
 pub mod solids;
 pub mod step;
 pub mod timing;
 pub mod transfer;
+pub mod transition;
 
 pub use error::Error;
 pub use glam::{Mat3, Vec3};

@@ -71,15 +71,67 @@ pub struct Material {
 }
 
 impl Material {
-    /// Mass of one grain, kg: `density * dx^3 / particles_per_cell` (DESIGN §3).
+    /// Samples per cell per axis: bodies are sampled on a cube of sub-cells, so
+    /// `particles_per_cell` rounds to the nearest cube (8 gives 2).
+    pub fn samples_per_axis(&self) -> u32 {
+        (self.particles_per_cell as f32).cbrt().round().max(1.0) as u32
+    }
+
+    /// Mass of one grain, kg: `density * dx^3` over the samples per cell (DESIGN §3).
     pub fn grain_mass(&self, dx: f32) -> f32 {
-        self.density * dx * dx * dx / self.particles_per_cell as f32
+        self.density * dx * dx * dx / self.samples_per_axis().pow(3) as f32
     }
 
     /// Drawn radius of a grain, m: half the particle spacing (DESIGN §3).
     pub fn grain_radius(&self, dx: f32) -> f32 {
-        dx / (2.0 * (self.particles_per_cell as f32).cbrt())
+        dx / (2.0 * self.samples_per_axis() as f32)
     }
+}
+
+/// Dust smog (Eq. 13-14, DESIGN §2.11-12).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Smog {
+    pub enabled: bool,
+    /// Diffusion coefficient `mu` of Eq. 14, m^2/s.
+    pub diffusion: f32,
+    /// Dissipation rate `d` of Eq. 14, 1/s (what it removes goes to the ledger).
+    pub dissipation: f32,
+    /// Rate at which smog relaxes to the wind velocity, 1/s.
+    pub air_drag: f32,
+    /// Rate at which a particle and the smog around it relax to a common velocity, 1/s.
+    pub particle_drag: f32,
+    /// Terminal fall speed of dust in air, m/s (DESIGN §5).
+    pub settling_speed: f32,
+}
+
+/// The transitions between grains, dust and smog (Sec. 5, DESIGN §2.9 and §2.13).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Transition {
+    /// All transitions (off: one scale of grains, Fig. 4c).
+    pub enabled: bool,
+    /// Particles may become smog (off: grains and dust only, Fig. 4b).
+    pub smog: bool,
+    /// Interior grains may split into dust.
+    pub split: bool,
+    /// Relative speed threshold `u_rel` of Eq. 15, m/s.
+    pub u_rel: f32,
+    /// Absolute speed threshold `u_max`, m/s.
+    pub u_max: f32,
+    /// Smog faster than this never condenses, m/s.
+    pub u_min: f32,
+    /// Smog slower than this is still (settles or dissipates), m/s.
+    pub u_stop: f32,
+    /// `alpha` of Eq. 17.
+    pub alpha: f32,
+    /// Density below which still smog dissipates, kg/m^3.
+    pub rho_dis: f32,
+    /// `k` of DESIGN §3: `1/a = clamp(round(|v| / u_max * k), 2, split_max)`.
+    pub split_gain: f32,
+    pub split_max: u32,
+    /// Mass of dust made from smog, as a fraction of a grain's mass.
+    pub dust_mass: f32,
+    /// `beta`: thresholds scale by `(r / r_grain)^beta` (size-dependent thresholds).
+    pub size_exponent: f32,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -91,6 +143,8 @@ pub struct Params {
     pub gravity: Vec3,
     pub solver: Solver,
     pub material: Material,
+    pub smog: Smog,
+    pub transition: Transition,
 }
 
 impl Default for Params {
@@ -121,6 +175,29 @@ impl Default for Params {
                 cohesion: 0.0,
                 wall_friction: 0.6,
                 particles_per_cell: 8,
+            },
+            smog: Smog {
+                enabled: true,
+                diffusion: 1e-5,
+                dissipation: 0.0,
+                air_drag: 2.0,
+                particle_drag: 5.0,
+                settling_speed: 0.04,
+            },
+            transition: Transition {
+                enabled: true,
+                smog: true,
+                split: true,
+                u_rel: 0.5,
+                u_max: 3.5,
+                u_min: 10.0,
+                u_stop: 0.01,
+                alpha: 1.0,
+                rho_dis: 1e-3,
+                split_gain: 2.0,
+                split_max: 8,
+                dust_mass: 0.25,
+                size_exponent: 0.0,
             },
         }
     }

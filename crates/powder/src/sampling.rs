@@ -39,7 +39,7 @@ pub struct BodyFill {
 }
 
 /// Samples `body` with `particles_per_cell` particles per `dx` cell (rounded to a cube
-/// `s^3` of sub-cells, one jittered sample each), inside `[0, domain_size]`. Particles get
+/// `s^3` of sub-cells, one jittered sample each, as `Material::samples_per_axis`), inside `[0, domain_size]`. Particles get
 /// `mass` each and ids from `first_id`. The rigid motion is `v + omega x (x - centroid)`.
 pub fn fill_body(
     body: &BodyFill,

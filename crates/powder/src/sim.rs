@@ -5,6 +5,7 @@ use crate::grid::MacGrid;
 use crate::ledger::Ledger;
 use crate::params::Params;
 use crate::particles::Particles;
+use crate::smog::SmogField;
 use crate::solids::Collider;
 use crate::step::{self, Scratch, SubstepReport};
 use crate::timing::StageTimes;
@@ -28,6 +29,15 @@ pub struct FrameReport {
     pub rigid_groups: u32,
     /// Substeps that had to exceed the CFL number to stay within `max_substeps`.
     pub cfl_violations: u32,
+    /// Iterations of the smog projection, summed over the substeps.
+    pub smog_pressure_iterations: u32,
+    /// Particles that became smog, grains that split into dust, dust made from smog.
+    pub to_smog: u32,
+    pub splits: u32,
+    pub condensed: u32,
+    /// Momentum moved from particles into smog and back, kg m/s (summed over substeps).
+    pub momentum_to_smog: [f64; 3],
+    pub momentum_from_smog: [f64; 3],
     pub stage_ms: StageTimes,
 }
 
@@ -37,6 +47,8 @@ pub struct Simulation {
     pub particles: Particles,
     pub colliders: Vec<Collider>,
     pub grid: MacGrid,
+    /// Dust smog (Eq. 13-14) on the grid's cells.
+    pub smog: SmogField,
     pub ledger: Ledger,
     /// Simulated time, s.
     pub time: f64,
@@ -44,6 +56,8 @@ pub struct Simulation {
     pub frame: u32,
     /// Next particle id to hand out.
     pub next_id: u32,
+    /// Substeps taken (seeds the transitions' jitter).
+    pub steps: u64,
     pub(crate) scratch: Scratch,
 }
 
@@ -58,15 +72,18 @@ impl Simulation {
         let ledger = Ledger::new(&particles);
         let next_id = particles.id.iter().max().map_or(0, |m| m + 1);
         let scratch = Scratch::new(&grid);
+        let smog = SmogField::new(&grid);
         Ok(Self {
             params,
             particles,
             colliders,
             grid,
+            smog,
             ledger,
             time: 0.0,
             frame: 0,
             next_id,
+            steps: 0,
             scratch,
         })
     }
@@ -108,6 +125,15 @@ impl Simulation {
             report.pressure_residual = report.pressure_residual.max(sub.pressure.relative_residual);
             report.pressure_unconverged += u32::from(!sub.pressure.converged);
             report.rigid_groups = sub.rigid_groups;
+            report.smog_pressure_iterations += sub.smog_pressure.iterations;
+            let tr = &sub.transitions;
+            report.to_smog += tr.to_smog;
+            report.splits += tr.splits;
+            report.condensed += tr.condensed;
+            for a in 0..3 {
+                report.momentum_to_smog[a] += tr.momentum_to_smog[a];
+                report.momentum_from_smog[a] += tr.momentum_from_smog[a];
+            }
             report.stage_ms.add(&sub.times);
         }
         self.time = end;

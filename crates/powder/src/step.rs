@@ -8,7 +8,9 @@ use crate::pressure::{self, Projection};
 use crate::sim::Simulation;
 use crate::timing::{timed, StageTimes};
 use crate::transfer::{self, P2gScratch};
-use powder_pressure::SolveStats;
+use crate::transition::{self, Pending, TransitionReport};
+use glam::Vec3;
+use powder_pressure::{PoissonSolver, SolveStats};
 use rayon::prelude::*;
 
 /// Buffers kept across substeps so that a step allocates nothing large.
@@ -18,6 +20,9 @@ pub struct Scratch {
     pub p2g: P2gScratch,
     pub projection: Projection,
     pub granular: GranularScratch,
+    /// Poisson solver of the smog's own projection (Eq. 13).
+    pub smog_solver: PoissonSolver,
+    pub pending: Pending,
 }
 
 impl Scratch {
@@ -27,6 +32,8 @@ impl Scratch {
             p2g: P2gScratch::new(grid),
             projection: Projection::new(grid),
             granular: GranularScratch::default(),
+            smog_solver: PoissonSolver::new(grid.n, grid.pressure_boundary()),
+            pending: Pending::default(),
         }
     }
 }
@@ -37,6 +44,9 @@ pub struct SubstepReport {
     pub pressure: SolveStats,
     pub rigid_groups: u32,
     pub rigid_cells: u32,
+    pub smog_pressure: SolveStats,
+    /// Particles to smog and dust (`to_smog`, `splits`) and smog to dust (`condensed`).
+    pub transitions: TransitionReport,
     pub times: StageTimes,
 }
 
@@ -61,13 +71,21 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         particles,
         colliders,
         grid,
+        smog,
         ledger,
         scratch,
+        next_id,
+        steps,
         ..
     } = sim;
     let mut t = StageTimes::default();
     let rho = params.material.density;
     let start = std::time::Instant::now();
+    let step_seed = params.seed ^ steps.wrapping_mul(0xD134_2543_DE82_EF95);
+    *steps += 1;
+    let mut rules = params.transition.clone();
+    rules.smog &= params.smog.enabled;
+    let transitions_on = rules.enabled && (rules.smog || rules.split);
 
     // Alg. 1 line 1: advect particles, keep them out of solids, let open sides take them.
     let outflow = timed(&mut t.advect, || {
@@ -111,18 +129,101 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
     let gran = timed(&mut t.granular, || {
         granular::apply(grid, &mut scratch.granular, &params.material, dt)
     });
+    // Lines 7-8: relative velocity (Eq. 15), then particles to smog and dust (Eq. 16).
+    let mut report = TransitionReport::default();
+    scratch.pending.remove.clear();
+    if transitions_on {
+        report = timed(&mut t.transition, || {
+            let fates =
+                transition::decide(particles, grid, &rules, params.material.grain_mass(grid.dx));
+            transition::particles_to_smog_and_dust(
+                particles,
+                &fates,
+                grid,
+                smog,
+                &params.material,
+                step_seed,
+                next_id,
+                &mut scratch.pending,
+            )
+        });
+    }
     // Line 9: frictional boundary (Eq. 18), then grid to particles (Eq. 5-6).
     timed(&mut t.g2p, || {
         boundary::apply_friction(grid, scratch.granular.groups(), rho, dt);
         boundary::extrapolate_velocity(grid);
         transfer::grid_to_particles(particles, grid, &params.solver);
     });
+    let mut smog_stats = SolveStats::default();
+    if params.smog.enabled {
+        let sp = &params.smog;
+        smog_stats = timed(&mut t.smog, || {
+            // Lines 10-13: smog velocity (Eq. 13): advection, drag, projection.
+            smog.advect_velocity(dt);
+            smog.apply_air_drag(sp.air_drag, Vec3::ZERO, dt);
+            transition::drag_particles(
+                particles,
+                smog,
+                grid,
+                &scratch.cell_start,
+                &scratch.pending.remove,
+                sp.particle_drag,
+                dt,
+            );
+            let s = &params.solver;
+            let stats = smog.project(
+                grid,
+                &mut scratch.smog_solver,
+                s.pressure_tolerance,
+                s.pressure_max_iterations,
+            );
+            // Smog density (Eq. 14): advection with settling, diffusion, dissipation.
+            ledger.outflow += smog.advect_density(grid, sp.settling_speed, dt);
+            smog.diffuse(grid, sp.diffusion, dt);
+            ledger.dissipated += smog.dissipate(sp.dissipation, dt);
+            stats
+        });
+        // Lines 14-15: smog to dust (Eq. 17).
+        if rules.enabled {
+            let r = timed(&mut t.transition, || {
+                transition::smog_to_dust(
+                    smog,
+                    grid,
+                    &rules,
+                    &params.material,
+                    step_seed,
+                    next_id,
+                    &mut scratch.pending,
+                )
+            });
+            ledger.dissipated += r.dissipated;
+            report.condensed = r.condensed;
+            report.mass_from_smog = r.mass_from_smog;
+            report.momentum_from_smog = r.momentum_from_smog;
+            report.dissipated = r.dissipated;
+        }
+    }
+    // The store changes only now, in particle order.
+    if scratch.pending.remove.iter().any(|&r| r) {
+        particles.retain_mask(
+            &scratch
+                .pending
+                .remove
+                .iter()
+                .map(|r| !r)
+                .collect::<Vec<_>>(),
+        );
+    }
+    particles.append(&mut scratch.pending.spawn);
     ledger.recount(particles);
+    ledger.smog = smog.mass();
     t.total = start.elapsed().as_secs_f64() * 1e3;
     SubstepReport {
         pressure: stats,
         rigid_groups: gran.groups,
         rigid_cells: gran.rigid_cells,
+        smog_pressure: smog_stats,
+        transitions: report,
         times: t,
     }
 }

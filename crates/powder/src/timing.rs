@@ -14,6 +14,10 @@ pub struct StageTimes {
     pub pressure: f64,
     pub granular: f64,
     pub g2p: f64,
+    /// Particles to smog and dust, and smog to dust (Sec. 5).
+    pub transition: f64,
+    /// Smog velocity and density (Eq. 13-14).
+    pub smog: f64,
     pub total: f64,
 }
 
@@ -27,6 +31,8 @@ impl StageTimes {
         self.pressure += o.pressure;
         self.granular += o.granular;
         self.g2p += o.g2p;
+        self.transition += o.transition;
+        self.smog += o.smog;
         self.total += o.total;
     }
 
@@ -40,6 +46,8 @@ impl StageTimes {
             pressure: self.pressure * s,
             granular: self.granular * s,
             g2p: self.g2p * s,
+            transition: self.transition * s,
+            smog: self.smog * s,
             total: self.total * s,
         }
     }

@@ -15,7 +15,19 @@ impl Stencil {
     /// cell of a wall clamp to the outermost nodes, so weights always sum to one.
     #[inline]
     pub fn new(x: Vec3, inv_dx: f32, axis: usize, dims: [usize; 3]) -> Self {
-        let s = x * inv_dx - face_offset(axis);
+        Self::with_offset(x, inv_dx, face_offset(axis), dims)
+    }
+
+    /// Stencil on the lattice of cell centres (dims = cells).
+    #[inline]
+    pub fn cell_centred(x: Vec3, inv_dx: f32, dims: [usize; 3]) -> Self {
+        Self::with_offset(x, inv_dx, Vec3::splat(0.5), dims)
+    }
+
+    /// Stencil on a lattice whose node `(0, 0, 0)` sits at `offset` cells from the origin.
+    #[inline]
+    pub fn with_offset(x: Vec3, inv_dx: f32, offset: Vec3, dims: [usize; 3]) -> Self {
+        let s = x * inv_dx - offset;
         let mut base = [0usize; 3];
         let mut frac = Vec3::ZERO;
         for d in 0..3 {

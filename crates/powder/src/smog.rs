@@ -1,0 +1,717 @@
+//! Dust smog (Alg. 1 lines 10-13, Eq. 13-14): a density field `rho` (kg of dust per m^3)
+//! riding its own MAC velocity field `u_d`, on the cells of the particle grid.
+//!
+//! Mass is kept exactly: density moves only by antisymmetric fluxes between cells, and
+//! what leaves (dissipation, open sides, condensation) is counted. The smog's momentum
+//! is `sum_f rho_f dx^3 u_f` with `rho_f` the mean density of the two cells a face
+//! separates; adding or removing mass `m` in a cell while its faces keep their velocity
+//! changes that momentum by exactly `m` times the cell's velocity, which is what the
+//! transitions rely on.
+
+use crate::grid::kernel::Stencil;
+use crate::grid::{face_dims, face_offset, FaceField, Label, MacGrid};
+use glam::Vec3;
+use powder_pressure::{Cell, PoissonSolver, SolveStats};
+use rayon::prelude::*;
+
+/// Largest Courant number of one density-advection pass; larger steps are split.
+const MAX_COURANT: f32 = 0.5;
+/// Jacobi sweeps of the implicit diffusion solve.
+const DIFFUSION_SWEEPS: usize = 8;
+
+/// The smog state and its reused buffers.
+#[derive(Clone)]
+pub struct SmogField {
+    /// Cells along x, y, z (the particle grid's).
+    pub n: [usize; 3],
+    pub dx: f32,
+    /// Density per cell, kg/m^3. Kept in f64 so that the ledger closes to 1e-9: f32
+    /// would round away ~1e-7 of a cell's mass at every flux.
+    pub rho: Vec<f64>,
+    /// Smog velocity `u_d` on the faces, m/s.
+    pub vel: [FaceField; 3],
+    /// Per side (`-x, +x, -y, +y, -z, +z`): open instead of a wall.
+    pub open: [bool; 6],
+    /// Per-pass fluxes, in density units of the upwind cell, one lattice per axis.
+    flux: [Vec<f64>; 3],
+    cells: Vec<Cell>,
+    rhs: Vec<f64>,
+    p: Vec<f64>,
+    solver_dims: [usize; 3],
+}
+
+impl SmogField {
+    pub fn new(grid: &MacGrid) -> Self {
+        let n = grid.n;
+        let cells = grid.cell_count();
+        let lattice = |a| FaceField::new(face_dims(n, a));
+        Self {
+            n,
+            dx: grid.dx,
+            rho: vec![0.0; cells],
+            vel: [lattice(0), lattice(1), lattice(2)],
+            open: grid.open,
+            flux: [0, 1, 2].map(|a| vec![0.0; lattice(a).data.len()]),
+            cells: vec![Cell::Fluid; cells],
+            rhs: vec![0.0; cells],
+            p: vec![0.0; cells],
+            solver_dims: n,
+        }
+    }
+
+    #[inline]
+    pub fn cell(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.n[0] * (j + self.n[1] * k)
+    }
+
+    #[inline]
+    fn coords(&self, c: usize) -> [usize; 3] {
+        [
+            c % self.n[0],
+            (c / self.n[0]) % self.n[1],
+            c / (self.n[0] * self.n[1]),
+        ]
+    }
+
+    /// Total smog mass, kg, in f64.
+    pub fn mass(&self) -> f64 {
+        let v = (self.dx as f64).powi(3);
+        self.rho
+            .par_chunks(4096)
+            .map(|c| c.iter().sum::<f64>())
+            .collect::<Vec<_>>()
+            .iter()
+            .sum::<f64>()
+            * v
+    }
+
+    /// Smog momentum `sum_f rho_f dx^3 u_f`, kg m/s.
+    pub fn momentum(&self) -> [f64; 3] {
+        let v = (self.dx as f64).powi(3);
+        let mut out = [0.0; 3];
+        for (a, o) in out.iter_mut().enumerate() {
+            let f = &self.vel[a];
+            let mut s = 0.0f64;
+            for k in 0..f.dims[2] {
+                for j in 0..f.dims[1] {
+                    for i in 0..f.dims[0] {
+                        let u = f.at(i, j, k);
+                        if u != 0.0 {
+                            s += self.face_density(a, [i, j, k]) * u as f64;
+                        }
+                    }
+                }
+            }
+            *o = s * v;
+        }
+        out
+    }
+
+    /// Mean density of the two cells face `f` of lattice `a` separates (0 beyond the grid).
+    #[inline]
+    pub fn face_density(&self, a: usize, f: [usize; 3]) -> f64 {
+        let mut s = 0.0;
+        if f[a] > 0 {
+            let mut c = f;
+            c[a] -= 1;
+            s += self.rho[self.cell(c[0], c[1], c[2])];
+        }
+        if f[a] < self.n[a] {
+            s += self.rho[self.cell(f[0], f[1], f[2])];
+        }
+        0.5 * s
+    }
+
+    /// Smog velocity at the centre of cell `c`: the mean of its faces, m/s.
+    #[inline]
+    pub fn cell_velocity(&self, c: usize) -> Vec3 {
+        let [i, j, k] = self.coords(c);
+        let (u, v, w) = (&self.vel[0], &self.vel[1], &self.vel[2]);
+        0.5 * Vec3::new(
+            u.at(i, j, k) + u.at(i + 1, j, k),
+            v.at(i, j, k) + v.at(i, j + 1, k),
+            w.at(i, j, k) + w.at(i, j, k + 1),
+        )
+    }
+
+    /// Velocity interpolated at `x`, m/s.
+    pub fn velocity_at(&self, x: Vec3) -> Vec3 {
+        interpolate(&self.vel, x, self.dx)
+    }
+
+    /// Adds mass `m` moving at `v` to cell `c`, keeping momentum exactly: the mass alone
+    /// brings `m u_c`; the faces of the cell take the rest, `m (v - u_c)`, half each.
+    pub fn add_to_cell(&mut self, c: usize, m: f64, v: Vec3) {
+        if m <= 0.0 {
+            return;
+        }
+        let uc = self.cell_velocity(c);
+        let vol = (self.dx as f64).powi(3);
+        self.rho[c] += m / vol;
+        let [i, j, k] = self.coords(c);
+        for a in 0..3 {
+            let dp = 0.5 * m * (v[a] - uc[a]) as f64;
+            for f in [[i, j, k], {
+                let mut h = [i, j, k];
+                h[a] += 1;
+                h
+            }] {
+                let rho_f = self.face_density(a, f);
+                let idx = self.vel[a].idx(f[0], f[1], f[2]);
+                self.vel[a].data[idx] += (dp / (rho_f * vol)) as f32;
+            }
+        }
+    }
+
+    /// Adds momentum `j` (kg m/s) to the smog of cell `c`, half on each of its faces per
+    /// axis. The cell must hold smog.
+    pub fn add_momentum(&mut self, c: usize, j: Vec3) {
+        let vol = (self.dx as f64).powi(3);
+        let [i, jj, k] = self.coords(c);
+        for a in 0..3 {
+            let dp = 0.5 * j[a] as f64;
+            let mut hi = [i, jj, k];
+            hi[a] += 1;
+            for f in [[i, jj, k], hi] {
+                let rho_f = self.face_density(a, f);
+                if rho_f > 0.0 {
+                    let idx = self.vel[a].idx(f[0], f[1], f[2]);
+                    self.vel[a].data[idx] += (dp / (rho_f * vol)) as f32;
+                }
+            }
+        }
+    }
+
+    /// Removes mass `m` from cell `c` (its faces keep their velocity, so the smog loses
+    /// `m` times the cell's velocity). Returns that velocity.
+    pub fn take_from_cell(&mut self, c: usize, m: f64) -> Vec3 {
+        let uc = self.cell_velocity(c);
+        self.rho[c] = (self.rho[c] - m / (self.dx as f64).powi(3)).max(0.0);
+        uc
+    }
+
+    /// Deposits a particle of mass `m` at `x` moving at `v` into the Air cells among the
+    /// 8 around it, by trilinear weights renormalised over those cells (DESIGN §2.9).
+    /// Returns false, changing nothing, when none of them is Air.
+    pub fn deposit(&mut self, grid: &MacGrid, x: Vec3, m: f32, v: Vec3) -> bool {
+        let (cells, weights) = air_stencil(grid, x);
+        let total: f64 = weights.iter().map(|&w| w as f64).sum();
+        if total <= 0.0 {
+            return false;
+        }
+        // The last cell takes the remainder, so the parts add up to `m` exactly.
+        let m = m as f64;
+        let mut left = m;
+        let last = weights.iter().rposition(|&w| w > 0.0).unwrap_or(0);
+        for q in 0..8 {
+            if weights[q] <= 0.0 {
+                continue;
+            }
+            let mq = if q == last {
+                left
+            } else {
+                m * weights[q] as f64 / total
+            };
+            left -= mq;
+            self.add_to_cell(cells[q], mq, v);
+        }
+        true
+    }
+
+    /// Eq. 13, advection of `u_d` by itself: semi-Lagrangian MacCormack, clamped to the
+    /// values around the departure point so it cannot overshoot (Selle et al. 2008).
+    pub fn advect_velocity(&mut self, dt: f32) {
+        let dx = self.dx;
+        let src = self.vel.clone();
+        for a in 0..3 {
+            let dims = src[a].dims;
+            let off = face_offset(a);
+            let out = &mut self.vel[a].data;
+            out.par_iter_mut().enumerate().for_each(|(idx, o)| {
+                let f = [
+                    idx % dims[0],
+                    (idx / dims[0]) % dims[1],
+                    idx / (dims[0] * dims[1]),
+                ];
+                let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
+                let u = interpolate(&src, x, dx);
+                if u == Vec3::ZERO {
+                    *o = src[a].data[idx];
+                    return;
+                }
+                let back = x - u * dt;
+                let (forward, lo, hi) = sample_with_bounds(&src[a], back, dx, a);
+                // Trace forward from the departure point and correct by half the error.
+                let u_back = interpolate(&src, back, dx);
+                let again = sample_with_bounds(&src[a], back + u_back * dt, dx, a).0;
+                *o = (forward + 0.5 * (src[a].data[idx] - again)).clamp(lo, hi);
+            });
+        }
+    }
+
+    /// Relaxes `u_d` towards the air velocity `wind` at rate `k` (exact for any `dt`).
+    pub fn apply_air_drag(&mut self, k: f32, wind: Vec3, dt: f32) {
+        let s = 1.0 - (-k * dt).exp();
+        for a in 0..3 {
+            let target = wind[a];
+            self.vel[a]
+                .data
+                .par_iter_mut()
+                .for_each(|u| *u += (target - *u) * s);
+        }
+    }
+
+    /// Makes `u_d` divergence-free in the air: colliders and walls are still solids,
+    /// Material cells are solids moving with the grains (their faces take the grain grid's
+    /// velocity), open sides are free. Returns the solve's statistics.
+    pub fn project(
+        &mut self,
+        grid: &MacGrid,
+        solver: &mut PoissonSolver,
+        tolerance: f64,
+        max_iterations: u32,
+    ) -> SolveStats {
+        debug_assert_eq!(self.solver_dims, grid.n);
+        self.cells
+            .par_iter_mut()
+            .zip(grid.label.par_iter())
+            .for_each(|(c, l)| {
+                *c = if *l == Label::Air {
+                    Cell::Fluid
+                } else {
+                    Cell::Solid
+                };
+            });
+        // Faces touching a solid take its velocity: the grains' where Material, else zero.
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            let cells = &self.cells;
+            let open = self.open;
+            let n = self.n;
+            let grain = &grid.vel[a].data;
+            self.vel[a]
+                .data
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(idx, u)| {
+                    let f = [
+                        idx % dims[0],
+                        (idx / dims[0]) % dims[1],
+                        idx / (dims[0] * dims[1]),
+                    ];
+                    let side = |lo: bool| -> Option<usize> {
+                        let mut c = f;
+                        if lo {
+                            if f[a] == 0 {
+                                return None;
+                            }
+                            c[a] -= 1;
+                        } else if f[a] == n[a] {
+                            return None;
+                        }
+                        Some(c[0] + n[0] * (c[1] + n[1] * c[2]))
+                    };
+                    let mut touches_material = false;
+                    let mut touches_solid = false;
+                    for (lo, s) in [(true, side(true)), (false, side(false))] {
+                        match s {
+                            None => touches_solid |= !open[2 * a + usize::from(!lo)],
+                            Some(c) if cells[c] == Cell::Solid => {
+                                if grid.label[c] == Label::Fluid {
+                                    touches_material = true;
+                                } else {
+                                    touches_solid = true;
+                                }
+                            }
+                            Some(_) => {}
+                        }
+                    }
+                    if touches_solid {
+                        *u = 0.0;
+                    } else if touches_material {
+                        *u = grain[idx];
+                    }
+                });
+        }
+        let dx = self.dx;
+        let div: Vec<f64> = (0..self.rho.len())
+            .into_par_iter()
+            .map(|c| {
+                if self.cells[c] == Cell::Fluid {
+                    -(self.divergence(c) * dx * dx) as f64
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        self.rhs.copy_from_slice(&div);
+        let stats = solver.solve(
+            &self.cells,
+            &self.rhs,
+            &mut self.p,
+            tolerance,
+            max_iterations,
+        );
+        // u -= grad p on faces with a Fluid side and no Solid side.
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            let (cells, p, open, n) = (&self.cells, &self.p, self.open, self.n);
+            self.vel[a]
+                .data
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(idx, u)| {
+                    let f = [
+                        idx % dims[0],
+                        (idx / dims[0]) % dims[1],
+                        idx / (dims[0] * dims[1]),
+                    ];
+                    let cell_at = |lo: bool| -> (Cell, f64) {
+                        let mut c = f;
+                        if lo {
+                            if f[a] == 0 {
+                                return (if open[2 * a] { Cell::Air } else { Cell::Solid }, 0.0);
+                            }
+                            c[a] -= 1;
+                        } else if f[a] == n[a] {
+                            return (
+                                if open[2 * a + 1] {
+                                    Cell::Air
+                                } else {
+                                    Cell::Solid
+                                },
+                                0.0,
+                            );
+                        }
+                        let i = c[0] + n[0] * (c[1] + n[1] * c[2]);
+                        (cells[i], p[i])
+                    };
+                    let (lo, p_lo) = cell_at(true);
+                    let (hi, p_hi) = cell_at(false);
+                    if lo == Cell::Solid
+                        || hi == Cell::Solid
+                        || (lo != Cell::Fluid && hi != Cell::Fluid)
+                    {
+                        return;
+                    }
+                    *u -= ((p_hi - p_lo) / dx as f64) as f32;
+                });
+        }
+        stats
+    }
+
+    /// Divergence of `u_d` in cell `c`, 1/s.
+    pub fn divergence(&self, c: usize) -> f32 {
+        let [i, j, k] = self.coords(c);
+        let (u, v, w) = (&self.vel[0], &self.vel[1], &self.vel[2]);
+        (u.at(i + 1, j, k) - u.at(i, j, k) + v.at(i, j + 1, k) - v.at(i, j, k) + w.at(i, j, k + 1)
+            - w.at(i, j, k))
+            / self.dx
+    }
+
+    /// Eq. 14, advection: `rho` moves with `u_d` plus the settling velocity `-w_s y`, in
+    /// flux form with slope-limited upwind fluxes (second order where smooth). Fluxes
+    /// never take more than a cell holds, so density stays non-negative and the sum is
+    /// kept exactly, but for what leaves through open sides (returned, kg).
+    pub fn advect_density(&mut self, grid: &MacGrid, settling: f32, dt: f32) -> f64 {
+        if !self.rho.par_iter().any(|&r| r > 0.0) {
+            return 0.0;
+        }
+        let vmax = (0..3)
+            .map(|a| {
+                self.vel[a]
+                    .data
+                    .par_iter()
+                    .map(|u| u.abs())
+                    .reduce(|| 0.0, f32::max)
+                    + if a == 1 { settling } else { 0.0 }
+            })
+            .fold(0.0, f32::max);
+        let passes = ((vmax * dt / self.dx / MAX_COURANT).ceil() as usize).max(1);
+        let h = dt / passes as f32;
+        let mut out = 0.0;
+        for _ in 0..passes {
+            out += self.advect_pass(grid, settling, h);
+        }
+        out
+    }
+
+    fn advect_pass(&mut self, grid: &MacGrid, settling: f32, dt: f32) -> f64 {
+        let n = self.n;
+        let dx = self.dx;
+        let open = self.open;
+        let blocked = |c: usize| grid.label[c] == Label::Solid;
+        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+        // Fluxes through each face, in density units (kg/m^3 moved into the high side).
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            let vel = &self.vel[a].data;
+            let rho = &self.rho;
+            self.flux[a]
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(idx, fl)| {
+                    let f = [
+                        idx % dims[0],
+                        (idx / dims[0]) % dims[1],
+                        idx / (dims[0] * dims[1]),
+                    ];
+                    let u = vel[idx] - if a == 1 { settling } else { 0.0 };
+                    *fl = 0.0;
+                    let cell_at = |d: isize| -> Option<usize> {
+                        let q = f[a] as isize + d;
+                        if q < 0 || q >= n[a] as isize {
+                            return None;
+                        }
+                        let mut c = f;
+                        c[a] = q as usize;
+                        Some(lin(c))
+                    };
+                    let courant = (u * dt / dx) as f64;
+                    match (cell_at(-1), cell_at(0)) {
+                        (Some(l), Some(h)) if !blocked(l) && !blocked(h) => {
+                            // Upwind cell with a minmod-limited slope (MUSCL).
+                            let (up, down, far) = if u > 0.0 {
+                                (l, h, cell_at(-2))
+                            } else {
+                                (h, l, cell_at(1))
+                            };
+                            let r_up = rho[up];
+                            let r_far = far.filter(|&c| !blocked(c)).map_or(r_up, |c| rho[c]);
+                            let slope = minmod(r_up - r_far, rho[down] - r_up);
+                            let face = r_up + 0.5 * (1.0 - courant.abs().min(1.0)) * slope;
+                            *fl = courant * face.max(0.0);
+                        }
+                        // Out through an open side; nothing comes in.
+                        (Some(l), None) if open[2 * a + 1] && u > 0.0 && !blocked(l) => {
+                            *fl = courant * rho[l]
+                        }
+                        (None, Some(h)) if open[2 * a] && u < 0.0 && !blocked(h) => {
+                            *fl = courant * rho[h]
+                        }
+                        _ => {}
+                    }
+                });
+        }
+        // Scale each cell's outgoing fluxes so it never gives more than it holds.
+        let flux = &self.flux;
+        let rho = &self.rho;
+        let fidx = |a: usize, f: [usize; 3]| {
+            let d = self.vel[a].dims;
+            f[0] + d[0] * (f[1] + d[1] * f[2])
+        };
+        let scale: Vec<f64> = (0..rho.len())
+            .into_par_iter()
+            .map(|c| {
+                let ijk = self.coords(c);
+                let mut outgoing = 0.0f64;
+                for a in 0..3 {
+                    let mut hi = ijk;
+                    hi[a] += 1;
+                    outgoing += flux[a][fidx(a, hi)].max(0.0) + (-flux[a][fidx(a, ijk)]).max(0.0);
+                }
+                if outgoing > rho[c] {
+                    rho[c] / outgoing
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            self.flux[a]
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(idx, fl)| {
+                    let f = [
+                        idx % dims[0],
+                        (idx / dims[0]) % dims[1],
+                        idx / (dims[0] * dims[1]),
+                    ];
+                    let donor = if *fl > 0.0 {
+                        (f[a] > 0).then(|| {
+                            let mut c = f;
+                            c[a] -= 1;
+                            c
+                        })
+                    } else {
+                        (f[a] < n[a]).then_some(f)
+                    };
+                    if let Some(c) = donor {
+                        *fl *= scale[lin(c)];
+                    }
+                });
+        }
+        // Apply (antisymmetric, so the sum is kept) and count what left.
+        let flux = &self.flux;
+        let rho = &self.rho;
+        let new: Vec<f64> = (0..rho.len())
+            .into_par_iter()
+            .map(|c| {
+                let ijk = self.coords(c);
+                let mut r = rho[c];
+                for a in 0..3 {
+                    let mut hi = ijk;
+                    hi[a] += 1;
+                    r += flux[a][fidx(a, ijk)] - flux[a][fidx(a, hi)];
+                }
+                r.max(0.0)
+            })
+            .collect();
+        let vol = (dx as f64).powi(3);
+        let mut left = 0.0f64;
+        for a in 0..3 {
+            let d = self.vel[a].dims;
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let f = [i, j, k];
+                        if f[a] == 0 {
+                            left += (-flux[a][fidx(a, f)]).max(0.0) * vol;
+                        } else if f[a] == n[a] {
+                            left += flux[a][fidx(a, f)].max(0.0) * vol;
+                        }
+                    }
+                }
+            }
+        }
+        self.rho = new;
+        left
+    }
+
+    /// Eq. 14, diffusion `mu lap(rho)`, implicit: Jacobi sweeps of `(1 - dt mu lap) r = rho`
+    /// give `r`, and the step applies the fluxes `dt mu grad r` between cells, so mass is
+    /// kept exactly even where the sweeps have not converged. Solids take no flux.
+    pub fn diffuse(&mut self, grid: &MacGrid, mu: f32, dt: f32) {
+        if mu <= 0.0 || !self.rho.par_iter().any(|&r| r > 0.0) {
+            return;
+        }
+        let n = self.n;
+        let lambda = (mu * dt / (self.dx * self.dx)) as f64;
+        let open_cell = |c: usize| grid.label[c] != Label::Solid;
+        let neighbours = |c: usize| -> [Option<usize>; 6] {
+            let [i, j, k] = [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])];
+            let mut out = [None; 6];
+            let ijk = [i, j, k];
+            for a in 0..3 {
+                for (s, d) in [(0usize, -1isize), (1, 1)] {
+                    let q = ijk[a] as isize + d;
+                    if q >= 0 && q < n[a] as isize {
+                        let mut m = ijk;
+                        m[a] = q as usize;
+                        let id = m[0] + n[0] * (m[1] + n[1] * m[2]);
+                        if open_cell(id) {
+                            out[2 * a + s] = Some(id);
+                        }
+                    }
+                }
+            }
+            out
+        };
+        let rho0 = self.rho.clone();
+        let mut r = rho0.clone();
+        for _ in 0..DIFFUSION_SWEEPS {
+            let prev = r.clone();
+            r.par_iter_mut().enumerate().for_each(|(c, out)| {
+                if !open_cell(c) {
+                    return;
+                }
+                let nb = neighbours(c);
+                let count = nb.iter().flatten().count() as f64;
+                let sum: f64 = nb.iter().flatten().map(|&q| prev[q]).sum();
+                *out = (rho0[c] + lambda * sum) / (1.0 + lambda * count);
+            });
+        }
+        // Conservative update from the fluxes of `r`, limited so no cell goes negative.
+        let new: Vec<f64> = (0..rho0.len())
+            .into_par_iter()
+            .map(|c| {
+                if !open_cell(c) {
+                    return rho0[c];
+                }
+                let nb = neighbours(c);
+                let change: f64 = nb.iter().flatten().map(|&q| lambda * (r[q] - r[c])).sum();
+                rho0[c] + change
+            })
+            .collect();
+        if new.par_iter().all(|&x| x >= 0.0) {
+            self.rho = new;
+        }
+    }
+
+    /// Eq. 14, dissipation `-d rho`, exact for any step. Returns the mass removed, kg.
+    pub fn dissipate(&mut self, d: f32, dt: f32) -> f64 {
+        if d <= 0.0 {
+            return 0.0;
+        }
+        let keep = ((-d * dt) as f64).exp();
+        let before = self.mass();
+        self.rho.par_iter_mut().for_each(|r| *r *= keep);
+        before - self.mass()
+    }
+}
+
+/// Cells around `x` on the cell-centred lattice and their trilinear weights, zero for any
+/// that is not Air.
+pub fn air_stencil(grid: &MacGrid, x: Vec3) -> ([usize; 8], [f32; 8]) {
+    let st = Stencil::cell_centred(x, 1.0 / grid.dx, grid.n);
+    let mut cells = [0usize; 8];
+    let mut weights = [0.0f32; 8];
+    let mut q = 0;
+    for dk in 0..2 {
+        for dj in 0..2 {
+            for di in 0..2 {
+                let c = grid.cell(
+                    (st.base[0] + di).min(grid.n[0] - 1),
+                    (st.base[1] + dj).min(grid.n[1] - 1),
+                    (st.base[2] + dk).min(grid.n[2] - 1),
+                );
+                cells[q] = c;
+                weights[q] = if grid.label[c] == Label::Air {
+                    st.weight(di, dj, dk)
+                } else {
+                    0.0
+                };
+                q += 1;
+            }
+        }
+    }
+    (cells, weights)
+}
+
+#[inline]
+fn minmod(a: f64, b: f64) -> f64 {
+    if a * b <= 0.0 {
+        0.0
+    } else if a.abs() < b.abs() {
+        a
+    } else {
+        b
+    }
+}
+
+/// Trilinear interpolation of the three face lattices at `x`, m/s.
+pub fn interpolate(vel: &[FaceField; 3], x: Vec3, dx: f32) -> Vec3 {
+    let mut out = Vec3::ZERO;
+    for a in 0..3 {
+        out[a] = sample_with_bounds(&vel[a], x, dx, a).0;
+    }
+    out
+}
+
+/// Component `a` at `x`, with the smallest and largest of the 8 nodes used.
+fn sample_with_bounds(f: &FaceField, x: Vec3, dx: f32, a: usize) -> (f32, f32, f32) {
+    let st = Stencil::new(x, 1.0 / dx, a, f.dims);
+    let (mut s, mut lo, mut hi) = (0.0, f32::INFINITY, f32::NEG_INFINITY);
+    for dk in 0..2 {
+        for dj in 0..2 {
+            for di in 0..2 {
+                let v = f.at(st.base[0] + di, st.base[1] + dj, st.base[2] + dk);
+                s += st.weight(di, dj, dk) * v;
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        }
+    }
+    (s, lo, hi)
+}
