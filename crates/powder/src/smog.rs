@@ -15,7 +15,7 @@ use powder_pressure::{Cell, PoissonSolver, SolveStats};
 use rayon::prelude::*;
 
 /// Largest Courant number of one density-advection pass; larger steps are split.
-const MAX_COURANT: f32 = 0.5;
+const MAX_COURANT: f32 = 0.9;
 /// Jacobi sweeps of the implicit diffusion solve.
 const DIFFUSION_SWEEPS: usize = 8;
 
@@ -430,21 +430,32 @@ impl SmogField {
         let passes = ((vmax * dt / self.dx / MAX_COURANT).ceil() as usize).max(1);
         let h = dt / passes as f32;
         let mut out = 0.0;
-        for _ in 0..passes {
-            out += self.advect_pass(grid, settling, h);
+        for pass in 0..passes {
+            out += self.advect_pass(grid, settling, h, pass % 2 == 1);
         }
         out
     }
 
-    fn advect_pass(&mut self, grid: &MacGrid, settling: f32, dt: f32) -> f64 {
+    /// One pass: a 1D sweep per axis (Strang-alternated), each conservative and positive.
+    fn advect_pass(&mut self, grid: &MacGrid, settling: f32, dt: f32, reverse: bool) -> f64 {
+        let order = if reverse { [2, 1, 0] } else { [0, 1, 2] };
+        order
+            .iter()
+            .map(|&a| self.sweep(grid, settling, dt, a))
+            .sum()
+    }
+
+    /// Flux-form advection along axis `a`. Returns the mass that left through open sides, kg.
+    fn sweep(&mut self, grid: &MacGrid, settling: f32, dt: f32, a: usize) -> f64 {
         let n = self.n;
         let dx = self.dx;
         let open = self.open;
         let blocked = |c: usize| grid.label[c] == Label::Solid;
         let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+        let dims = self.vel[a].dims;
+        let fidx = |f: [usize; 3]| f[0] + dims[0] * (f[1] + dims[1] * f[2]);
         // Fluxes through each face, in density units (kg/m^3 moved into the high side).
-        for a in 0..3 {
-            let dims = self.vel[a].dims;
+        {
             let vel = &self.vel[a].data;
             let rho = &self.rho;
             self.flux[a]
@@ -465,28 +476,31 @@ impl SmogField {
                         }
                         let mut c = f;
                         c[a] = q as usize;
-                        Some(lin(c))
+                        Some(lin(c)).filter(|&c| !blocked(c))
                     };
                     let courant = (u * dt / dx) as f64;
                     match (cell_at(-1), cell_at(0)) {
-                        (Some(l), Some(h)) if !blocked(l) && !blocked(h) => {
-                            // Upwind cell with a minmod-limited slope (MUSCL).
+                        (Some(l), Some(h)) => {
                             let (up, down, far) = if u > 0.0 {
                                 (l, h, cell_at(-2))
                             } else {
                                 (h, l, cell_at(1))
                             };
                             let r_up = rho[up];
-                            let r_far = far.filter(|&c| !blocked(c)).map_or(r_up, |c| rho[c]);
-                            let slope = minmod(r_up - r_far, rho[down] - r_up);
-                            let face = r_up + 0.5 * (1.0 - courant.abs().min(1.0)) * slope;
+                            let r_far = far.map_or(r_up, |c| rho[c]);
+                            // QUICKEST (Leonard 1979): third order in space and time. It is not
+                            // limited, which keeps peaks; positivity comes from the scaling below.
+                            let c = courant.abs().min(1.0);
+                            let r_down = rho[down];
+                            let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
+                                - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
                             *fl = courant * face.max(0.0);
                         }
                         // Out through an open side; nothing comes in.
-                        (Some(l), None) if open[2 * a + 1] && u > 0.0 && !blocked(l) => {
+                        (Some(l), None) if f[a] == n[a] && open[2 * a + 1] && u > 0.0 => {
                             *fl = courant * rho[l]
                         }
-                        (None, Some(h)) if open[2 * a] && u < 0.0 && !blocked(h) => {
+                        (None, Some(h)) if f[a] == 0 && open[2 * a] && u < 0.0 => {
                             *fl = courant * rho[h]
                         }
                         _ => {}
@@ -494,88 +508,68 @@ impl SmogField {
                 });
         }
         // Scale each cell's outgoing fluxes so it never gives more than it holds.
-        let flux = &self.flux;
-        let rho = &self.rho;
-        let fidx = |a: usize, f: [usize; 3]| {
-            let d = self.vel[a].dims;
-            f[0] + d[0] * (f[1] + d[1] * f[2])
-        };
-        let scale: Vec<f64> = (0..rho.len())
-            .into_par_iter()
-            .map(|c| {
-                let ijk = self.coords(c);
-                let mut outgoing = 0.0f64;
-                for a in 0..3 {
+        let scale: Vec<f64> = {
+            let (flux, rho) = (&self.flux[a], &self.rho);
+            (0..rho.len())
+                .into_par_iter()
+                .map(|c| {
+                    let ijk = self.coords(c);
                     let mut hi = ijk;
                     hi[a] += 1;
-                    outgoing += flux[a][fidx(a, hi)].max(0.0) + (-flux[a][fidx(a, ijk)]).max(0.0);
-                }
-                if outgoing > rho[c] {
-                    rho[c] / outgoing
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        for a in 0..3 {
-            let dims = self.vel[a].dims;
-            self.flux[a]
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(idx, fl)| {
-                    let f = [
-                        idx % dims[0],
-                        (idx / dims[0]) % dims[1],
-                        idx / (dims[0] * dims[1]),
-                    ];
-                    let donor = if *fl > 0.0 {
-                        (f[a] > 0).then(|| {
-                            let mut c = f;
-                            c[a] -= 1;
-                            c
-                        })
+                    let outgoing = flux[fidx(hi)].max(0.0) + (-flux[fidx(ijk)]).max(0.0);
+                    if outgoing > rho[c] {
+                        rho[c] / outgoing
                     } else {
-                        (f[a] < n[a]).then_some(f)
-                    };
-                    if let Some(c) = donor {
-                        *fl *= scale[lin(c)];
+                        1.0
                     }
-                });
-        }
-        // Apply (antisymmetric, so the sum is kept) and count what left.
-        let flux = &self.flux;
-        let rho = &self.rho;
-        let new: Vec<f64> = (0..rho.len())
-            .into_par_iter()
-            .map(|c| {
-                let ijk = self.coords(c);
-                let mut r = rho[c];
-                for a in 0..3 {
-                    let mut hi = ijk;
-                    hi[a] += 1;
-                    r += flux[a][fidx(a, ijk)] - flux[a][fidx(a, hi)];
+                })
+                .collect()
+        };
+        self.flux[a]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(idx, fl)| {
+                let f = [
+                    idx % dims[0],
+                    (idx / dims[0]) % dims[1],
+                    idx / (dims[0] * dims[1]),
+                ];
+                let donor = if *fl > 0.0 {
+                    (f[a] > 0).then(|| {
+                        let mut c = f;
+                        c[a] -= 1;
+                        c
+                    })
+                } else {
+                    (f[a] < n[a]).then_some(f)
+                };
+                if let Some(c) = donor {
+                    *fl *= scale[lin(c)];
                 }
-                r.max(0.0)
-            })
-            .collect();
+            });
+        // Apply (antisymmetric, so the sum is kept) and count what left.
+        let flux = &self.flux[a];
+        let coords = |c: usize| [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])];
+        self.rho.par_iter_mut().enumerate().for_each(|(c, r)| {
+            let ijk = coords(c);
+            let mut hi = ijk;
+            hi[a] += 1;
+            *r = (*r + flux[fidx(ijk)] - flux[fidx(hi)]).max(0.0);
+        });
         let vol = (dx as f64).powi(3);
         let mut left = 0.0f64;
-        for a in 0..3 {
-            let d = self.vel[a].dims;
-            for k in 0..d[2] {
-                for j in 0..d[1] {
-                    for i in 0..d[0] {
-                        let f = [i, j, k];
-                        if f[a] == 0 {
-                            left += (-flux[a][fidx(a, f)]).max(0.0) * vol;
-                        } else if f[a] == n[a] {
-                            left += flux[a][fidx(a, f)].max(0.0) * vol;
-                        }
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let f = [i, j, k];
+                    if f[a] == 0 {
+                        left += (-flux[fidx(f)]).max(0.0) * vol;
+                    } else if f[a] == n[a] {
+                        left += flux[fidx(f)].max(0.0) * vol;
                     }
                 }
             }
         }
-        self.rho = new;
         left
     }
 
@@ -677,17 +671,6 @@ pub fn air_stencil(grid: &MacGrid, x: Vec3) -> ([usize; 8], [f32; 8]) {
         }
     }
     (cells, weights)
-}
-
-#[inline]
-fn minmod(a: f64, b: f64) -> f64 {
-    if a * b <= 0.0 {
-        0.0
-    } else if a.abs() < b.abs() {
-        a
-    } else {
-        b
-    }
 }
 
 /// Trilinear interpolation of the three face lattices at `x`, m/s.

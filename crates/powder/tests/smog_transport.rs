@@ -1,0 +1,123 @@
+//! Eq. 14: smog density moves conservatively, stays non-negative, settles at its terminal
+//! speed and ends as dust on the floor.
+mod common;
+use common::*;
+use powder::grid::face_offset;
+use powder::{Particles, Vec3};
+
+#[test]
+fn rotating_blob_keeps_mass_exactly_and_most_of_its_peak() {
+    let n = 48;
+    let dx = 0.01;
+    let p = params([n, n, 4], dx);
+    let mut s = sim(p, vec![], Particles::default());
+    let centre = Vec3::new(0.24, 0.24, 0.02);
+    let omega = 2.0 * std::f32::consts::PI; // one turn per second
+    for a in 0..3 {
+        let f = &mut s.smog.vel[a];
+        let dims = f.dims;
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let x =
+                        (Vec3::new(i as f32, j as f32, k as f32) + face_offset(a)) * dx - centre;
+                    let u = Vec3::new(-omega * x.y, omega * x.x, 0.0);
+                    let idx = f.idx(i, j, k);
+                    f.data[idx] = u[a];
+                }
+            }
+        }
+    }
+    // A smooth blob (a cosine bell of radius 8 cells), 12 cells from the centre.
+    let blob = Vec3::new(0.36, 0.24, 0.02);
+    for k in 0..4 {
+        for j in 0..n {
+            for i in 0..n {
+                let x = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
+                let r = (x - blob).truncate().length() / 0.08;
+                let c = s.smog.cell(i, j, k);
+                s.smog.rho[c] = if r < 1.0 {
+                    0.5 * (1.0 + (std::f64::consts::PI * r as f64).cos())
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+    let m0 = s.smog.mass();
+    let peak0 = s.smog.rho.iter().cloned().fold(0.0, f64::max);
+    let steps = 160;
+    let dt = 1.0 / steps as f32;
+    let mut min_seen = f64::INFINITY;
+    for _ in 0..steps {
+        let out = s.smog.advect_density(&s.grid, 0.0, dt);
+        assert_eq!(out, 0.0);
+        min_seen = s.smog.rho.iter().cloned().fold(min_seen, f64::min);
+    }
+    let m1 = s.smog.mass();
+    let peak1 = s.smog.rho.iter().cloned().fold(0.0, f64::max);
+    println!("one turn: mass {m0:.12e} -> {m1:.12e} (rel {:.1e}), peak {peak0:.3} -> {peak1:.3} ({:.0}%), min {min_seen:.1e}", (m1 - m0).abs() / m0, 100.0 * peak1 / peak0);
+    assert!((m1 - m0).abs() <= 1e-12 * m0, "mass changed");
+    assert!(min_seen >= 0.0, "negative density {min_seen}");
+    assert!(
+        peak1 >= 0.8 * peak0,
+        "peak fell to {:.0}%",
+        100.0 * peak1 / peak0
+    );
+}
+
+#[test]
+fn still_smog_falls_at_the_settling_speed_and_ends_as_dust_on_the_floor() {
+    let dx = 0.01;
+    let mut p = params([12, 24, 12], dx);
+    p.smog.settling_speed = 0.1;
+    p.smog.diffusion = 0.0;
+    let w = p.smog.settling_speed as f64;
+    let mut s = sim(p, vec![], Particles::default());
+    // 4^3 cells of 20 kg/m^3: each cell holds less than one dust particle's mass, so it
+    // stays smog in the air and condenses only once the floor has gathered enough.
+    for k in 4..8 {
+        for j in 12..16 {
+            for i in 4..8 {
+                let c = s.smog.cell(i, j, k);
+                s.smog.rho[c] = 20.0;
+            }
+        }
+    }
+    let mass = s.smog.mass();
+    s.ledger.smog = mass;
+    s.ledger.initial = mass;
+    let height = |s: &powder::Simulation| {
+        let mut m = 0.0;
+        let mut my = 0.0;
+        for (c, &r) in s.smog.rho.iter().enumerate() {
+            let [_, j, _] = s.grid.cell_coords(c);
+            m += r;
+            my += r * (j as f64 + 0.5) * dx as f64;
+        }
+        my / m
+    };
+    let y0 = height(&s);
+    run_for(&mut s, 0.5);
+    let y1 = height(&s);
+    let speed = (y0 - y1) / s.time;
+    println!(
+        "smog centroid {y0:.4} -> {y1:.4} m in {:.2} s: {speed:.4} m/s (settling speed {w})",
+        s.time
+    );
+    assert!((speed / w - 1.0).abs() < 0.1, "fell at {speed} m/s");
+    run_for(&mut s, 3.0);
+    let dust = s.particles.len();
+    let low = s.particles.x.iter().all(|x| x.y < 3.0 * dx);
+    println!(
+        "after 3 s: {dust} dust particles, smog left {:.3e} kg of {mass:.3e}, ledger error {:.1e}",
+        s.ledger.smog,
+        s.ledger.relative_error()
+    );
+    assert!(dust > 0 && low, "smog should end as dust on the floor");
+    assert!(
+        s.ledger.relative_error() < 1e-9,
+        "ledger error {}",
+        s.ledger.relative_error()
+    );
+}
