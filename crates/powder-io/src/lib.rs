@@ -81,24 +81,67 @@ impl OutputDir {
             .join(format!("{}.ply", frame_name(frame)))
     }
 
-    /// Removes `particles/NNNN.ply` files numbered above `frames`, left by an earlier,
-    /// longer run, so that a sequence import does not pick them up. Touches nothing else.
+    pub fn smog_dir(&self) -> PathBuf {
+        self.root.join("smog")
+    }
+
+    /// `smog/NNNN.npy`, or `smog/NNNN.vdb` with `ext = "vdb"`.
+    pub fn smog_path(&self, frame: u32, ext: &str) -> PathBuf {
+        self.smog_dir().join(format!("{}.{ext}", frame_name(frame)))
+    }
+
+    /// Writes the smog of one frame as `smog/NNNN.npy` (dense float32, C order `[nx, ny,
+    /// nz]`) and `smog/NNNN.vdb` (sparse, grids `density` and `velocity`).
+    pub fn write_smog(&self, frame: u32, smog: &powder::smog::SmogField) -> Result<(), IoError> {
+        let dir = self.smog_dir();
+        std::fs::create_dir_all(&dir)
+            .map_err(|e| IoError::new("create the smog folder", &dir, e))?;
+        let density: Vec<f32> = smog.rho.iter().map(|&r| r as f32).collect();
+        write_npy_f32(&self.smog_path(frame, "npy"), smog.n, &density)?;
+        let velocity: Vec<[f32; 3]> = (0..density.len())
+            .map(|c| smog.cell_velocity(c).to_array())
+            .collect();
+        write_vdb(
+            &self.smog_path(frame, "vdb"),
+            &SmogVdb {
+                dims: smog.n,
+                cell_size: smog.dx as f64,
+                density: &density,
+                velocity: Some(&velocity),
+                half: false,
+            },
+        )
+    }
+
+    /// Removes `particles/NNNN.ply` and `smog/NNNN.{npy,vdb}` files numbered above
+    /// `frames`, left by an earlier, longer run, so that a sequence import does not pick
+    /// them up. Touches nothing else.
     pub fn remove_frames_after(&self, frames: u32) -> Result<(), IoError> {
-        let dir = self.particles_dir();
-        let entries =
-            std::fs::read_dir(&dir).map_err(|e| IoError::new("list the folder", &dir, e))?;
-        for entry in entries.flatten() {
-            let name = entry.file_name();
-            let Some(stem) = name.to_str().and_then(|n| n.strip_suffix(".ply")) else {
-                continue;
-            };
-            let numbered = stem.len() >= 4 && stem.bytes().all(|b| b.is_ascii_digit());
-            if numbered && stem.parse::<u64>().is_ok_and(|n| n > frames as u64) {
-                let path = entry.path();
-                std::fs::remove_file(&path)
-                    .map_err(|e| IoError::new("remove the old frame", &path, e))?;
-            }
+        remove_numbered_after(&self.particles_dir(), &["ply"], frames)?;
+        let smog = self.smog_dir();
+        if smog.is_dir() {
+            remove_numbered_after(&smog, &["npy", "vdb"], frames)?;
         }
         Ok(())
     }
+}
+
+fn remove_numbered_after(dir: &Path, exts: &[&str], frames: u32) -> Result<(), IoError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| IoError::new("list the folder", dir, e))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(stem) = name
+            .to_str()
+            .and_then(|n| exts.iter().find_map(|e| n.strip_suffix(&format!(".{e}"))))
+        else {
+            continue;
+        };
+        let numbered = stem.len() >= 4 && stem.bytes().all(|b| b.is_ascii_digit());
+        if numbered && stem.parse::<u64>().is_ok_and(|n| n > frames as u64) {
+            let path = entry.path();
+            std::fs::remove_file(&path)
+                .map_err(|e| IoError::new("remove the old frame", &path, e))?;
+        }
+    }
+    Ok(())
 }

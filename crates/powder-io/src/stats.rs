@@ -19,6 +19,22 @@ pub struct MassStats {
     pub initial: f64,
 }
 
+/// What the transitions of Sec. 5 did in the frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct TransitionStats {
+    /// Particles that became smog.
+    pub to_smog: u32,
+    /// Grains that split into dust.
+    pub splits: u32,
+    /// Dust particles condensed from smog.
+    pub condensed: u32,
+    /// Momentum moved from particles into smog and from smog into dust, kg m/s.
+    pub momentum_to_smog: [f64; 3],
+    pub momentum_from_smog: [f64; 3],
+    /// Iterations of the smog's projection, summed over the substeps.
+    pub smog_pressure_iterations: u32,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct PressureStats {
     /// Summed over the frame's substeps.
@@ -48,8 +64,11 @@ pub struct FrameStats {
     pub dust: usize,
     pub particles: usize,
     pub mass: MassStats,
-    /// Total linear momentum, kg m/s.
+    /// Total linear momentum of the particles, kg m/s.
     pub momentum: [f64; 3],
+    /// Momentum of the smog (`sum rho_f dx^3 u_f`), kg m/s.
+    pub smog_momentum: [f64; 3],
+    pub transitions: TransitionStats,
     pub pressure: PressureStats,
     pub rigid_groups: u32,
     pub cfl_violations: u32,
@@ -83,6 +102,15 @@ impl FrameStats {
                 initial: z(ledger.initial),
             },
             momentum: particles.momentum(),
+            smog_momentum: [0.0; 3],
+            transitions: TransitionStats {
+                to_smog: report.to_smog,
+                splits: report.splits,
+                condensed: report.condensed,
+                momentum_to_smog: report.momentum_to_smog,
+                momentum_from_smog: report.momentum_from_smog,
+                smog_pressure_iterations: report.smog_pressure_iterations,
+            },
             pressure: PressureStats {
                 iterations: report.pressure_iterations,
                 iterations_max: report.pressure_iterations_max,

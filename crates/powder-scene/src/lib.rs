@@ -19,8 +19,9 @@ pub use validate::bytes;
 use locate::{line_col, path_at, KeyPath};
 use powder::{fill_body, BodyFill, Collider, Kind, Params, Particles, Rng};
 use schema::{
-    open_names, wide, wide3, BodyTable, ColliderTable, DomainTable, KindName, MaterialTable,
-    PhysicsTable, SceneFile, ShapeTable, SolverTable, TimeTable,
+    open_names, wide, wide3, BodyTable, CameraTable, ColliderTable, DomainTable, KindName,
+    MaterialTable, PhysicsTable, SceneFile, ShapeTable, SmogTable, SolverTable, TimeTable,
+    TransitionTable,
 };
 use std::path::Path;
 use toml_edit::{ImDocument, Item, Value};
@@ -70,6 +71,17 @@ pub struct Scene {
     pub frames: u32,
     pub bodies: Vec<BodyFill>,
     pub colliders: Vec<Collider>,
+    /// The `[camera]` table, if the scene has one.
+    pub camera: Option<Camera>,
+}
+
+/// The preview camera of a scene: a pinhole at `position` looking at `target`, y up.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Camera {
+    pub position: powder::Vec3,
+    pub target: powder::Vec3,
+    /// Vertical field of view, degrees, in (0, 180).
+    pub fov: f32,
 }
 
 /// What a run of the scene will cost, roughly.
@@ -288,6 +300,8 @@ impl Scene {
                 wall_friction: wide(p.material.wall_friction),
                 particles_per_cell: p.material.particles_per_cell,
             },
+            smog: SmogTable::from_params(&p.smog),
+            transition: TransitionTable::from_params(&p.transition),
             bodies: self
                 .bodies
                 .iter()
@@ -309,6 +323,11 @@ impl Scene {
                     friction: Some(wide(c.friction)),
                 })
                 .collect(),
+            camera: self.camera.map(|c| CameraTable {
+                position: wide3(c.position),
+                target: wide3(c.target),
+                fov: wide(c.fov),
+            }),
         }
     }
 }

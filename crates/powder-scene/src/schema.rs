@@ -24,10 +24,15 @@ pub struct SceneFile {
     pub physics: PhysicsTable,
     pub solver: SolverTable,
     pub material: MaterialTable,
+    pub smog: SmogTable,
+    pub transition: TransitionTable,
     #[serde(rename = "body", skip_serializing_if = "Vec::is_empty")]
     pub bodies: Vec<BodyTable>,
     #[serde(rename = "collider", skip_serializing_if = "Vec::is_empty")]
     pub colliders: Vec<ColliderTable>,
+    /// Preview camera; without it the renderer frames the domain itself.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraTable>,
 }
 
 impl Default for SceneFile {
@@ -41,8 +46,11 @@ impl Default for SceneFile {
             physics: PhysicsTable::default(),
             solver: SolverTable::default(),
             material: MaterialTable::default(),
+            smog: SmogTable::default(),
+            transition: TransitionTable::default(),
             bodies: Vec::new(),
             colliders: Vec::new(),
+            camera: None,
         }
     }
 }
@@ -173,6 +181,87 @@ impl Default for MaterialTable {
     }
 }
 
+/// `[smog]`: the dust smog of Eq. 13-14 (SI units).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SmogTable {
+    pub enabled: bool,
+    /// m^2/s.
+    pub diffusion: f64,
+    /// 1/s.
+    pub dissipation: f64,
+    /// 1/s.
+    pub air_drag: f64,
+    /// 1/s.
+    pub particle_drag: f64,
+    /// m/s.
+    pub settling_speed: f64,
+}
+
+impl SmogTable {
+    pub fn from_params(s: &powder::params::Smog) -> Self {
+        Self {
+            enabled: s.enabled,
+            diffusion: wide(s.diffusion),
+            dissipation: wide(s.dissipation),
+            air_drag: wide(s.air_drag),
+            particle_drag: wide(s.particle_drag),
+            settling_speed: wide(s.settling_speed),
+        }
+    }
+}
+
+impl Default for SmogTable {
+    fn default() -> Self {
+        Self::from_params(&Params::default().smog)
+    }
+}
+
+/// `[transition]`: the rules of Sec. 5 (speeds in m/s, densities in kg/m^3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TransitionTable {
+    pub enabled: bool,
+    pub smog: bool,
+    pub split: bool,
+    pub u_rel: f64,
+    pub u_max: f64,
+    pub u_min: f64,
+    pub u_stop: f64,
+    pub alpha: f64,
+    pub rho_dis: f64,
+    pub split_gain: f64,
+    pub split_max: u32,
+    pub dust_mass: f64,
+    pub size_exponent: f64,
+}
+
+impl TransitionTable {
+    pub fn from_params(t: &powder::params::Transition) -> Self {
+        Self {
+            enabled: t.enabled,
+            smog: t.smog,
+            split: t.split,
+            u_rel: wide(t.u_rel),
+            u_max: wide(t.u_max),
+            u_min: wide(t.u_min),
+            u_stop: wide(t.u_stop),
+            alpha: wide(t.alpha),
+            rho_dis: wide(t.rho_dis),
+            split_gain: wide(t.split_gain),
+            split_max: t.split_max,
+            dust_mass: wide(t.dust_mass),
+            size_exponent: wide(t.size_exponent),
+        }
+    }
+}
+
+impl Default for TransitionTable {
+    fn default() -> Self {
+        Self::from_params(&Params::default().transition)
+    }
+}
+
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum KindName {
@@ -202,6 +291,26 @@ pub struct ColliderTable {
     /// Coulomb coefficient; defaults to `material.wall_friction`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub friction: Option<f64>,
+}
+
+/// Vertical field of view of the preview camera when `camera.fov` is not given, degrees.
+pub const DEFAULT_FOV: f64 = 40.0;
+
+fn default_fov() -> f64 {
+    DEFAULT_FOV
+}
+
+/// `[camera]`: where the preview renderer looks from and at.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraTable {
+    /// m.
+    pub position: [f64; 3],
+    /// m; the point at the image centre.
+    pub target: [f64; 3],
+    /// Vertical field of view, degrees.
+    #[serde(default = "default_fov")]
+    pub fov: f64,
 }
 
 /// A shape as written: `type` and the keys of that type. Kept flat (rather than a tagged

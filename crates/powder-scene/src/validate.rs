@@ -3,8 +3,10 @@
 
 use crate::error::{did_you_mean, excerpt, Invalid, SceneError};
 use crate::locate::{line_col, span_of, KeyPath};
-use crate::schema::{BodyTable, ColliderTable, KindName, SceneFile, ShapeTable, SHAPE_KEYS};
-use crate::{Scene, BYTES_PER_CELL, BYTES_PER_PARTICLE, MAX_MEMORY_BYTES};
+use crate::schema::{
+    BodyTable, CameraTable, ColliderTable, KindName, SceneFile, ShapeTable, SHAPE_KEYS,
+};
+use crate::{Camera, Scene, BYTES_PER_CELL, BYTES_PER_PARTICLE, MAX_MEMORY_BYTES};
 use powder::{
     BodyFill, Collider, Domain, Kind, Material, Params, Shape, Solver, Time, Vec3, SIDE_NAMES,
 };
@@ -199,12 +201,19 @@ pub(crate) fn build(ctx: &Ctx, file: &SceneFile, default_name: &str) -> Result<S
         .map(|(i, c)| collider(ctx, &root.key("collider").index(i), c, &params))
         .collect::<Result<Vec<_>>>()?;
 
+    let camera = file
+        .camera
+        .as_ref()
+        .map(|c| camera(ctx, &root.key("camera"), c))
+        .transpose()?;
+
     let scene = Scene {
         name,
         params,
         frames,
         bodies,
         colliders,
+        camera,
     };
     check_bodies(ctx, &scene)?;
     Ok(scene)
@@ -373,6 +382,110 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
         ));
     }
 
+    let sm = root.key("smog");
+    let smog = powder::params::Smog {
+        enabled: f.smog.enabled,
+        diffusion: ctx.num(
+            &sm.key("diffusion"),
+            f.smog.diffusion,
+            Lim::AtLeast(0.0),
+            Lim::Any,
+            "diffusion coefficient in m^2/s",
+        )?,
+        dissipation: ctx.num(
+            &sm.key("dissipation"),
+            f.smog.dissipation,
+            Lim::AtLeast(0.0),
+            Lim::Any,
+            "dissipation rate in 1/s",
+        )?,
+        air_drag: ctx.num(
+            &sm.key("air_drag"),
+            f.smog.air_drag,
+            Lim::AtLeast(0.0),
+            Lim::Any,
+            "relaxation rate towards the wind in 1/s",
+        )?,
+        particle_drag: ctx.num(
+            &sm.key("particle_drag"),
+            f.smog.particle_drag,
+            Lim::AtLeast(0.0),
+            Lim::Any,
+            "particle-smog drag rate in 1/s",
+        )?,
+        settling_speed: ctx.num(
+            &sm.key("settling_speed"),
+            f.smog.settling_speed,
+            Lim::AtLeast(0.0),
+            Lim::Any,
+            "terminal fall speed of dust in m/s",
+        )?,
+    };
+    let tr = root.key("transition");
+    let t = &f.transition;
+    let speed =
+        |key: &str, v: f64, what: &str| ctx.num(&tr.key(key), v, Lim::Above(0.0), Lim::Any, what);
+    let transition = powder::params::Transition {
+        enabled: t.enabled,
+        smog: t.smog,
+        split: t.split,
+        u_rel: speed("u_rel", t.u_rel, "relative speed threshold in m/s")?,
+        u_max: speed("u_max", t.u_max, "absolute speed threshold in m/s")?,
+        u_min: speed(
+            "u_min",
+            t.u_min,
+            "speed above which smog never condenses, m/s",
+        )?,
+        u_stop: speed("u_stop", t.u_stop, "speed below which smog is still, m/s")?,
+        alpha: ctx.num(
+            &tr.key("alpha"),
+            t.alpha,
+            Lim::Above(0.125),
+            Lim::Any,
+            "alpha of Eq. 17 (above 1/N = 1/8, or smog and dust would swap back and forth)",
+        )?,
+        rho_dis: ctx.num(
+            &tr.key("rho_dis"),
+            t.rho_dis,
+            Lim::AtLeast(0.0),
+            Lim::Any,
+            "density below which still smog dissipates, kg/m^3",
+        )?,
+        split_gain: speed(
+            "split_gain",
+            t.split_gain,
+            "k of 1/a = round(|v| / u_max * k)",
+        )?,
+        split_max: ctx.int(
+            &tr.key("split_max"),
+            t.split_max as u64,
+            2,
+            Some(64),
+            "most dust particles one grain splits into",
+        )? as u32,
+        dust_mass: ctx.num(
+            &tr.key("dust_mass"),
+            t.dust_mass,
+            Lim::Above(0.0),
+            Lim::AtMost(1.0),
+            "mass of dust made from smog, as a fraction of a grain's",
+        )?,
+        size_exponent: ctx.num(
+            &tr.key("size_exponent"),
+            t.size_exponent,
+            Lim::Any,
+            Lim::Any,
+            "beta of the size-dependent thresholds",
+        )?,
+    };
+    if transition.u_stop > transition.u_min {
+        return Err(ctx.error(
+            &tr.key("u_stop"),
+            Some(t.u_stop.to_string()),
+            format!("must not exceed transition.u_min = {} (still smog is slower than the condensing limit)", t.u_min),
+        ));
+    }
+
     Ok(Params {
         seed: f.seed,
         domain: Domain {
@@ -399,6 +512,8 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
             wall_friction,
             particles_per_cell: ppc,
         },
+        smog,
+        transition,
     })
 }
 
@@ -432,6 +547,31 @@ fn collider(ctx: &Ctx, path: &KeyPath, c: &ColliderTable, p: &Params) -> Result<
     Ok(Collider {
         shape: shape(ctx, &path.key("shape"), &c.shape)?,
         friction,
+    })
+}
+
+fn camera(ctx: &Ctx, path: &KeyPath, c: &CameraTable) -> Result<Camera> {
+    let position = ctx.vec3(&path.key("position"), c.position, "a point in metres")?;
+    let target = ctx.vec3(&path.key("target"), c.target, "a point in metres")?;
+    if position == target {
+        return Err(ctx.error(
+            &path.key("target"),
+            Some(fmt3(c.target)),
+            "must differ from `position` (the camera looks from `position` towards `target`)"
+                .into(),
+        ));
+    }
+    let fov = ctx.num(
+        &path.key("fov"),
+        c.fov,
+        Lim::Above(0.0),
+        Lim::Below(180.0),
+        "vertical field of view in degrees",
+    )?;
+    Ok(Camera {
+        position,
+        target,
+        fov,
     })
 }
 

@@ -5,6 +5,41 @@ use powder_scene::Scene;
 /// (what, scene text, line, key, a phrase the message must hold)
 const CASES: &[(&str, &str, usize, &str, &str)] = &[
     (
+        "unknown smog key, with a suggestion",
+        "[smog]\ndifusion = 1e-5\n",
+        2,
+        "smog.difusion",
+        "did you mean `diffusion`?",
+    ),
+    (
+        "negative settling speed",
+        "[smog]\nsettling_speed = -0.04\n",
+        2,
+        "smog.settling_speed",
+        "must be >= 0",
+    ),
+    (
+        "alpha too small for Eq. 17",
+        "[transition]\nalpha = 0.1\n",
+        2,
+        "transition.alpha",
+        "1/N",
+    ),
+    (
+        "u_stop above u_min",
+        "[transition]\nu_min = 1.0\nu_stop = 2.0\n",
+        3,
+        "transition.u_stop",
+        "must not exceed transition.u_min",
+    ),
+    (
+        "split_max below two",
+        "[transition]\nsplit_max = 1\n",
+        2,
+        "transition.split_max",
+        "must be",
+    ),
+    (
         "unknown key, with a suggestion",
         "[domain]\nresolutoin = [16, 16, 16]\n",
         2,
@@ -318,6 +353,34 @@ const CASES: &[(&str, &str, usize, &str, &str)] = &[
         3,
         "body[0].shape.max",
         "a box needs `min`, `max`",
+    ),
+    (
+        "unknown camera key",
+        "[camera]\nposition = [1, 1, 1]\ntarget = [0, 0, 0]\nfvo = 30\n",
+        4,
+        "camera.fvo",
+        "did you mean `fov`?",
+    ),
+    (
+        "camera without a target",
+        "seed = 1\n[camera]\nposition = [1, 1, 1]\n",
+        2,
+        "camera.target",
+        "missing key",
+    ),
+    (
+        "camera field of view out of range",
+        "[camera]\nposition = [1, 1, 1]\ntarget = [0, 0, 0]\nfov = 180\n",
+        4,
+        "camera.fov",
+        "must be in (0, 180)",
+    ),
+    (
+        "camera looking at itself",
+        "[camera]\nposition = [1, 1, 1]\ntarget = [1, 1, 1]\n",
+        3,
+        "camera.target",
+        "must differ from `position`",
     ),
     (
         "bodies beyond memory",
