@@ -514,6 +514,9 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
         },
         smog,
         transition,
+        winds: Vec::new(),
+        explosions: Vec::new(),
+        emitters: Vec::new(),
     })
 }
 
@@ -547,6 +550,7 @@ fn collider(ctx: &Ctx, path: &KeyPath, c: &ColliderTable, p: &Params) -> Result<
     Ok(Collider {
         shape: shape(ctx, &path.key("shape"), &c.shape)?,
         friction,
+        motion: powder::solids::Motion::Static,
     })
 }
 

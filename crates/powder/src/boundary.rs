@@ -18,6 +18,7 @@ pub fn advect_particles(
     particles: &mut Particles,
     grid: &MacGrid,
     colliders: &[Collider],
+    time: f32,
     dt: f32,
 ) -> f64 {
     let size = grid.size();
@@ -31,12 +32,12 @@ pub fn advect_particles(
         .map(|(x, v)| {
             *x += *v * dt;
             for col in colliders {
-                let d = col.shape.sdf(*x);
+                let d = col.sdf(*x, time);
                 if d < 0.0 {
-                    let n = col.shape.normal(*x, h);
+                    let n = col.normal(*x, time, h);
                     *x -= n * (d - margin);
                     // The solid takes the approaching part of the velocity.
-                    let vn = (*v - col.velocity_at(*x)).dot(n);
+                    let vn = (*v - col.velocity_at(*x, time)).dot(n);
                     if vn < 0.0 {
                         *v -= n * vn;
                     }
@@ -79,7 +80,7 @@ pub fn advect_particles(
 }
 
 /// Sets every face with a Solid side to the solid's velocity (zero for the walls and static
-/// colliders): `u . n = u_solid . n`.
+/// colliders, the collider's own for moving ones): `u . n = u_solid . n`.
 pub fn enforce_solid_faces(grid: &mut MacGrid) {
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
@@ -114,12 +115,15 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
     let n = grid.n;
     let cell_mass = density * grid.dx.powi(3);
     let g = &*grid;
-    let factors: Vec<[f32; 3]> = (0..g.cell_count())
+    // Per cell: the factor on each tangential component, and the velocity of the solid
+    // it slides on (friction acts on the velocity relative to the solid).
+    let factors: Vec<([f32; 3], Vec3)> = (0..g.cell_count())
         .into_par_iter()
         .map(|c| {
             let mut fac = [1.0f32; 3];
+            let mut solid_v = Vec3::ZERO;
             if g.label[c] != Label::Fluid {
-                return fac;
+                return (fac, solid_v);
             }
             let ijk = g.cell_coords(c);
             for a in 0..3 {
@@ -138,12 +142,18 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
                     }
                     let fidx = g.vel[a].idx(f[0], f[1], f[2]);
                     let into = if forward { 1.0 } else { -1.0 };
-                    let approach = (g.vel_old[a].data[fidx] * into).max(0.0);
+                    let us = g.solid_velocity_beyond(ijk, a, forward);
+                    solid_v = us;
+                    let approach = ((g.vel_old[a].data[fidx] - us[a]) * into).max(0.0);
                     let share = (g.mass[a].data[fidx] / cell_mass).min(1.0);
                     let dun = dt * g.pressure[c].max(0.0) / (density * g.dx) + share * approach;
                     let (t1, t2) = ((a + 1) % 3, (a + 2) % 3);
-                    let ut =
-                        Vec3::new(cell_centre(g, t1, ijk), cell_centre(g, t2, ijk), 0.0).length();
+                    let ut = Vec3::new(
+                        cell_centre(g, t1, ijk) - us[t1],
+                        cell_centre(g, t2, ijk) - us[t2],
+                        0.0,
+                    )
+                    .length();
                     let s = if ut > 0.0 {
                         (1.0 - mu * dun / ut).max(0.0)
                     } else {
@@ -153,21 +163,27 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
                     fac[t2] *= s;
                 }
             }
-            fac
+            (fac, solid_v)
         })
         .collect();
-    // Per-face factor: the smaller of the two cells' it separates.
+    // Per face: the smaller factor of the two cells it separates, with that cell's solid.
     let face_factor = |g: &MacGrid, a: usize, f: [usize; 3]| {
-        let mut s = 1.0f32;
+        let mut best = (1.0f32, 0.0f32);
+        let mut consider = |c: usize| {
+            let (fac, us) = factors[c];
+            if fac[a] < best.0 {
+                best = (fac[a], us[a]);
+            }
+        };
         if f[a] > 0 {
             let mut lo = f;
             lo[a] -= 1;
-            s = s.min(factors[g.cell(lo[0], lo[1], lo[2])][a]);
+            consider(g.cell(lo[0], lo[1], lo[2]));
         }
         if f[a] < n[a] {
-            s = s.min(factors[g.cell(f[0], f[1], f[2])][a]);
+            consider(g.cell(f[0], f[1], f[2]));
         }
-        s
+        best
     };
     // Faces of rigid groups had their friction as bodies (`granular`).
     for a in 0..3 {
@@ -182,9 +198,10 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
                         if face_group(g, group, a, [i, j, k]) != NO_GROUP {
                             continue;
                         }
-                        let s = face_factor(g, a, [i, j, k]);
+                        let (s, us) = face_factor(g, a, [i, j, k]);
                         if s < 1.0 {
-                            row[i + dims[0] * j] *= s;
+                            let u = &mut row[i + dims[0] * j];
+                            *u = us + (*u - us) * s;
                         }
                     }
                 }

@@ -245,6 +245,8 @@ struct Contact {
     mu: f32,
     /// Momentum the solid took from this face by pinning it, kg m/s (>= 0).
     pinned: f64,
+    /// Normal velocity of the solid at the face, m/s (moving colliders).
+    solid_u: f32,
 }
 
 /// Eq. 11: each group's face velocities become the rigid motion `u_bar + omega x (x - x_bar)`
@@ -279,8 +281,9 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
                     let id = face_group(grid, group, a, f);
                     if id == NO_GROUP {
                         if let Some(c) = contact(grid, group, a, f, pos, refs) {
+                            let approach = (grid.vel_old[a].data[idx] - c.solid_u) * c.sign;
                             contacts.push(Contact {
-                                pinned: m * (grid.vel_old[a].data[idx] * c.sign).max(0.0) as f64,
+                                pinned: m * approach.max(0.0) as f64,
                                 ..c
                             });
                         }
@@ -309,16 +312,19 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
         .map(|(g, r)| solve_psd6(g, r))
         .collect();
 
-    // Contacts the free fit drives into a solid hold: penalty rows `W (phi_n . x)^2`.
+    // Contacts the free fit drives into a solid hold: penalty rows
+    // `W (phi_n . x - u_solid)^2`.
     let mut constrained = gram.clone();
+    let mut constrained_rhs = rhs.clone();
     let mut touched = vec![false; ng];
     for c in &contacts {
         let gid = c.group as usize;
         let phi = basis(c.axis, c.r);
         let un: f64 = (0..6).map(|p| phi[p] * motion[gid][p]).sum();
-        if un * c.sign as f64 > 0.0 {
+        if (un - c.solid_u as f64) * c.sign as f64 > 0.0 {
             let w = 1e6 * gram[gid][0].max(gram[gid][7]).max(gram[gid][14]);
             for p in 0..6 {
+                constrained_rhs[gid][p] += w * c.solid_u as f64 * phi[p];
                 for q in 0..6 {
                     constrained[gid][p * 6 + q] += w * phi[p] * phi[q];
                 }
@@ -328,7 +334,7 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
     }
     for gid in 0..ng {
         if touched[gid] {
-            motion[gid] = solve_psd6(&constrained[gid], &rhs[gid]);
+            motion[gid] = solve_psd6(&constrained[gid], &constrained_rhs[gid]);
         }
     }
 
@@ -448,6 +454,7 @@ fn contact(
         r: pos - refs[id as usize],
         mu,
         pinned: 0.0,
+        solid_u: g.solid_face_velocity(a, f),
     })
 }
 

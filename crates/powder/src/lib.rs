@@ -13,6 +13,7 @@ pub mod forces;
 pub mod granular;
 pub mod grid;
 pub mod ledger;
+pub mod mesh;
 pub mod params;
 pub mod particles;
 pub mod pressure;

@@ -145,6 +145,9 @@ pub struct Params {
     pub material: Material,
     pub smog: Smog,
     pub transition: Transition,
+    pub winds: Vec<crate::forces::Wind>,
+    pub explosions: Vec<crate::forces::Explosion>,
+    pub emitters: Vec<crate::forces::Emitter>,
 }
 
 impl Default for Params {
@@ -199,6 +202,9 @@ impl Default for Params {
                 dust_mass: 0.25,
                 size_exponent: 0.0,
             },
+            winds: Vec::new(),
+            explosions: Vec::new(),
+            emitters: Vec::new(),
         }
     }
 }

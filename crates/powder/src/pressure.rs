@@ -10,6 +10,8 @@ pub struct Projection {
     solver: PoissonSolver,
     rhs: Vec<f64>,
     p: Vec<f64>,
+    /// The labels the solve sees: Material cells that would be pulled are freed (Air).
+    cells: Vec<Label>,
 }
 
 impl Projection {
@@ -19,6 +21,7 @@ impl Projection {
             solver: PoissonSolver::new(grid.n, grid.pressure_boundary()),
             rhs: vec![0.0; cells],
             p: vec![0.0; cells],
+            cells: vec![Label::Air; cells],
         }
     }
 }
@@ -61,13 +64,54 @@ pub fn project(
             .enumerate()
             .for_each(|(c, p)| *p = g.pressure[c] as f64);
     }
-    let stats = proj.solver.solve(
-        &grid.label,
-        &proj.rhs,
-        &mut proj.p,
-        tolerance,
-        max_iterations,
-    );
+    // Sand resists compression but not separation: where the solve asks for tension
+    // (p < 0), those cells are freed (p = 0, like Air) and the rest solved again, a few
+    // rounds of an active set for the unilateral constraint (Narain et al. 2010 solve it
+    // exactly as an LCP). Without it a blast inside a heap is projected away.
+    proj.cells.copy_from_slice(&grid.label);
+    let mut stats = SolveStats::default();
+    for round in 0..=SEPARATION_ROUNDS {
+        let s = proj.solver.solve(
+            &proj.cells,
+            &proj.rhs,
+            &mut proj.p,
+            tolerance,
+            max_iterations,
+        );
+        stats.iterations += s.iterations;
+        stats.relative_residual = s.relative_residual;
+        stats.converged = s.converged;
+        if round == SEPARATION_ROUNDS {
+            break;
+        }
+        let peak = proj.p.par_iter().map(|p| p.abs()).reduce(|| 0.0, f64::max);
+        let limit = -TENSION_TOLERANCE * peak;
+        let freed: usize = proj
+            .cells
+            .par_iter_mut()
+            .zip(proj.p.par_iter_mut())
+            .map(|(c, p)| {
+                if *c == Label::Fluid && *p < limit {
+                    *c = Label::Air;
+                    *p = 0.0;
+                    1
+                } else {
+                    0
+                }
+            })
+            .sum();
+        if freed == 0 {
+            break;
+        }
+    }
+    proj.p
+        .par_iter_mut()
+        .zip(proj.cells.par_iter())
+        .for_each(|(p, c)| {
+            if *c != Label::Fluid {
+                *p = 0.0;
+            }
+        });
     grid.pressure
         .par_iter_mut()
         .zip(proj.p.par_iter())
@@ -75,6 +119,11 @@ pub fn project(
     apply_pressure_gradient(grid, density, dt);
     stats
 }
+
+/// Rounds of freeing cells under tension (see `project`).
+const SEPARATION_ROUNDS: usize = 3;
+/// Tension below this share of the largest pressure is rounding, not separation.
+const TENSION_TOLERANCE: f64 = 1e-4;
 
 /// Share of an over-full cell's excess removed per step by the volume correction.
 const OVERFILL_RELAXATION: f32 = 0.5;

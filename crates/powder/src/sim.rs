@@ -58,6 +58,8 @@ pub struct Simulation {
     pub next_id: u32,
     /// Substeps taken (seeds the transitions' jitter).
     pub steps: u64,
+    /// Mass each emitter owes but has not yet emitted as whole grains, kg.
+    pub emitter_credit: Vec<f64>,
     pub(crate) scratch: Scratch,
 }
 
@@ -84,6 +86,7 @@ impl Simulation {
             frame: 0,
             next_id,
             steps: 0,
+            emitter_credit: Vec::new(),
             scratch,
         })
     }

@@ -1,6 +1,6 @@
 //! Solids as signed distance fields (negative inside), colliders, and pushing particles out.
 
-use glam::Vec3;
+use glam::{Quat, Vec3};
 
 /// A solid region. Distances in m, negative inside.
 #[derive(Clone, Debug, PartialEq)]
@@ -103,17 +103,143 @@ impl Shape {
     }
 }
 
-/// A solid obstacle: an SDF, its velocity and its friction (Jet's collider, DESIGN §1).
+/// How a collider moves: its shape is given at rest, and the motion places it at time `t`
+/// by a translation and a rotation about the shape's rest origin (DESIGN §1).
+#[derive(Clone, Debug, PartialEq, Default)]
+pub enum Motion {
+    #[default]
+    Static,
+    /// `offset(t) = axis * amplitude * sin(2 pi t / period)`, from `start` s on.
+    Oscillating {
+        axis: Vec3,
+        amplitude: f32,
+        period: f32,
+        start: f32,
+    },
+    /// Positions (m) and rotations (degrees about x, y, z, applied in that order) at
+    /// increasing times (s), linearly interpolated; held before the first and after the last.
+    Keyframed {
+        times: Vec<f32>,
+        positions: Vec<Vec3>,
+        rotations: Vec<Vec3>,
+    },
+}
+
+impl Motion {
+    /// Translation and rotation at time `t`.
+    pub fn pose(&self, t: f32) -> (Vec3, Quat) {
+        match self {
+            Motion::Static => (Vec3::ZERO, Quat::IDENTITY),
+            Motion::Oscillating {
+                axis,
+                amplitude,
+                period,
+                start,
+            } => {
+                let phase = ((t - start).max(0.0) / period) * std::f32::consts::TAU;
+                (
+                    axis.normalize_or_zero() * amplitude * phase.sin(),
+                    Quat::IDENTITY,
+                )
+            }
+            Motion::Keyframed {
+                times,
+                positions,
+                rotations,
+            } => {
+                let n = times.len().min(positions.len()).min(rotations.len());
+                if n == 0 {
+                    return (Vec3::ZERO, Quat::IDENTITY);
+                }
+                let rot = |r: Vec3| {
+                    let r = r * (std::f32::consts::PI / 180.0);
+                    Quat::from_euler(glam::EulerRot::ZYX, r.z, r.y, r.x)
+                };
+                if t <= times[0] {
+                    return (positions[0], rot(rotations[0]));
+                }
+                for i in 1..n {
+                    if t <= times[i] {
+                        let span = (times[i] - times[i - 1]).max(f32::EPSILON);
+                        let f = (t - times[i - 1]) / span;
+                        let p = positions[i - 1].lerp(positions[i], f);
+                        let q = rot(rotations[i - 1]).slerp(rot(rotations[i]), f);
+                        return (p, q);
+                    }
+                }
+                (positions[n - 1], rot(rotations[n - 1]))
+            }
+        }
+    }
+
+    pub fn is_static(&self) -> bool {
+        *self == Motion::Static
+    }
+}
+
+/// A solid obstacle: an SDF, its motion and its friction (Jet's collider, DESIGN §1).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Collider {
     pub shape: Shape,
     /// Coulomb coefficient `mu` of Eq. 18 against this solid.
     pub friction: f32,
+    pub motion: Motion,
 }
 
+/// Time step of the finite difference that gives a moving collider's velocity, s.
+const VELOCITY_DT: f32 = 1e-4;
+
 impl Collider {
-    /// Velocity of the solid's surface at `p`, m/s (static colliders: zero).
-    pub fn velocity_at(&self, _p: Vec3) -> Vec3 {
-        Vec3::ZERO
+    pub fn fixed(shape: Shape, friction: f32) -> Self {
+        Self {
+            shape,
+            friction,
+            motion: Motion::Static,
+        }
+    }
+
+    /// Signed distance at `p` and time `t`, m.
+    pub fn sdf(&self, p: Vec3, t: f32) -> f32 {
+        if self.motion.is_static() {
+            return self.shape.sdf(p);
+        }
+        let (offset, rot) = self.motion.pose(t);
+        self.shape.sdf(rot.inverse() * (p - offset))
+    }
+
+    /// Outward normal at `p` and time `t`.
+    pub fn normal(&self, p: Vec3, t: f32, h: f32) -> Vec3 {
+        let g = Vec3::new(
+            self.sdf(p + Vec3::X * h, t) - self.sdf(p - Vec3::X * h, t),
+            self.sdf(p + Vec3::Y * h, t) - self.sdf(p - Vec3::Y * h, t),
+            self.sdf(p + Vec3::Z * h, t) - self.sdf(p - Vec3::Z * h, t),
+        );
+        g.normalize_or_zero()
+    }
+
+    /// Velocity of the solid at `p` and time `t`, m/s: that of the material point of the
+    /// collider now at `p` (central difference of its pose).
+    pub fn velocity_at(&self, p: Vec3, t: f32) -> Vec3 {
+        match &self.motion {
+            Motion::Static => return Vec3::ZERO,
+            Motion::Oscillating {
+                axis,
+                amplitude,
+                period,
+                start,
+            } => {
+                if t < *start {
+                    return Vec3::ZERO;
+                }
+                let w = std::f32::consts::TAU / period;
+                return axis.normalize_or_zero() * amplitude * w * (w * (t - start)).cos();
+            }
+            Motion::Keyframed { .. } => {}
+        }
+        let (o0, r0) = self.motion.pose(t - VELOCITY_DT);
+        let (o1, r1) = self.motion.pose(t + VELOCITY_DT);
+        let (o, r) = self.motion.pose(t);
+        let rest = r.inverse() * (p - o);
+        ((o1 + r1 * rest) - (o0 + r0 * rest)) / (2.0 * VELOCITY_DT)
     }
 }

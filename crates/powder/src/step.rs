@@ -4,7 +4,10 @@ use crate::boundary;
 use crate::forces;
 use crate::granular::{self, GranularScratch};
 use crate::grid::{self, MacGrid};
+use crate::params::Params;
+use crate::particles::{Kind, Particles};
 use crate::pressure::{self, Projection};
+use crate::sampling::Rng;
 use crate::sim::Simulation;
 use crate::timing::{timed, StageTimes};
 use crate::transfer::{self, P2gScratch};
@@ -66,6 +69,7 @@ pub fn cfl_dt(sim: &Simulation) -> f32 {
 
 /// Advances the state by `dt` seconds.
 pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
+    let time = sim.time as f32;
     let Simulation {
         params,
         particles,
@@ -76,6 +80,7 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         scratch,
         next_id,
         steps,
+        emitter_credit,
         ..
     } = sim;
     let mut t = StageTimes::default();
@@ -87,14 +92,36 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
     rules.smog &= params.smog.enabled;
     let transitions_on = rules.enabled && (rules.smog || rules.split);
 
+    // Sources first: emitters add grains (their mass enters the ledger's `initial`).
+    ledger.initial += emit(
+        params,
+        particles,
+        emitter_credit,
+        next_id,
+        step_seed,
+        time,
+        dt,
+    );
     // Alg. 1 line 1: advect particles, keep them out of solids, let open sides take them.
+    if colliders.iter().any(|c| !c.motion.is_static()) {
+        grid.rasterise_solids(colliders, time + dt);
+    }
     let outflow = timed(&mut t.advect, || {
-        boundary::advect_particles(particles, grid, colliders, dt)
+        boundary::advect_particles(particles, grid, colliders, time + dt, dt)
     });
     ledger.outflow += outflow;
-    // Line 2: external forces.
+    // Line 2: external forces: gravity, wind on the particles exposed to air, explosions.
     timed(&mut t.forces, || {
-        forces::apply_gravity(particles, params.gravity, dt)
+        forces::apply_gravity(particles, params.gravity, dt);
+        if params.winds.iter().any(|w| w.active(time)) {
+            let exposed: Vec<bool> = particles
+                .x
+                .par_iter()
+                .map(|&x| transition::at_surface(grid, x))
+                .collect();
+            forces::apply_wind(particles, &params.winds, &exposed, time, dt);
+        }
+        forces::apply_explosions(particles, &params.explosions, time, dt);
     });
     // Line 3: particles to grid (Eq. 3-4), sorted by cell for a deterministic scatter.
     timed(&mut t.sort, || {
@@ -155,12 +182,31 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         transfer::grid_to_particles(particles, grid, &params.solver);
     });
     let mut smog_stats = SolveStats::default();
-    if params.smog.enabled {
+    // Air with no smog in it moves nothing that is simulated: skip it, and let it start
+    // from rest when smog appears.
+    let smog_present = params.smog.enabled && smog.rho.par_iter().any(|&r| r > 0.0);
+    if params.smog.enabled && !smog_present {
+        smog.vel
+            .iter_mut()
+            .for_each(|f| f.data.par_iter_mut().for_each(|u| *u = 0.0));
+    }
+    if smog_present {
         let sp = &params.smog;
         smog_stats = timed(&mut t.smog, || {
-            // Lines 10-13: smog velocity (Eq. 13): advection, drag, projection.
+            // Lines 10-13: smog velocity (Eq. 13): advection, forces, drag, projection.
             smog.advect_velocity(dt);
-            smog.apply_air_drag(sp.air_drag, Vec3::ZERO, dt);
+            smog.apply_air_drag(
+                sp.air_drag,
+                |x| forces::air_velocity(&params.winds, x, time),
+                dt,
+            );
+            for e in params
+                .explosions
+                .iter()
+                .filter(|e| e.time >= time && e.time < time + dt)
+            {
+                smog.kick(|x| e.kick(x));
+            }
             transition::drag_particles(
                 particles,
                 smog,
@@ -226,4 +272,48 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         transitions: report,
         times: t,
     }
+}
+
+/// Emitters (`[[emitter]]`): each adds grains at its rate while it runs, at seeded random
+/// points of its shape. Returns the mass added, kg.
+fn emit(
+    params: &Params,
+    particles: &mut Particles,
+    credit: &mut Vec<f64>,
+    next_id: &mut u32,
+    seed: u64,
+    time: f32,
+    dt: f32,
+) -> f64 {
+    if params.emitters.is_empty() {
+        return 0.0;
+    }
+    credit.resize(params.emitters.len(), 0.0);
+    let m = params.material.grain_mass(params.domain.cell_size);
+    let size = params.domain.size();
+    let mut added = 0.0;
+    for (e, (em, credit)) in params.emitters.iter().zip(credit.iter_mut()).enumerate() {
+        let open = (time + dt).min(em.end) - time.max(em.start);
+        if open <= 0.0 {
+            continue;
+        }
+        *credit += em.rate as f64 * open as f64;
+        let (lo, hi) = em.shape.bounds();
+        let (lo, hi) = (lo.max(Vec3::ZERO), hi.min(size));
+        let mut rng = Rng::new(seed ^ (e as u64 + 1).wrapping_mul(0xA24B_AED4_963E_E407));
+        // Rejection sampling in the bounds; a shape that samples nothing gives up.
+        let mut misses = 0;
+        while *credit >= m as f64 && misses < 10_000 {
+            let x = lo + (hi - lo) * Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
+            if em.shape.sdf(x) >= 0.0 {
+                misses += 1;
+                continue;
+            }
+            particles.push(x, em.velocity, m, Kind::Grain, *next_id);
+            *next_id += 1;
+            *credit -= m as f64;
+            added += m as f64;
+        }
+    }
+    added
 }

@@ -27,6 +27,7 @@ fn run(threads: usize) -> (Vec<[u32; 3]>, Vec<u32>) {
                 max: Vec3::new(0.2, 0.06, 0.24),
             },
             friction: 0.4,
+            motion: Default::default(),
         };
         let mut s = sim(p, vec![wall], parts);
         for _ in 0..6 {

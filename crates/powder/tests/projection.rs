@@ -16,6 +16,7 @@ fn projection_leaves_divergence_below_tolerance() {
             radius: 0.04,
         },
         friction: 0.5,
+        motion: Default::default(),
     };
     // A spinning ball thrown down onto a sphere: compressive, shearing, touching a solid.
     let mut parts = grains(

@@ -79,6 +79,8 @@ pub struct MacGrid {
     pub solid: Vec<bool>,
     /// Coulomb coefficient of the solid in each Solid cell (Eq. 18).
     pub solid_friction: Vec<f32>,
+    /// Velocity of the solid in each Solid cell, m/s (moving colliders).
+    pub solid_velocity: Vec<Vec3>,
     /// Coulomb coefficient of the domain walls.
     pub wall_friction: f32,
     /// Per side (`-x, +x, -y, +y, -z, +z`): open instead of a wall.
@@ -100,34 +102,41 @@ impl MacGrid {
             label: vec![Label::Air; cells],
             solid: vec![false; cells],
             solid_friction: vec![0.0; cells],
+            solid_velocity: vec![Vec3::ZERO; cells],
             wall_friction,
             open: domain.open,
         };
-        g.rasterise_solids(colliders);
+        g.rasterise_solids(colliders, 0.0);
         g
     }
 
-    /// Marks the cells whose centre lies inside a collider, with that collider's friction.
-    pub fn rasterise_solids(&mut self, colliders: &[Collider]) {
+    /// Marks the cells whose centre lies inside a collider at time `t`, with that
+    /// collider's friction and velocity there.
+    pub fn rasterise_solids(&mut self, colliders: &[Collider], t: f32) {
+        use rayon::prelude::*;
         let n = self.n;
         let dx = self.dx;
-        for k in 0..n[2] {
-            for j in 0..n[1] {
-                for i in 0..n[0] {
-                    let c = self.cell(i, j, k);
-                    let p = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
-                    self.solid[c] = false;
-                    let mut best = 0.0f32;
-                    for col in colliders {
-                        let d = col.shape.sdf(p);
-                        if d < best {
-                            best = d;
-                            self.solid[c] = true;
-                            self.solid_friction[c] = col.friction;
-                        }
+        let cells: Vec<(bool, f32, Vec3)> = (0..self.cell_count())
+            .into_par_iter()
+            .map(|c| {
+                let (i, j, k) = (c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1]));
+                let p = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
+                let mut best = (false, 0.0f32, Vec3::ZERO);
+                let mut depth = 0.0f32;
+                for col in colliders {
+                    let d = col.sdf(p, t);
+                    if d < depth {
+                        depth = d;
+                        best = (true, col.friction, col.velocity_at(p, t));
                     }
                 }
-            }
+                best
+            })
+            .collect();
+        for (c, (solid, mu, v)) in cells.into_iter().enumerate() {
+            self.solid[c] = solid;
+            self.solid_friction[c] = mu;
+            self.solid_velocity[c] = v;
         }
     }
 
@@ -216,6 +225,55 @@ impl MacGrid {
             self.label[self.cell(f[0], f[1], f[2])]
         };
         (lo, hi)
+    }
+
+    /// Velocity of the solid on the `forward` (or backward) side of cell `c` along `axis`:
+    /// a collider's, or zero for a wall.
+    #[inline]
+    pub fn solid_velocity_beyond(&self, c: [usize; 3], axis: usize, forward: bool) -> Vec3 {
+        let at_edge = if forward {
+            c[axis] + 1 == self.n[axis]
+        } else {
+            c[axis] == 0
+        };
+        if at_edge {
+            return Vec3::ZERO;
+        }
+        let mut d = c;
+        if forward {
+            d[axis] += 1
+        } else {
+            d[axis] -= 1
+        }
+        self.solid_velocity[self.cell(d[0], d[1], d[2])]
+    }
+
+    /// Velocity component `axis` a solid face of lattice `axis` at node `f` takes: the
+    /// mean of the solids on its two sides (walls count as still).
+    #[inline]
+    pub fn solid_face_velocity(&self, axis: usize, f: [usize; 3]) -> f32 {
+        let (lo, hi) = self.face_sides(axis, f);
+        let mut sum = 0.0;
+        let mut count = 0.0;
+        if lo == Label::Solid {
+            if f[axis] > 0 {
+                let mut c = f;
+                c[axis] -= 1;
+                sum += self.solid_velocity[self.cell(c[0], c[1], c[2])][axis];
+            }
+            count += 1.0;
+        }
+        if hi == Label::Solid {
+            if f[axis] < self.n[axis] {
+                sum += self.solid_velocity[self.cell(f[0], f[1], f[2])][axis];
+            }
+            count += 1.0;
+        }
+        if count > 0.0 {
+            sum / count
+        } else {
+            0.0
+        }
     }
 
     /// Boundary of the Poisson problem: walls are Solid, open sides Air.
