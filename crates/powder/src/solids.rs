@@ -26,9 +26,22 @@ pub enum Shape {
         radius: f32,
     },
     Union(Vec<Shape>),
+    /// A triangle mesh turned into a sampled SDF once (`mesh::MeshSdf`), shared.
+    Mesh(std::sync::Arc<crate::mesh::MeshSdf>),
 }
 
 impl Shape {
+    /// The built-in hand of the paper's Fig. 1 (`mesh::procedural_hand`) as a union of
+    /// capsules: wrist at `wrist`, `scale` m from wrist to middle fingertip.
+    pub fn hand(wrist: Vec3, scale: f32, curl: f32) -> Shape {
+        Shape::Union(
+            crate::mesh::procedural_hand(wrist, scale, curl)
+                .into_iter()
+                .map(|(a, b, radius)| Shape::Capsule { a, b, radius })
+                .collect(),
+        )
+    }
+
     /// Signed distance from `p` to the surface, m (exact for the primitives; a bound for
     /// unions, which is what pushing out and labelling need).
     pub fn sdf(&self, p: Vec3) -> f32 {
@@ -62,6 +75,7 @@ impl Shape {
                 (p - (*a + ab * t)).length() - radius
             }
             Shape::Union(parts) => parts.iter().map(|s| s.sdf(p)).fold(f32::INFINITY, f32::min),
+            Shape::Mesh(m) => m.sdf(p),
         }
     }
 
@@ -99,6 +113,7 @@ impl Shape {
                 (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
                 |(lo, hi), (a, b)| (lo.min(a), hi.max(b)),
             ),
+            Shape::Mesh(m) => m.bounds(),
         }
     }
 }
