@@ -410,6 +410,12 @@ impl ShapeTable {
                 parts: Some(parts.iter().map(Self::from_shape).collect()),
                 ..t("union")
             },
+            // Mesh shapes keep their file path in the scene (the SDF is rebuilt on load);
+            // until the scene knows that path, a mesh writes as its bounding box.
+            Shape::Mesh(m) => {
+                let (lo, hi) = m.bounds();
+                Self { min: Some(wide3(lo)), max: Some(wide3(hi)), ..t("box") }
+            }
         }
     }
 }
