@@ -4,8 +4,34 @@
 //! `idx = i + nx * (j + ny * k)`), where `A` is the 7-point Laplacian scaled by `dx^2`:
 //! `(A x)_c = sum over the 6 neighbours n that are not Solid of (x_c - x_n)`, with `x_n = 0`
 //! for `Air` neighbours (free surface, Dirichlet) and no term for `Solid` ones (Neumann).
-//! Cells beyond the grid are whatever `boundary` says for that side.
+//! Cells beyond the grid are whatever `boundary` says for that side (a `Fluid` side is read
+//! as `Air`).
+//!
+//! The solver is conjugate gradient preconditioned by a geometric multigrid V-cycle (MGPCG,
+//! McAdams, Sifakis & Teran 2010), or by the diagonal (Jacobi) for comparison; see
+//! [`Preconditioner`]. The V-cycle coarsens by 2 per axis with Air-dominant coarse labels,
+//! re-discretises the operator on every level, smooths with two red-black Gauss-Seidel sweeps
+//! before and after the coarse correction (in mirrored order, so the cycle is symmetric), uses
+//! trilinear transfers that extrapolate across Solid and Air instead of reading zeros there,
+//! and ends in a fixed number of red-black sweeps on the coarsest grid. Iteration counts stay
+//! flat as the grid grows (6 to `1e-6` for a half-full tank at 32^3 to 128^3).
+//!
+//! Results are bit-for-bit reproducible whatever the rayon thread count: every reduction is
+//! summed plane by plane in a fixed order, and the smoother is red-black.
+//!
+//! **Sealed regions.** A 6-connected group of Fluid cells with no Air neighbour (a closed
+//! box full of material) makes `A` singular: constants on it are in the null space, and
+//! `A x = b` has a solution only when `b` sums to zero there. The solver removes the mean of
+//! `b` over each such group, solves that projected system, and returns the solution with zero
+//! mean over the group; [`SolveStats::relative_residual`] then refers to the projected `b`.
 
+mod components;
+mod grid;
+mod mg;
+
+use components::Components;
+use grid::{Box3, Layout, COUNT_MASK, FLUID_BIT};
+use mg::{Multigrid, Real};
 use rayon::prelude::*;
 
 /// What a cell is to the Poisson problem.
@@ -28,7 +54,8 @@ pub type Boundary = [Cell; 6];
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SolveStats {
     pub iterations: u32,
-    /// `|b - A x|_2 / |b|_2` at exit (0 when `b = 0`).
+    /// `|b - A x|_2 / |b|_2` at exit (0 when `b = 0`), recomputed from `x` at the end. With
+    /// sealed regions `b` is the projected right-hand side (see the crate docs).
     pub relative_residual: f64,
     pub converged: bool,
 }
@@ -36,35 +63,108 @@ pub struct SolveStats {
 /// Grid sizes `[nx, ny, nz]`.
 pub type Dims = [usize; 3];
 
+/// Preconditioner of the conjugate gradient.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Preconditioner {
+    /// The inverse diagonal: cheap per iteration, but iterations grow with the grid size.
+    Jacobi,
+    /// A multigrid V-cycle computed in f32 (the CG itself stays f64); iteration counts stay
+    /// nearly constant as the grid grows.
+    #[default]
+    Multigrid,
+    /// The same V-cycle in f64: symmetric to f64 rounding, slower. For checks.
+    MultigridF64,
+}
+
 /// Reusable solver: buffers are allocated once per grid size.
 pub struct PoissonSolver {
     dims: Dims,
     boundary: Boundary,
+    lay: Layout,
+    precond: Preconditioner,
+    /// Padded labels of the last `solve`.
+    labels: Vec<Cell>,
+    /// Per-cell codes (see `grid::diag_codes`), valid on `wb`.
+    codes: Vec<u8>,
+    plane_boxes: Vec<Option<Box3>>,
+    /// Bounding box of the Fluid cells, and that grown by 2: everything is computed on `wb`.
+    bx: Box3,
+    wb: Box3,
+    x: Vec<f64>,
     r: Vec<f64>,
     z: Vec<f64>,
     p: Vec<f64>,
     q: Vec<f64>,
+    bp: Vec<f64>,
+    partial: Vec<f64>,
+    comps: Components,
+    mg32: Option<Multigrid<f32>>,
+    mg64: Option<Multigrid<f64>>,
 }
 
 impl PoissonSolver {
     pub fn new(dims: Dims, boundary: Boundary) -> Self {
-        let n = dims[0] * dims[1] * dims[2];
+        let lay = Layout::new(dims);
+        let n = lay.len();
+        assert!(
+            n < u32::MAX as usize,
+            "grid too large for 32-bit run indices"
+        );
+        let unit = Box3 {
+            lo: [1; 3],
+            hi: [1; 3],
+        };
         Self {
             dims,
             boundary,
+            lay,
+            precond: Preconditioner::Jacobi,
+            labels: vec![Cell::Air; n],
+            codes: vec![0; n],
+            plane_boxes: vec![None; lay.s[2]],
+            bx: unit,
+            wb: unit,
+            x: vec![0.0; n],
             r: vec![0.0; n],
             z: vec![0.0; n],
             p: vec![0.0; n],
             q: vec![0.0; n],
+            bp: vec![0.0; n],
+            partial: vec![0.0; lay.s[2]],
+            comps: Components::default(),
+            mg32: None,
+            mg64: None,
         }
+        .with_preconditioner(Preconditioner::default())
+    }
+
+    /// Chooses the preconditioner (allocating its buffers now, not in `solve`).
+    pub fn with_preconditioner(mut self, precond: Preconditioner) -> Self {
+        self.precond = precond;
+        self.mg32 = None;
+        self.mg64 = None;
+        match precond {
+            Preconditioner::Jacobi => {}
+            Preconditioner::Multigrid => self.mg32 = Some(Multigrid::new(self.lay)),
+            Preconditioner::MultigridF64 => self.mg64 = Some(Multigrid::new(self.lay)),
+        }
+        self
+    }
+
+    pub fn preconditioner(&self) -> Preconditioner {
+        self.precond
     }
 
     pub fn dims(&self) -> Dims {
         self.dims
     }
 
-    /// Solves `A x = b` to `|r| <= tolerance |b|`, starting from `x`. Entries of `x` outside
-    /// Fluid cells are set to 0.
+    /// Solves `A x = b` to `|b - A x| <= tolerance |b|` (2-norms over the Fluid cells),
+    /// starting from `x`, in at most `max_iterations` CG iterations. Entries of `x` outside
+    /// Fluid cells are set to 0. With sealed regions, `b` and the start are projected first
+    /// (see the crate docs). A non-finite `b` gives `x = 0` and an infinite residual.
+    ///
+    /// Allocates nothing once the first call has sized the sealed-region bookkeeping.
     pub fn solve(
         &mut self,
         cells: &[Cell],
@@ -73,75 +173,482 @@ impl PoissonSolver {
         tolerance: f64,
         max_iterations: u32,
     ) -> SolveStats {
-        // Placeholder: Jacobi-preconditioned CG (to be replaced by multigrid-preconditioned CG).
-        let dims = self.dims;
-        let boundary = self.boundary;
-        x.par_iter_mut().zip(cells.par_iter()).for_each(|(x, c)| {
-            if *c != Cell::Fluid {
-                *x = 0.0
-            }
-        });
-        let bnorm = norm(b, cells);
-        if bnorm == 0.0 {
-            x.iter_mut().for_each(|x| *x = 0.0);
-            return SolveStats {
+        let n = self.dims.iter().product::<usize>();
+        assert_eq!(cells.len(), n, "cells has the wrong length");
+        assert_eq!(b.len(), n, "b has the wrong length");
+        assert_eq!(x.len(), n, "x has the wrong length");
+        let done = |x: &mut [f64], relative_residual: f64| {
+            x.par_iter_mut().for_each(|x| *x = 0.0);
+            SolveStats {
                 iterations: 0,
-                relative_residual: 0.0,
-                converged: true,
-            };
-        }
-        apply_laplacian(dims, boundary, cells, x, &mut self.q);
-        self.r.par_iter_mut().enumerate().for_each(|(i, r)| {
-            *r = if cells[i] == Cell::Fluid {
-                b[i] - self.q[i]
-            } else {
-                0.0
+                relative_residual,
+                converged: relative_residual == 0.0,
             }
-        });
-        let diag: Vec<f64> = (0..cells.len())
-            .into_par_iter()
-            .map(|i| diagonal(dims, boundary, cells, i))
-            .collect();
-        let precond = |r: &[f64], z: &mut [f64]| {
-            z.par_iter_mut()
-                .enumerate()
-                .for_each(|(i, z)| *z = if diag[i] > 0.0 { r[i] / diag[i] } else { 0.0 });
         };
-        precond(&self.r, &mut self.z);
-        self.p.copy_from_slice(&self.z);
-        let mut rz = dot(&self.r, &self.z);
-        let mut it = 0;
-        let mut res = norm(&self.r, cells) / bnorm;
-        while res > tolerance && it < max_iterations {
-            apply_laplacian(dims, boundary, cells, &self.p, &mut self.q);
-            let alpha = rz / dot(&self.p, &self.q);
-            x.par_iter_mut()
-                .zip(self.p.par_iter())
-                .for_each(|(x, p)| *x += alpha * p);
-            self.r
-                .par_iter_mut()
-                .zip(self.q.par_iter())
-                .for_each(|(r, q)| *r -= alpha * q);
-            res = norm(&self.r, cells) / bnorm;
-            it += 1;
-            if res <= tolerance {
-                break;
-            }
-            precond(&self.r, &mut self.z);
-            let rz_new = dot(&self.r, &self.z);
-            let beta = rz_new / rz;
-            rz = rz_new;
-            self.p
-                .par_iter_mut()
-                .zip(self.z.par_iter())
-                .for_each(|(p, z)| *p = z + beta * *p);
+        if !self.prepare(cells) {
+            return done(x, 0.0);
         }
+        let (lay, wb) = (self.lay, self.wb);
+        copy_in(&lay, &wb, &self.codes, b, &mut self.bp, &mut self.partial);
+        self.comps.project(&mut self.bp);
+        let bnorm = dot(&lay, &wb, &self.bp, &self.bp, &mut self.partial).sqrt();
+        if bnorm == 0.0 {
+            return done(x, 0.0);
+        }
+        if !bnorm.is_finite() {
+            return done(x, f64::INFINITY);
+        }
+        copy_in(&lay, &wb, &self.codes, x, &mut self.x, &mut self.partial);
+        self.comps.project(&mut self.x);
+        let rr = residual(
+            &lay,
+            &wb,
+            &self.codes,
+            &self.bp,
+            &self.x,
+            &mut self.r,
+            &mut self.partial,
+        );
+        let mut res = rr.sqrt() / bnorm;
+        let mut it = 0;
+        if res > tolerance && max_iterations > 0 {
+            let mut rz = self.precondition();
+            p_update(&lay, &wb, &self.z, &mut self.p, None, &mut self.partial);
+            while rz > 0.0 {
+                let pq = laplacian(
+                    &lay,
+                    &wb,
+                    &self.codes,
+                    &self.p,
+                    &mut self.q,
+                    &mut self.partial,
+                );
+                // `p . A p > 0` for every nonzero `p` in the range of `A`; anything else is a
+                // breakdown (or NaN): stop rather than divide by it.
+                if pq.is_nan() || pq <= 0.0 {
+                    break;
+                }
+                let alpha = rz / pq;
+                let rr = cg_update(
+                    &lay,
+                    &wb,
+                    &mut self.x,
+                    &mut self.r,
+                    &self.p,
+                    &self.q,
+                    alpha,
+                    &mut self.partial,
+                );
+                it += 1;
+                res = rr.sqrt() / bnorm;
+                if res.is_nan() || res <= tolerance || it >= max_iterations {
+                    break;
+                }
+                let rz_new = self.precondition();
+                let beta = rz_new / rz;
+                rz = rz_new;
+                p_update(
+                    &lay,
+                    &wb,
+                    &self.z,
+                    &mut self.p,
+                    Some(beta),
+                    &mut self.partial,
+                );
+            }
+        }
+        // Report the true residual, not the recurrence's.
+        let rr = residual(
+            &lay,
+            &wb,
+            &self.codes,
+            &self.bp,
+            &self.x,
+            &mut self.r,
+            &mut self.partial,
+        );
+        res = rr.sqrt() / bnorm;
+        copy_out(&lay, &wb, &self.x, x);
         SolveStats {
             iterations: it,
             relative_residual: res,
             converged: res <= tolerance,
         }
     }
+
+    /// `z = M r` for the preconditioner `M` of this solver on `cells` (with the sealed-region
+    /// projection applied before and after), in the caller's layout. For tests.
+    #[doc(hidden)]
+    pub fn apply_preconditioner(&mut self, cells: &[Cell], r: &[f64], z: &mut [f64]) {
+        if !self.prepare(cells) {
+            z.iter_mut().for_each(|z| *z = 0.0);
+            return;
+        }
+        let (lay, wb) = (self.lay, self.wb);
+        copy_in(&lay, &wb, &self.codes, r, &mut self.r, &mut self.partial);
+        self.comps.project(&mut self.r);
+        self.precondition();
+        copy_out(&lay, &wb, &self.z, z);
+    }
+
+    /// Labels, codes, sealed components and the multigrid hierarchy for `cells`; false when
+    /// there is no Fluid cell.
+    fn prepare(&mut self, cells: &[Cell]) -> bool {
+        let lay = self.lay;
+        let Some(bx) = grid::fine_labels(
+            &lay,
+            &self.boundary,
+            cells,
+            &mut self.labels,
+            &mut self.plane_boxes,
+        ) else {
+            return false;
+        };
+        self.bx = bx;
+        self.wb = bx.grow(2, &lay);
+        grid::diag_codes(&lay, &self.labels, &self.wb, &mut self.codes);
+        self.comps.analyze(&lay, &self.bx, &self.codes);
+        if let Some(mg) = &mut self.mg32 {
+            mg.setup(&self.labels, &self.codes, bx, &self.boundary);
+        }
+        if let Some(mg) = &mut self.mg64 {
+            mg.setup(&self.labels, &self.codes, bx, &self.boundary);
+        }
+        true
+    }
+
+    /// `z = M r` (projected), returns `r . z`.
+    fn precondition(&mut self) -> f64 {
+        let (lay, wb) = (self.lay, self.wb);
+        let rz = match self.precond {
+            Preconditioner::Jacobi => jacobi(
+                &lay,
+                &wb,
+                &self.codes,
+                &self.r,
+                &mut self.z,
+                &mut self.partial,
+            ),
+            Preconditioner::Multigrid => {
+                let mg = self.mg32.as_mut().expect("multigrid allocated");
+                mg.vcycle(&self.r);
+                from_cycle(
+                    &lay,
+                    &wb,
+                    &mg.levels[0].x,
+                    &self.r,
+                    &mut self.z,
+                    &mut self.partial,
+                )
+            }
+            Preconditioner::MultigridF64 => {
+                let mg = self.mg64.as_mut().expect("multigrid allocated");
+                mg.vcycle(&self.r);
+                from_cycle(
+                    &lay,
+                    &wb,
+                    &mg.levels[0].x,
+                    &self.r,
+                    &mut self.z,
+                    &mut self.partial,
+                )
+            }
+        };
+        if self.comps.sealed() == 0 {
+            return rz;
+        }
+        self.comps.project(&mut self.z);
+        dot(&lay, &wb, &self.r, &self.z, &mut self.partial)
+    }
+}
+
+// CG kernels on padded f64 vectors over `wb`. Every vector is 0 on the non-Fluid cells of
+// `wb`, and the Laplacian uses neighbours only of Fluid cells, which lie at least 2 cells
+// inside `wb`; values a previous solve left outside `wb` are read only to be discarded.
+
+/// Padded `dst = src` on Fluid cells, 0 elsewhere on `wb`.
+fn copy_in(
+    lay: &Layout,
+    wb: &Box3,
+    codes: &[u8],
+    src: &[f64],
+    dst: &mut [f64],
+    partial: &mut [f64],
+) {
+    let [n0, n1, n2] = lay.n;
+    let (sy, sz) = (lay.sy(), lay.sz());
+    // Interior part of the box's rows (`wb` may reach one ghost layer).
+    let (i0, i1) = (wb.lo[0], wb.hi[0].min(n0));
+    grid::reduce_planes(lay, wb, dst, partial, |k, d| {
+        for j in wb.lo[1]..=wb.hi[1] {
+            let l = sy * j;
+            d[l + wb.lo[0]..=l + wb.hi[0]].fill(0.0);
+            if j > n1 || k > n2 || i0 > i1 {
+                continue;
+            }
+            let s = &src[(i0 - 1) + n0 * ((j - 1) + n1 * (k - 1))..][..i1 + 1 - i0];
+            let c = &codes[l + sz * k + i0..][..i1 + 1 - i0];
+            for ((d, s), c) in d[l + i0..=l + i1].iter_mut().zip(s).zip(c) {
+                if c & FLUID_BIT != 0 {
+                    *d = *s;
+                }
+            }
+        }
+        0.0
+    });
+}
+
+/// Caller's `dst` from padded `src`: `src` on `wb`, 0 elsewhere.
+fn copy_out(lay: &Layout, wb: &Box3, src: &[f64], dst: &mut [f64]) {
+    let [n0, n1, _] = lay.n;
+    if dst.is_empty() {
+        return;
+    }
+    let (i0, i1) = (wb.lo[0], wb.hi[0].min(n0));
+    let f = |(k, d): (usize, &mut [f64])| {
+        let kp = k + 1;
+        for (j, row) in (1..).zip(d.chunks_mut(n0)) {
+            row.fill(0.0);
+            if (wb.lo[1]..=wb.hi[1]).contains(&j) && (wb.lo[2]..=wb.hi[2]).contains(&kp) && i0 <= i1
+            {
+                row[i0 - 1..i1].copy_from_slice(&src[lay.idx(i0, j, kp)..=lay.idx(i1, j, kp)]);
+            }
+        }
+    };
+    if lay.par(dst.len()) {
+        dst.par_chunks_mut(n0 * n1).enumerate().for_each(f);
+    } else {
+        dst.chunks_mut(n0 * n1).enumerate().for_each(f);
+    }
+}
+
+/// `sum a b` over `wb`.
+fn dot(lay: &Layout, wb: &Box3, a: &[f64], b: &[f64], partial: &mut [f64]) -> f64 {
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let (k0, k1) = (wb.lo[2], wb.hi[2]);
+    let f = |(d, s): (usize, &mut f64)| {
+        let k = k0 + d;
+        let mut acc = 0.0;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let row = sy * j + sz * k;
+            let (a, b) = (
+                &a[row + wb.lo[0]..=row + wb.hi[0]],
+                &b[row + wb.lo[0]..=row + wb.hi[0]],
+            );
+            acc += a.iter().zip(b).map(|(a, b)| a * b).sum::<f64>();
+        }
+        *s = acc;
+    };
+    let partial = &mut partial[k0..=k1];
+    if lay.par(wb.cells()) {
+        partial.par_iter_mut().enumerate().for_each(f);
+    } else {
+        partial.iter_mut().enumerate().for_each(f);
+    }
+    partial.iter().sum()
+}
+
+/// `out = A v` along one row of `n` cells from padded index `c` (`base` is added to the
+/// result: `b - A v` with `base = b` and `sign = -1`); returns `sum w . out` with `w = v` or
+/// `out` itself, per `dot_with_v`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn stencil_row(
+    codes: &[u8],
+    v: &[f64],
+    c: usize,
+    n: usize,
+    sy: usize,
+    sz: usize,
+    base: Option<&[f64]>,
+    out: &mut [f64],
+) -> f64 {
+    let [vc, vw, ve, vs, vn, vd, vu] = grid::stencil_rows(v, c, n, sy, sz);
+    let cd = &codes[c..c + n];
+    let out = &mut out[..n];
+    let mut acc = 0.0;
+    match base {
+        None => {
+            for t in 0..n {
+                let s = vw[t] + ve[t] + vs[t] + vn[t] + vd[t] + vu[t];
+                let a = (cd[t] & COUNT_MASK) as f64 * vc[t] - s;
+                let a = if cd[t] & FLUID_BIT != 0 { a } else { 0.0 };
+                out[t] = a;
+                acc += vc[t] * a;
+            }
+        }
+        Some(b) => {
+            let b = &b[c..c + n];
+            for t in 0..n {
+                let s = vw[t] + ve[t] + vs[t] + vn[t] + vd[t] + vu[t];
+                let a = (cd[t] & COUNT_MASK) as f64 * vc[t] - s;
+                let r = if cd[t] & FLUID_BIT != 0 {
+                    b[t] - a
+                } else {
+                    0.0
+                };
+                out[t] = r;
+                acc += r * r;
+            }
+        }
+    }
+    acc
+}
+
+/// `q = A p`, returns `p . q`.
+fn laplacian(
+    lay: &Layout,
+    wb: &Box3,
+    codes: &[u8],
+    p: &[f64],
+    q: &mut [f64],
+    partial: &mut [f64],
+) -> f64 {
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let n = wb.hi[0] + 1 - wb.lo[0];
+    grid::reduce_planes(lay, wb, q, partial, |k, q| {
+        let mut acc = 0.0;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let l = wb.lo[0] + sy * j;
+            acc += stencil_row(codes, p, l + sz * k, n, sy, sz, None, &mut q[l..]);
+        }
+        acc
+    })
+}
+
+/// `r = b - A x`, returns `r . r`. Cells of `wb` that are not Fluid get 0.
+fn residual(
+    lay: &Layout,
+    wb: &Box3,
+    codes: &[u8],
+    b: &[f64],
+    x: &[f64],
+    r: &mut [f64],
+    partial: &mut [f64],
+) -> f64 {
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let n = wb.hi[0] + 1 - wb.lo[0];
+    grid::reduce_planes(lay, wb, r, partial, |k, r| {
+        let mut acc = 0.0;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let l = wb.lo[0] + sy * j;
+            acc += stencil_row(codes, x, l + sz * k, n, sy, sz, Some(b), &mut r[l..]);
+        }
+        acc
+    })
+}
+
+/// `x += alpha p`, `r -= alpha q`, returns `r . r`.
+#[allow(clippy::too_many_arguments)]
+fn cg_update(
+    lay: &Layout,
+    wb: &Box3,
+    x: &mut [f64],
+    r: &mut [f64],
+    p: &[f64],
+    q: &[f64],
+    alpha: f64,
+    partial: &mut [f64],
+) -> f64 {
+    let (sy, sz) = (lay.sy(), lay.sz());
+    grid::reduce_planes2(lay, wb, x, r, partial, |k, x, r| {
+        let mut acc = 0.0;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let row = sy * j;
+            let (lo, hi) = (row + wb.lo[0], row + wb.hi[0]);
+            let (p, q) = (&p[lo + sz * k..=hi + sz * k], &q[lo + sz * k..=hi + sz * k]);
+            for (((x, r), p), q) in x[lo..=hi].iter_mut().zip(&mut r[lo..=hi]).zip(p).zip(q) {
+                *x += alpha * p;
+                *r -= alpha * q;
+                acc += *r * *r;
+            }
+        }
+        acc
+    })
+}
+
+/// `p = z + beta p` (`p = z` when `beta` is `None`).
+fn p_update(
+    lay: &Layout,
+    wb: &Box3,
+    z: &[f64],
+    p: &mut [f64],
+    beta: Option<f64>,
+    partial: &mut [f64],
+) {
+    let (sy, sz) = (lay.sy(), lay.sz());
+    grid::reduce_planes(lay, wb, p, partial, |k, p| {
+        for j in wb.lo[1]..=wb.hi[1] {
+            let row = sy * j;
+            let (lo, hi) = (row + wb.lo[0], row + wb.hi[0]);
+            let z = &z[lo + sz * k..=hi + sz * k];
+            match beta {
+                Some(beta) => p[lo..=hi]
+                    .iter_mut()
+                    .zip(z)
+                    .for_each(|(p, z)| *p = z + beta * *p),
+                None => p[lo..=hi].copy_from_slice(z),
+            }
+        }
+        0.0
+    });
+}
+
+/// Jacobi: `z = r / diag` on Fluid cells with a non-Solid neighbour; returns `r . z`.
+fn jacobi(
+    lay: &Layout,
+    wb: &Box3,
+    codes: &[u8],
+    r: &[f64],
+    z: &mut [f64],
+    partial: &mut [f64],
+) -> f64 {
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let n = wb.hi[0] + 1 - wb.lo[0];
+    grid::reduce_planes(lay, wb, z, partial, |k, z| {
+        let mut acc = 0.0;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let l = wb.lo[0] + sy * j;
+            let c = l + sz * k;
+            let (cd, r, z) = (&codes[c..c + n], &r[c..c + n], &mut z[l..l + n]);
+            for t in 0..n {
+                let d = (cd[t] & COUNT_MASK) as f64;
+                let v = if cd[t] & FLUID_BIT != 0 && d > 0.0 {
+                    r[t] / d
+                } else {
+                    0.0
+                };
+                z[t] = v;
+                acc += r[t] * v;
+            }
+        }
+        acc
+    })
+}
+
+/// `z = x` (the cycle's output, widened), returns `r . z`.
+fn from_cycle<T: Real>(
+    lay: &Layout,
+    wb: &Box3,
+    x: &[T],
+    r: &[f64],
+    z: &mut [f64],
+    partial: &mut [f64],
+) -> f64 {
+    let (sy, sz) = (lay.sy(), lay.sz());
+    grid::reduce_planes(lay, wb, z, partial, |k, z| {
+        let mut acc = 0.0;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let row = sy * j;
+            let (lo, hi) = (row + wb.lo[0], row + wb.hi[0]);
+            let (x, r) = (&x[lo + sz * k..=hi + sz * k], &r[lo + sz * k..=hi + sz * k]);
+            for ((z, x), r) in z[lo..=hi].iter_mut().zip(x).zip(r) {
+                *z = x.to_f64();
+                acc += r * *z;
+            }
+        }
+        acc
+    })
 }
 
 fn neighbour(
@@ -154,13 +661,22 @@ fn neighbour(
     side: usize,
 ) -> (Cell, usize) {
     let [nx, ny, nz] = dims;
+    let beyond = match side {
+        0 => i == 0,
+        1 => i + 1 == nx,
+        2 => j == 0,
+        3 => j + 1 == ny,
+        4 => k == 0,
+        _ => k + 1 == nz,
+    };
+    if beyond {
+        let c = match boundary[side] {
+            Cell::Fluid => Cell::Air,
+            c => c,
+        };
+        return (c, usize::MAX);
+    }
     let (ii, jj, kk) = match side {
-        0 if i == 0 => return (boundary[0], usize::MAX),
-        1 if i + 1 == nx => return (boundary[1], usize::MAX),
-        2 if j == 0 => return (boundary[2], usize::MAX),
-        3 if j + 1 == ny => return (boundary[3], usize::MAX),
-        4 if k == 0 => return (boundary[4], usize::MAX),
-        5 if k + 1 == nz => return (boundary[5], usize::MAX),
         0 => (i - 1, j, k),
         1 => (i + 1, j, k),
         2 => (i, j - 1, k),
@@ -172,18 +688,8 @@ fn neighbour(
     (cells[idx], idx)
 }
 
-fn diagonal(dims: Dims, boundary: Boundary, cells: &[Cell], idx: usize) -> f64 {
-    if cells[idx] != Cell::Fluid {
-        return 0.0;
-    }
-    let [nx, ny, _] = dims;
-    let (i, j, k) = (idx % nx, (idx / nx) % ny, idx / (nx * ny));
-    (0..6)
-        .filter(|&s| neighbour(dims, boundary, cells, i, j, k, s).0 != Cell::Solid)
-        .count() as f64
-}
-
-/// `out = A x` (0 outside Fluid cells).
+/// `out = A x` (0 outside Fluid cells). A plain cell-by-cell reference implementation,
+/// independent of the solver's internals.
 pub fn apply_laplacian(dims: Dims, boundary: Boundary, cells: &[Cell], x: &[f64], out: &mut [f64]) {
     let [nx, ny, _] = dims;
     out.par_iter_mut().enumerate().for_each(|(idx, o)| {
@@ -203,29 +709,4 @@ pub fn apply_laplacian(dims: Dims, boundary: Boundary, cells: &[Cell], x: &[f64]
         }
         *o = acc;
     });
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.par_chunks(4096)
-        .zip(b.par_chunks(4096))
-        .map(|(a, b)| a.iter().zip(b).map(|(a, b)| a * b).sum::<f64>())
-        .collect::<Vec<_>>()
-        .iter()
-        .sum()
-}
-
-fn norm(a: &[f64], cells: &[Cell]) -> f64 {
-    a.par_chunks(4096)
-        .zip(cells.par_chunks(4096))
-        .map(|(a, c)| {
-            a.iter()
-                .zip(c)
-                .filter(|(_, c)| **c == Cell::Fluid)
-                .map(|(a, _)| a * a)
-                .sum::<f64>()
-        })
-        .collect::<Vec<_>>()
-        .iter()
-        .sum::<f64>()
-        .sqrt()
 }

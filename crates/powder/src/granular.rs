@@ -249,6 +249,96 @@ struct Contact {
     solid_u: f32,
 }
 
+/// z-slabs per block of the group sums.
+const SUM_BLOCK: usize = 4;
+/// Up to this many groups, each block sums into its own dense table.
+const DENSE_GROUPS: usize = 512;
+
+/// Per-group sums over faces: the 6x6 Gram matrix and right-hand side of the rigid fit,
+/// the momentum before projection, and the contacts with solids.
+struct GroupSums {
+    gram: Vec<[f64; 36]>,
+    rhs: Vec<[f64; 6]>,
+    old_momentum: Vec<[f64; 3]>,
+    contacts: Vec<Contact>,
+}
+
+impl GroupSums {
+    fn new(ng: usize) -> Self {
+        Self {
+            gram: vec![[0.0; 36]; ng],
+            rhs: vec![[0.0; 6]; ng],
+            old_momentum: vec![[0.0; 3]; ng],
+            contacts: Vec::new(),
+        }
+    }
+
+    fn add(&mut self, o: GroupSums) {
+        for g in 0..self.gram.len() {
+            for q in 0..36 {
+                self.gram[g][q] += o.gram[g][q];
+            }
+            for q in 0..6 {
+                self.rhs[g][q] += o.rhs[g][q];
+            }
+            for q in 0..3 {
+                self.old_momentum[g][q] += o.old_momentum[g][q];
+            }
+        }
+        self.contacts.extend(o.contacts);
+    }
+}
+
+/// The sums over the faces of lattice `a` in z-slabs `k0..k1`.
+fn sum_faces(
+    grid: &MacGrid,
+    group: &[u32],
+    refs: &[Vec3],
+    ng: usize,
+    a: usize,
+    k0: usize,
+    k1: usize,
+) -> GroupSums {
+    let mut out = GroupSums::new(ng);
+    let dims = grid.vel[a].dims;
+    let off = crate::grid::face_offset(a);
+    for k in k0..k1 {
+        for j in 0..dims[1] {
+            for i in 0..dims[0] {
+                let f = [i, j, k];
+                let pos = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx;
+                let idx = grid.vel[a].idx(i, j, k);
+                let m = grid.mass[a].data[idx] as f64;
+                let id = face_group(grid, group, a, f);
+                if id == NO_GROUP {
+                    if let Some(c) = contact(grid, group, a, f, pos, refs) {
+                        let approach = (grid.vel_old[a].data[idx] - c.solid_u) * c.sign;
+                        out.contacts.push(Contact {
+                            pinned: m * approach.max(0.0) as f64,
+                            ..c
+                        });
+                    }
+                    continue;
+                }
+                if m == 0.0 {
+                    continue;
+                }
+                let phi = basis(a, pos - refs[id as usize]);
+                let u = grid.vel[a].data[idx] as f64;
+                out.old_momentum[id as usize][a] += m * grid.vel_old[a].data[idx] as f64;
+                let (gm, rh) = (&mut out.gram[id as usize], &mut out.rhs[id as usize]);
+                for p in 0..6 {
+                    rh[p] += m * u * phi[p];
+                    for q in 0..6 {
+                        gm[p * 6 + q] += m * phi[p] * phi[q];
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
 /// Eq. 11: each group's face velocities become the rigid motion `u_bar + omega x (x - x_bar)`
 /// closest to them in the face-mass norm (a 6x6 least-squares solve), which keeps the
 /// group's linear and angular momentum. Two things make it a rigid body among solids:
@@ -264,48 +354,39 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
         return;
     }
     let ng = groups as usize;
-    let mut gram = vec![[0.0f64; 36]; ng];
-    let mut rhs = vec![[0.0f64; 6]; ng];
-    let mut old_momentum = vec![[0.0f64; 3]; ng];
-    let mut contacts = Vec::new();
-    for a in 0..3 {
-        let dims = grid.vel[a].dims;
-        let off = crate::grid::face_offset(a);
-        for k in 0..dims[2] {
-            for j in 0..dims[1] {
-                for i in 0..dims[0] {
-                    let f = [i, j, k];
-                    let pos = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx;
-                    let idx = grid.vel[a].idx(i, j, k);
-                    let m = grid.mass[a].data[idx] as f64;
-                    let id = face_group(grid, group, a, f);
-                    if id == NO_GROUP {
-                        if let Some(c) = contact(grid, group, a, f, pos, refs) {
-                            let approach = (grid.vel_old[a].data[idx] - c.solid_u) * c.sign;
-                            contacts.push(Contact {
-                                pinned: m * approach.max(0.0) as f64,
-                                ..c
-                            });
-                        }
-                        continue;
-                    }
-                    if m == 0.0 {
-                        continue;
-                    }
-                    let phi = basis(a, pos - refs[id as usize]);
-                    let u = grid.vel[a].data[idx] as f64;
-                    old_momentum[id as usize][a] += m * grid.vel_old[a].data[idx] as f64;
-                    let (gm, rh) = (&mut gram[id as usize], &mut rhs[id as usize]);
-                    for p in 0..6 {
-                        rh[p] += m * u * phi[p];
-                        for q in 0..6 {
-                            gm[p * 6 + q] += m * phi[p] * phi[q];
-                        }
-                    }
-                }
-            }
-        }
+    // Sums per group over its faces, in parallel over fixed blocks of z-slabs and added in
+    // block order (deterministic for any thread count); a dense table per block while the
+    // groups are few, else one sequential pass.
+    let blocks: Vec<(usize, usize, usize)> = (0..3)
+        .flat_map(|a| {
+            let nz = grid.vel[a].dims[2];
+            (0..nz.div_ceil(SUM_BLOCK))
+                .map(move |b| (a, b * SUM_BLOCK, ((b + 1) * SUM_BLOCK).min(nz)))
+        })
+        .collect();
+    let sums: Vec<GroupSums> = if ng <= DENSE_GROUPS {
+        blocks
+            .par_iter()
+            .map(|&(a, k0, k1)| sum_faces(grid, group, refs, ng, a, k0, k1))
+            .collect()
+    } else {
+        vec![blocks
+            .iter()
+            .fold(GroupSums::new(ng), |mut acc, &(a, k0, k1)| {
+                acc.add(sum_faces(grid, group, refs, ng, a, k0, k1));
+                acc
+            })]
+    };
+    let mut total = GroupSums::new(ng);
+    for s in sums {
+        total.add(s);
     }
+    let GroupSums {
+        gram,
+        rhs,
+        old_momentum,
+        contacts,
+    } = total;
     let mut motion: Vec<[f64; 6]> = gram
         .iter()
         .zip(&rhs)

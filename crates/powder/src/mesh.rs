@@ -317,27 +317,28 @@ impl MeshSdf {
         let bvh = Bvh::build(&tris);
         let beta = options.winding_beta;
         let [nx, ny, nz] = dims;
-        let values = (0..total)
-            .into_par_iter()
-            .map_init(
-                || Vec::with_capacity(64),
-                |stack: &mut Vec<u32>, idx| {
-                    let i = idx % nx;
-                    let j = (idx / nx) % ny;
-                    let k = idx / (nx * ny);
+        // One x-row per task, in order: each sample starts its nearest-triangle search from
+        // the previous sample's triangle, which prunes well and keeps the result independent
+        // of the thread count.
+        let mut values = vec![0.0f32; total];
+        values.par_chunks_mut(nx).enumerate().for_each_init(
+            || Vec::with_capacity(64),
+            |stack: &mut Vec<u32>, (row, out)| {
+                let (j, k) = (row % ny, row / ny);
+                let mut hint = 0u32;
+                for (i, v) in out.iter_mut().enumerate() {
                     let p = origin + Vec3::new(i as f32, j as f32, k as f32) * spacing;
-                    let d = bvh.nearest2(p, stack).sqrt();
+                    let (d2, t) = bvh.nearest2(p, hint, stack);
+                    hint = t;
+                    let d = d2.sqrt();
                     // The outer shell lies outside the mesh bounds: outside by definition.
                     let shell = i == 0 || j == 0 || k == 0;
                     let shell = shell || i + 1 == nx || j + 1 == ny || k + 1 == nz;
-                    if shell || std::env::var_os("NOW").is_some() || bvh.winding(p, beta, stack).abs() <= 0.5 {
-                        d
-                    } else {
-                        -d
-                    }
-                },
-            )
-            .collect();
+                    let inside = !shell && bvh.winding(p, beta, stack).abs() > 0.5;
+                    *v = if inside { -d } else { d };
+                }
+            },
+        );
         Ok(MeshSdf {
             origin,
             spacing,
@@ -435,9 +436,11 @@ impl Bvh {
         Bvh { nodes, tris }
     }
 
-    /// Squared distance from `p` to the nearest triangle.
-    fn nearest2(&self, p: Vec3, stack: &mut Vec<u32>) -> f32 {
-        let mut best = f32::INFINITY;
+    /// Squared distance from `p` to the nearest triangle, and that triangle; the search
+    /// starts from triangle `hint`.
+    fn nearest2(&self, p: Vec3, hint: u32, stack: &mut Vec<u32>) -> (f32, u32) {
+        let mut tri = hint.min(self.tris.len() as u32 - 1);
+        let mut best = triangle_dist2(p, &self.tris[tri as usize]);
         stack.clear();
         stack.push(0);
         while let Some(n) = stack.pop() {
@@ -447,8 +450,12 @@ impl Bvh {
             }
             if node.count > 0 {
                 let s = node.first_or_right as usize;
-                for t in &self.tris[s..s + node.count as usize] {
-                    best = best.min(triangle_dist2(p, t));
+                for (t, tr) in self.tris[s..s + node.count as usize].iter().enumerate() {
+                    let d = triangle_dist2(p, tr);
+                    if d < best {
+                        best = d;
+                        tri = (s + t) as u32;
+                    }
                 }
             } else {
                 let (l, r) = (n + 1, node.first_or_right);
@@ -467,7 +474,7 @@ impl Bvh {
                 }
             }
         }
-        best
+        (best, tri)
     }
 
     /// Generalized winding number at `q` (Jacobson et al. 2013): the triangles' solid
@@ -644,18 +651,24 @@ fn segment_dist2(p: Vec3, a: Vec3, b: Vec3) -> f32 {
 /// (0: flat; 1: slightly curled towards +x, 12/20/12 degrees at the three joints).
 ///
 /// ```text
-///          +y           middle
-///           ^      index |  ring
-///           |         |  |  |  little        3 capsules per finger,
-///           |         o  o  o                meeting at the joints (o)
-///    thumb  |         o  o  o  o
-///       o   |         o  o  o  o  <- knuckles at 0.50..0.56 scale
-///        o  |        [|  |  |  |]  4 palm capsules, wrist to knuckles
-///         o |        [|  |  |  |]
-///   +z <----+        [==========]  wrist capsule along z, bottom at `wrist`
+///   seen from +x (the palm), +y up, +z to the left
+///
+///                middle
+///          index   |   ring
+///            |     |     |   little     fingers: 3 capsules each, joined at
+///            o     o     o     |        the joints (o), spread a little
+///            o     o     o     o
+///            o     o     o     o        knuckles at 0.50-0.56 scale
+///    thumb   |     |     |     |
+///      o     |     |     |     |        palm: 4 capsules, base to knuckles
+///       o    |     |     |     |
+///        o  [===================]      wrist capsule along z
+///                    ^ wrist
 /// ```
-/// The thumb has 3 capsules (metacarpal and 2 phalanges) from the base of the palm, out
-/// towards +z and, with `curl`, forwards to +x. Palm about 0.46 scale wide, 0.14 thick.
+/// Order: the wrist capsule; for the index, middle, ring and little finger in turn, its palm
+/// capsule then its 3 segments from the knuckle out (so index 8 is the middle fingertip);
+/// last the thumb's 3 capsules (metacarpal first), out towards +z and, with `curl`,
+/// forwards to +x. The palm is about 0.46 scale wide and 0.14 thick.
 pub fn procedural_hand(wrist: Vec3, scale: f32, curl: f32) -> Vec<(Vec3, Vec3, f32)> {
     let v = Vec3::new;
     let mut caps: Vec<(Vec3, Vec3, f32)> = vec![(v(0.0, 0.075, -0.11), v(0.0, 0.075, 0.11), 0.075)];

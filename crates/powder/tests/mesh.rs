@@ -358,16 +358,17 @@ fn icosphere_matches_the_sphere() {
         }
     }
     // The clustered winding number gives the same signs as the exact sum.
+    let coarse = MeshSdf::new(&mesh, 0.1);
     let exact = MeshSdf::try_new(
         &mesh,
-        h,
+        0.1,
         SdfOptions {
             winding_beta: f32::INFINITY,
             ..SdfOptions::default()
         },
     )
     .unwrap();
-    let differ = sdf
+    let differ = coarse
         .values()
         .iter()
         .zip(exact.values())
@@ -566,25 +567,38 @@ fn timing_10k_triangles_64_cubed() {
     let (lo, hi) = mesh.bounds();
     let extent = (hi - lo).max_element();
     let h = extent / (64.0 - 7.0) * 1.0001;
-    for (name, beta) in [("clustered", 2.0), ("exact", f32::INFINITY)] {
-        for threads in [1, 2] {
-            let opts = SdfOptions {
-                winding_beta: beta,
-                ..SdfOptions::default()
-            };
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            let t = Instant::now();
-            let sdf = pool.install(|| MeshSdf::try_new(&mesh, h, opts).unwrap());
-            let s = t.elapsed().as_secs_f64();
-            let n: usize = sdf.dims().iter().product();
-            println!(
-                "{name:9} winding, {threads} thread(s): {:?} = {n} samples, {s:.3} s, {} bytes",
-                sdf.dims(),
-                std::mem::size_of_val(sdf.values())
-            );
-        }
+    let all = rayon::current_num_threads();
+    let mut built = Vec::new();
+    for (name, beta, threads) in [
+        ("clustered", 2.0, 1),
+        ("clustered", 2.0, 2),
+        ("clustered", 2.0, all),
+        ("exact", f32::INFINITY, all),
+    ] {
+        let opts = SdfOptions {
+            winding_beta: beta,
+            ..SdfOptions::default()
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let t = Instant::now();
+        let sdf = pool.install(|| MeshSdf::try_new(&mesh, h, opts).unwrap());
+        let s = t.elapsed().as_secs_f64();
+        let n: usize = sdf.dims().iter().product();
+        println!(
+            "{name:9} winding, {threads:2} thread(s): {:?} = {n} samples, {s:.3} s, {} bytes",
+            sdf.dims(),
+            std::mem::size_of_val(sdf.values())
+        );
+        built.push(sdf);
     }
+    let (a, b) = (&built[0], &built[3]);
+    let signs = a.values().iter().zip(b.values());
+    let flips = signs.filter(|(x, y)| (**x < 0.0) != (**y < 0.0)).count();
+    println!("samples whose sign differs, clustered vs exact: {flips}");
+    assert!(built
+        .iter()
+        .all(|s| s.values() == a.values() || s.values() == b.values()));
 }

@@ -1,0 +1,709 @@
+//! Geometric multigrid V-cycle used as the CG preconditioner (MGPCG after McAdams, Sifakis &
+//! Teran 2010, "A parallel multigrid Poisson solver for fluids simulation on large grids").
+//!
+//! - Levels coarsen by 2 in every dimension (`ceil(n / 2)`) while all dimensions are at
+//!   least 4. Coarse labels come from [`grid::coarse_labels`]: Air dominates, so the free
+//!   surface survives on every level, as in McAdams et al. Each level re-discretises the same
+//!   operator on its own labels.
+//! - Transfers: cell-centred trilinear prolongation `P` that extrapolates across walls
+//!   instead of reading zeros there (see [`Weights`]), and restriction `R = P^T / 2`, both
+//!   masked to the Fluid cells of their levels. Separable: one 1-D pass per axis.
+//! - Smoother: red-black Gauss-Seidel, `nu` sweeps red-then-black before the coarse
+//!   correction and black-then-red after it. The whole cycle is then a palindrome of
+//!   half-sweeps, hence a symmetric operator, which CG needs. A half-sweep updates one colour
+//!   from the other only, so it runs in parallel and gives the same bits on any thread count.
+//! - Coarsest level: a fixed palindromic run of red-black half-sweeps, linear and symmetric
+//!   (an inner CG would make the preconditioner nonlinear).
+//!
+//! Every cycle starts from a zero guess, so `M r` is a linear function of `r`. It is also
+//! positive definite for a nonsingular `A`: a half-sweep is an `A`-orthogonal projection (the
+//! cells of one colour are uncoupled), so a full sweep contracts in the `A`-norm, and the
+//! coarse correction `P B R` with `R = P^T / 2` is semi-definite when the coarse solve `B`
+//! is, which holds level by level down to the coarsest sweeps.
+//!
+//! Work is confined to boxes. `bx` holds every Fluid cell of the level (level 0: their
+//! bounding box; coarser levels: the parents of the finer box), and `wb`, `bx` grown by 2,
+//! is where `x`, `b`, `res`, `diag` and `inv` are rewritten for each solve or cycle. Cells
+//! outside `wb` may keep values from an earlier solve with a larger box: every kernel reads
+//! only inside `wb`, from the outermost storage layer (never written, so 0), or discards
+//! what it read by a select on the Fluid mask.
+
+use crate::grid::{self, for_planes, Box3, Layout, SyncPtr, COUNT_MASK, FLUID_BIT};
+use crate::Cell;
+use rayon::prelude::*;
+
+/// Float type of the cycle (f32 for speed, f64 for an exactly symmetric check).
+pub(crate) trait Real:
+    Copy
+    + Send
+    + Sync
+    + Default
+    + PartialOrd
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + 'static
+{
+    const ZERO: Self;
+    fn from_f64(v: f64) -> Self;
+    fn to_f64(self) -> f64;
+}
+
+impl Real for f32 {
+    const ZERO: Self = 0.0;
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+impl Real for f64 {
+    const ZERO: Self = 0.0;
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+const RED: usize = 0;
+const BLACK: usize = 1;
+
+pub(crate) struct Level<T> {
+    pub lay: Layout,
+    /// Labels (empty on level 0, whose labels the solver owns).
+    labels: Vec<Cell>,
+    /// Number of non-Solid neighbours of a Fluid cell, 0 elsewhere (valid on `wb`).
+    diag: Vec<T>,
+    /// `1 / diag`, and 0 for non-Fluid cells and Fluid cells with no non-Solid neighbour:
+    /// it doubles as the Fluid mask of the cycle.
+    inv: Vec<T>,
+    /// The level's correction.
+    pub x: Vec<T>,
+    /// Right-hand side (on level 0, the CG residual narrowed to `T`).
+    b: Vec<T>,
+    /// Residual, restricted to the next level (empty on the coarsest).
+    res: Vec<T>,
+    /// Intermediates of the separable transfers to the next level: `[coarse x, fine y,
+    /// fine z]` and `[coarse x, coarse y, fine z]` (empty on the coarsest).
+    t1: Vec<T>,
+    t2: Vec<T>,
+    /// Transfer weights `w_P`, `w_Q` of each cell of this (coarse) level, from its label
+    /// (empty on level 0).
+    wp: Vec<T>,
+    wq: Vec<T>,
+    bx: Box3,
+    pub wb: Box3,
+}
+
+impl<T: Real> Level<T> {
+    fn new(lay: Layout, first: bool, next: Option<Layout>) -> Self {
+        let n = lay.len();
+        let last = next.is_none();
+        let (t1, t2) = match next {
+            Some(c) => (
+                vec![T::ZERO; c.s[0] * lay.s[1] * lay.s[2]],
+                vec![T::ZERO; c.s[0] * c.s[1] * lay.s[2]],
+            ),
+            None => (Vec::new(), Vec::new()),
+        };
+        let v = |keep: bool| if keep { vec![T::ZERO; n] } else { Vec::new() };
+        Self {
+            lay,
+            labels: if first {
+                Vec::new()
+            } else {
+                vec![Cell::Air; n]
+            },
+            diag: vec![T::ZERO; n],
+            inv: vec![T::ZERO; n],
+            x: vec![T::ZERO; n],
+            b: vec![T::ZERO; n],
+            res: v(!last),
+            t1,
+            t2,
+            wp: v(!first),
+            wq: v(!first),
+            bx: Box3 {
+                lo: [1; 3],
+                hi: [1; 3],
+            },
+            wb: Box3 {
+                lo: [1; 3],
+                hi: [1; 3],
+            },
+        }
+    }
+
+    fn par(&self) -> bool {
+        self.lay.par(self.wb.cells())
+    }
+
+    /// `diag` and `inv` over `wb` from a count per cell (`None` when not Fluid).
+    fn set_diag(&mut self, count: impl Fn(usize) -> Option<u8> + Sync) {
+        let (sy, sz) = (self.lay.sy(), self.lay.sz());
+        let wb = self.wb;
+        let (k0, k1) = (wb.lo[2], wb.hi[2]);
+        let par = self.par();
+        let f = |(d, (dg, iv)): (usize, (&mut [T], &mut [T]))| {
+            let k = k0 + d;
+            for j in wb.lo[1]..=wb.hi[1] {
+                for i in wb.lo[0]..=wb.hi[0] {
+                    let l = i + sy * j;
+                    let (a, b) = match count(l + sz * k) {
+                        Some(c) if c > 0 => (T::from_f64(c as f64), T::from_f64(1.0 / c as f64)),
+                        Some(c) => (T::from_f64(c as f64), T::ZERO),
+                        None => (T::ZERO, T::ZERO),
+                    };
+                    dg[l] = a;
+                    iv[l] = b;
+                }
+            }
+        };
+        let dg = &mut self.diag[k0 * sz..(k1 + 1) * sz];
+        let iv = &mut self.inv[k0 * sz..(k1 + 1) * sz];
+        if par {
+            dg.par_chunks_mut(sz)
+                .zip(iv.par_chunks_mut(sz))
+                .enumerate()
+                .for_each(f);
+        } else {
+            dg.chunks_mut(sz)
+                .zip(iv.chunks_mut(sz))
+                .enumerate()
+                .for_each(f);
+        }
+    }
+}
+
+/// First half-sweep from a zero guess, over all of `wb`: red cells get `b / diag` (their
+/// black neighbours are 0), every other cell 0. This also clears what the previous cycle
+/// left.
+fn init_red<T: Real>(lv: &mut Level<T>) {
+    let lay = lv.lay;
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let wb = lv.wb;
+    let (inv, b) = (&lv.inv, &lv.b);
+    let (k0, k1) = (wb.lo[2], wb.hi[2]);
+    let n = wb.hi[0] + 1 - wb.lo[0];
+    let f = |(d, x): (usize, &mut [T])| {
+        let k = k0 + d;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let l = wb.lo[0] + sy * j;
+            let c = l + sz * k;
+            let (bb, iv, out) = (&b[c..c + n], &inv[c..c + n], &mut x[l..l + n]);
+            // Red cells of this row are those at even offsets when the first is red.
+            let first_red = (wb.lo[0] + j + k) & 1 == RED;
+            for t in 0..n {
+                let red = (t & 1 == 0) == first_red;
+                out[t] = if red && iv[t] > T::ZERO {
+                    bb[t] * iv[t]
+                } else {
+                    T::ZERO
+                };
+            }
+        }
+    };
+    let par = lv.par();
+    let x = &mut lv.x[k0 * sz..(k1 + 1) * sz];
+    if par {
+        x.par_chunks_mut(sz).enumerate().for_each(f);
+    } else {
+        x.chunks_mut(sz).enumerate().for_each(f);
+    }
+}
+
+/// Cells per chunk of a row in [`half_sweep`] (its stack buffer).
+const CHUNK: usize = 256;
+
+/// One Gauss-Seidel half-sweep over the cells of `color` in `bx`.
+///
+/// Each row is computed in chunks for every cell, which vectorises, and only the cells of
+/// `color` are stored: those values read only the other colour, which this sweep never
+/// writes, so the order of the stores does not matter. `(b + sum) * inv` is 0 on non-Fluid
+/// cells (`b` is finite there and `inv` 0), so no mask is needed. Even planes run (in
+/// parallel) before odd ones, so no plane is written while a neighbouring plane reads it.
+fn half_sweep<T: Real>(lv: &mut Level<T>, color: usize) {
+    let lay = lv.lay;
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let bx = lv.bx;
+    let (inv, b) = (&lv.inv, &lv.b);
+    let par = lv.par();
+    let xp = SyncPtr::new(&mut lv.x);
+    let plane = |k: usize| {
+        let x = xp.get();
+        let mut tmp = [T::ZERO; CHUNK];
+        for j in bx.lo[1]..=bx.hi[1] {
+            // Offset of the first `color` cell of the row (chunks have even length).
+            let off = (bx.lo[0] + j + k + color) & 1;
+            let row = sy * j + sz * k;
+            let mut i = bx.lo[0];
+            while i <= bx.hi[0] {
+                let n = (bx.hi[0] + 1 - i).min(CHUNK);
+                let c = row + i;
+                let (bb, iv) = (&b[c..c + n], &inv[c..c + n]);
+                // SAFETY: every index is inside storage (`bx` is off the outermost layer).
+                // This task alone writes plane `k`, and no task writes planes `k +- 1` while
+                // it runs (see above); raw reads and writes, never references into `x`.
+                unsafe {
+                    for t in 0..n {
+                        let q = c + t;
+                        let s = x.add(q - 1).read()
+                            + x.add(q + 1).read()
+                            + x.add(q - sy).read()
+                            + x.add(q + sy).read()
+                            + x.add(q - sz).read()
+                            + x.add(q + sz).read();
+                        tmp[t] = (bb[t] + s) * iv[t];
+                    }
+                    for t in (off..n).step_by(2) {
+                        x.add(c + t).write(tmp[t]);
+                    }
+                }
+                i += n;
+            }
+        }
+    };
+    for parity in 0..2 {
+        let k0 = bx.lo[2] + parity;
+        if k0 <= bx.hi[2] {
+            for_planes_step2(k0, bx.hi[2], par, plane);
+        }
+    }
+}
+
+/// `f(k)` for `k = k0, k0 + 2, ... <= k1`.
+fn for_planes_step2<F: Fn(usize) + Sync + Send>(k0: usize, k1: usize, par: bool, f: F) {
+    let n = (k1 - k0) / 2 + 1;
+    for_planes(0..=n - 1, par, |m| f(k0 + 2 * m));
+}
+
+/// `res = b - A x` on Fluid cells, 0 elsewhere, over `wb`.
+fn residual<T: Real>(lv: &mut Level<T>) {
+    let lay = lv.lay;
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let wb = lv.wb;
+    let (inv, diag, x, b) = (&lv.inv, &lv.diag, &lv.x, &lv.b);
+    let (k0, k1) = (wb.lo[2], wb.hi[2]);
+    let n = wb.hi[0] + 1 - wb.lo[0];
+    let f = |(d, res): (usize, &mut [T])| {
+        let k = k0 + d;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let l = wb.lo[0] + sy * j;
+            let c = l + sz * k;
+            let [xc, xw, xe, xs, xn, xd, xu] = grid::stencil_rows(x, c, n, sy, sz);
+            let (bb, dg, iv) = (&b[c..c + n], &diag[c..c + n], &inv[c..c + n]);
+            let out = &mut res[l..l + n];
+            for t in 0..n {
+                let s = xw[t] + xe[t] + xs[t] + xn[t] + xd[t] + xu[t];
+                let v = bb[t] + s - dg[t] * xc[t];
+                out[t] = if iv[t] > T::ZERO { v } else { T::ZERO };
+            }
+        }
+    };
+    let par = lv.par();
+    let res = &mut lv.res[k0 * sz..(k1 + 1) * sz];
+    if par {
+        res.par_chunks_mut(sz).enumerate().for_each(f);
+    } else {
+        res.chunks_mut(sz).enumerate().for_each(f);
+    }
+}
+
+/// Transfer weights by the label of a coarse cell, indexed by `Cell as usize`. Along one axis
+/// a fine cell takes `w_P x_P + w_Q x_Q` from its parent `P` and the parent's neighbour `Q`
+/// on its side, with `(w_P, w_Q)` chosen by what `Q` is: trilinear `(3/4, 1/4)` when Fluid;
+/// `(1, 0)` when Solid (constant extrapolation: the Neumann condition); `(air_wp, 0)` when
+/// Air (`1/2`: linear extrapolation to 0 at the face, the Dirichlet condition). Plain
+/// trilinear weights with zeros outside the Fluid would pull the correction towards 0 at
+/// every wall.
+#[derive(Clone, Copy)]
+struct Weights<T> {
+    wp: [T; 4],
+    wq: [T; 4],
+}
+
+impl<T: Real> Weights<T> {
+    fn new(air_wp: f64) -> Self {
+        let (f, a, s) = (
+            Cell::Fluid as usize,
+            Cell::Air as usize,
+            Cell::Solid as usize,
+        );
+        let mut wp = [T::ZERO; 4];
+        let mut wq = [T::ZERO; 4];
+        wp[f] = T::from_f64(0.75);
+        wq[f] = T::from_f64(0.25);
+        wp[s] = T::from_f64(1.0);
+        wp[a] = T::from_f64(air_wp);
+        Self { wp, wq }
+    }
+}
+
+/// Parent and the other coarse neighbour of padded fine coordinate `p` (padded coarse);
+/// ghost coordinate 0 is read as 1 (only zeros are transferred there).
+#[inline]
+fn parents(p: usize) -> (usize, usize) {
+    let u = p.max(1) - 1;
+    let q = u / 2 + 1;
+    (q, if u & 1 == 0 { q - 1 } else { q + 1 })
+}
+
+/// Fine rows `2C - 2 ..= 2C + 1` (padded) seen by coarse rows `lo..=hi`, kept in storage.
+fn window(lo: usize, hi: usize, s: usize) -> std::ops::RangeInclusive<usize> {
+    (2 * lo - 2)..=(2 * hi + 1).min(s - 1)
+}
+
+// The transfers are separable: one 1-D pass per axis, x then y then z for restriction and
+// the reverse for prolongation, each pass with weights from the coarse labels at the pass's
+// mixed coordinates (coarse on the axes already done, parents on the others). Each
+// prolongation pass is the exact transpose of the matching restriction pass, so
+// `R = P^T / 2` holds and the cycle stays symmetric. For coarse target `C` along an axis,
+// the four fine cells `2C-2 ..= 2C+1` (padded) get weights
+// `w_Q[l(C)], w_P[l(C-1)], w_P[l(C+1)], w_Q[l(C)]`.
+
+/// `c.b = R f.res = P^T f.res / 2` on coarse Fluid cells of `c.bx`. The 1/2 accounts for the
+/// unscaled operator: `P^T A P` is about twice the re-discretised coarse operator.
+fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
+    let (fl, cl) = (f.lay, c.lay);
+    let (fsy, fsz) = (fl.sy(), fl.sz());
+    let (csy, csz) = (cl.sy(), cl.sz());
+    let cs0 = cl.s[0];
+    let bx = c.bx;
+    let (i0, n) = (bx.lo[0], bx.hi[0] + 1 - bx.lo[0]);
+    let (wp, wq) = (&c.wp, &c.wq);
+    // The weights of coarse row (j, k) for targets `i0..`, and of the rows shifted by `d`.
+    let wrow = |j: usize, k: usize| csy * j + csz * k + i0;
+    let jw = window(bx.lo[1], bx.hi[1], fl.s[1]);
+    let kw = window(bx.lo[2], bx.hi[2], fl.s[2]);
+    let par = fl.par(f.wb.cells());
+    // t1[I, j, k]: x restricted.
+    let t1_plane = cs0 * fl.s[1];
+    {
+        let res = &f.res;
+        let g = |(d, t1): (usize, &mut [T])| {
+            let k = kw.start() + d;
+            let pk = parents(k).0;
+            for j in jw.clone() {
+                let w0 = wrow(parents(j).0, pk);
+                let (wq0, wpm, wpp) = (
+                    &wq[w0..w0 + n],
+                    &wp[w0 - 1..w0 - 1 + n],
+                    &wp[w0 + 1..w0 + 1 + n],
+                );
+                // Coarse `i` reads fine `2i - 2 ..= 2i + 1`.
+                let r = &res[fsy * j + fsz * k + 2 * i0 - 2..][..2 * n + 2];
+                let out = &mut t1[cs0 * j + i0..][..n];
+                for t in 0..n {
+                    let q = 2 * t;
+                    out[t] = wq0[t] * (r[q] + r[q + 3]) + wpm[t] * r[q + 1] + wpp[t] * r[q + 2];
+                }
+            }
+        };
+        let t1 = &mut f.t1[kw.start() * t1_plane..(kw.end() + 1) * t1_plane];
+        if par {
+            t1.par_chunks_mut(t1_plane).enumerate().for_each(g);
+        } else {
+            t1.chunks_mut(t1_plane).enumerate().for_each(g);
+        }
+    }
+    // t2[I, J, k]: then y.
+    let t2_plane = cs0 * cl.s[1];
+    {
+        let t1 = &f.t1;
+        let g = |(d, t2): (usize, &mut [T])| {
+            let k = kw.start() + d;
+            let pk = parents(k).0;
+            for j in bx.lo[1]..=bx.hi[1] {
+                let (w0, wm, wpl) = (wrow(j, pk), wrow(j - 1, pk), wrow(j + 1, pk));
+                let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
+                let r = |dj: usize| &t1[cs0 * (2 * j - 2 + dj) + t1_plane * k + i0..][..n];
+                let (a, b, c, e) = (r(0), r(1), r(2), r(3));
+                let out = &mut t2[cs0 * j + i0..][..n];
+                for t in 0..n {
+                    out[t] = wq0[t] * (a[t] + e[t]) + wpm[t] * b[t] + wpp[t] * c[t];
+                }
+            }
+        };
+        let t2 = &mut f.t2[kw.start() * t2_plane..(kw.end() + 1) * t2_plane];
+        if par {
+            t2.par_chunks_mut(t2_plane).enumerate().for_each(g);
+        } else {
+            t2.chunks_mut(t2_plane).enumerate().for_each(g);
+        }
+    }
+    // b[I, J, K]: then z, masked.
+    {
+        let (t2, inv) = (&f.t2, &c.inv);
+        let half = T::from_f64(0.5);
+        let g = |(d, b): (usize, &mut [T])| {
+            let k = bx.lo[2] + d;
+            for j in bx.lo[1]..=bx.hi[1] {
+                let (w0, wm, wpl) = (wrow(j, k), wrow(j, k - 1), wrow(j, k + 1));
+                let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
+                let r = |dk: usize| &t2[cs0 * j + t2_plane * (2 * k - 2 + dk) + i0..][..n];
+                let (a, bb, cc, e) = (r(0), r(1), r(2), r(3));
+                let iv = &inv[w0..w0 + n];
+                let out = &mut b[csy * j + i0..][..n];
+                for t in 0..n {
+                    let v = half * (wq0[t] * (a[t] + e[t]) + wpm[t] * bb[t] + wpp[t] * cc[t]);
+                    out[t] = if iv[t] > T::ZERO { v } else { T::ZERO };
+                }
+            }
+        };
+        let b = &mut c.b[bx.lo[2] * csz..(bx.hi[2] + 1) * csz];
+        if par {
+            b.par_chunks_mut(csz).enumerate().for_each(g);
+        } else {
+            b.chunks_mut(csz).enumerate().for_each(g);
+        }
+    }
+}
+
+/// `f.x += P c.x` on the Fluid cells of `f.bx`: the transpose of [`restrict`] (without the 1/2).
+fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
+    let (fl, cl) = (f.lay, c.lay);
+    let (fsy, fsz) = (fl.sy(), fl.sz());
+    let (csy, csz) = (cl.sy(), cl.sz());
+    let cs0 = cl.s[0];
+    let fb = f.bx;
+    // Coarse cells read by the fine box: its parents and their neighbours.
+    let cb = Box3 {
+        lo: fb.parents().lo.map(|p| p - 1),
+        hi: fb.parents().hi.map(|p| p + 1),
+    };
+    let (ci0, cn) = (cb.lo[0], cb.hi[0] + 1 - cb.lo[0]);
+    let (wp, wq) = (&c.wp, &c.wq);
+    let crow = |j: usize, k: usize| csy * j + csz * k + ci0;
+    let par = fl.par(f.wb.cells());
+    let (t1_plane, t2_plane) = (cs0 * fl.s[1], cs0 * cl.s[1]);
+    // t2[I, J, k] from z.
+    {
+        let cx = &c.x;
+        let g = |(d, t2): (usize, &mut [T])| {
+            let k = fb.lo[2] + d;
+            let (kp, kq) = parents(k);
+            for j in cb.lo[1]..=cb.hi[1] {
+                let (rp, rq) = (crow(j, kp), crow(j, kq));
+                let (wpq, wqq) = (&wp[rq..rq + cn], &wq[rq..rq + cn]);
+                let (xp, xq) = (&cx[rp..rp + cn], &cx[rq..rq + cn]);
+                let out = &mut t2[cs0 * j + ci0..][..cn];
+                for t in 0..cn {
+                    out[t] = wpq[t] * xp[t] + wqq[t] * xq[t];
+                }
+            }
+        };
+        let t2 = &mut f.t2[fb.lo[2] * t2_plane..(fb.hi[2] + 1) * t2_plane];
+        if par {
+            t2.par_chunks_mut(t2_plane).enumerate().for_each(g);
+        } else {
+            t2.chunks_mut(t2_plane).enumerate().for_each(g);
+        }
+    }
+    // t1[I, j, k] from y.
+    {
+        let t2 = &f.t2;
+        let g = |(d, t1): (usize, &mut [T])| {
+            let k = fb.lo[2] + d;
+            let kp = parents(k).0;
+            for j in fb.lo[1]..=fb.hi[1] {
+                let (jp, jq) = parents(j);
+                let w = crow(jq, kp);
+                let (wpq, wqq) = (&wp[w..w + cn], &wq[w..w + cn]);
+                let a = &t2[cs0 * jp + t2_plane * k + ci0..][..cn];
+                let b = &t2[cs0 * jq + t2_plane * k + ci0..][..cn];
+                let out = &mut t1[cs0 * j + ci0..][..cn];
+                for t in 0..cn {
+                    out[t] = wpq[t] * a[t] + wqq[t] * b[t];
+                }
+            }
+        };
+        let t1 = &mut f.t1[fb.lo[2] * t1_plane..(fb.hi[2] + 1) * t1_plane];
+        if par {
+            t1.par_chunks_mut(t1_plane).enumerate().for_each(g);
+        } else {
+            t1.chunks_mut(t1_plane).enumerate().for_each(g);
+        }
+    }
+    // x += from x, masked.
+    {
+        let (t1, inv) = (&f.t1, &f.inv);
+        let (i_lo, i_hi) = (fb.lo[0], fb.hi[0]);
+        let g = |(d, x): (usize, &mut [T])| {
+            let k = fb.lo[2] + d;
+            let kp = parents(k).0;
+            for j in fb.lo[1]..=fb.hi[1] {
+                let w = csy * parents(j).0 + csz * kp;
+                let (wpr, wqr) = (&wp[w..w + cs0], &wq[w..w + cs0]);
+                let tr = &t1[cs0 * j + t1_plane * k..][..cs0];
+                let row = fsy * j;
+                let (xr, ir) = (&mut x[row..row + fl.s[0]], &inv[row + fsz * k..][..fl.s[0]]);
+                for fi in i_lo..=i_hi {
+                    let (ip, iq) = parents(fi);
+                    let v = wpr[iq] * tr[ip] + wqr[iq] * tr[iq];
+                    if ir[fi] > T::ZERO {
+                        xr[fi] = xr[fi] + v;
+                    }
+                }
+            }
+        };
+        let x = &mut f.x[fb.lo[2] * fsz..(fb.hi[2] + 1) * fsz];
+        if par {
+            x.par_chunks_mut(fsz).enumerate().for_each(g);
+        } else {
+            x.chunks_mut(fsz).enumerate().for_each(g);
+        }
+    }
+}
+
+pub(crate) struct Multigrid<T> {
+    pub levels: Vec<Level<T>>,
+    /// Red-black sweeps before and after the coarse correction on each level.
+    pub nu: usize,
+    /// Black-red sweep pairs after the first red half-sweep on the coarsest level.
+    pub coarse_pairs: usize,
+    w: Weights<T>,
+}
+
+impl<T: Real> Multigrid<T> {
+    pub fn new(lay0: Layout) -> Self {
+        let mut lays = vec![lay0];
+        while lays.len() < 16 && lays.last().unwrap().n.iter().all(|&v| v >= 4) {
+            let next = lays.last().unwrap().coarse();
+            lays.push(next);
+        }
+        let levels: Vec<Level<T>> = lays
+            .iter()
+            .enumerate()
+            .map(|(l, lay)| Level::new(*lay, l == 0, lays.get(l + 1).copied()))
+            .collect();
+        let coarsest = levels.last().unwrap().lay.n;
+        Self {
+            levels,
+            nu: 2,
+            // Enough to carry information across the coarsest grid; capped for grids too
+            // thin to coarsen at all, where the "coarsest" level is the fine one.
+            coarse_pairs: (2 * coarsest.into_iter().max().unwrap() + 4).min(32),
+            w: Weights::new(0.5),
+        }
+    }
+
+    /// Rebuilds labels, diagonals and boxes for new fine labels (`diag0` as built by
+    /// [`grid::diag_codes`] on `bx0` grown by 2).
+    pub fn setup(&mut self, fine_labels: &[Cell], diag0: &[u8], bx0: Box3, boundary: &[Cell; 6]) {
+        let l0 = &mut self.levels[0];
+        l0.bx = bx0;
+        l0.wb = bx0.grow(2, &l0.lay);
+        l0.set_diag(|c| {
+            let code = diag0[c];
+            (code & FLUID_BIT != 0).then_some(code & COUNT_MASK)
+        });
+        for l in 1..self.levels.len() {
+            let (head, tail) = self.levels.split_at_mut(l);
+            let (f, c) = (&head[l - 1], &mut tail[0]);
+            let fl: &[Cell] = if l == 1 { fine_labels } else { &f.labels };
+            grid::coarse_labels(&f.lay, fl, &c.lay, boundary, &mut c.labels);
+            c.bx = f.bx.parents();
+            c.wb = c.bx.grow(2, &c.lay);
+            let (sy, sz) = (c.lay.sy(), c.lay.sz());
+            let labels = std::mem::take(&mut c.labels);
+            c.set_diag(|i| {
+                (labels[i] == Cell::Fluid).then(|| {
+                    [i - 1, i + 1, i - sy, i + sy, i - sz, i + sz]
+                        .into_iter()
+                        .filter(|&n| labels[n] != Cell::Solid)
+                        .count() as u8
+                })
+            });
+            let w = self.w;
+            let weights = |(wp, (wq, l)): (&mut T, (&mut T, &Cell))| {
+                let i = (*l as usize) & 3;
+                (*wp, *wq) = (w.wp[i], w.wq[i]);
+            };
+            if c.lay.par(labels.len()) {
+                c.wp.par_iter_mut()
+                    .zip(c.wq.par_iter_mut().zip(&labels))
+                    .for_each(weights);
+            } else {
+                c.wp.iter_mut()
+                    .zip(c.wq.iter_mut().zip(&labels))
+                    .for_each(weights);
+            }
+            c.labels = labels;
+        }
+    }
+
+    /// Leaves `M r` in `levels[0].x` (valid on `levels[0].wb`).
+    pub fn vcycle(&mut self, r: &[f64]) {
+        to_level(r, &mut self.levels[0]);
+        let nl = self.levels.len();
+        for l in 0..nl - 1 {
+            let (head, tail) = self.levels.split_at_mut(l + 1);
+            pre_smooth(&mut head[l], self.nu);
+            restrict(&mut head[l], &mut tail[0]);
+        }
+        coarse_solve(&mut self.levels[nl - 1], self.coarse_pairs);
+        for l in (0..nl - 1).rev() {
+            let (head, tail) = self.levels.split_at_mut(l + 1);
+            prolong_add(&tail[0], &mut head[l]);
+            post_smooth(&mut head[l], self.nu);
+        }
+    }
+}
+
+/// `lv.b = r` (narrowed to `T`) on `lv.wb`.
+fn to_level<T: Real>(r: &[f64], lv: &mut Level<T>) {
+    let lay = lv.lay;
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let wb = lv.wb;
+    let (k0, k1) = (wb.lo[2], wb.hi[2]);
+    let n = wb.hi[0] + 1 - wb.lo[0];
+    let f = |(d, b): (usize, &mut [T])| {
+        let k = k0 + d;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let l = wb.lo[0] + sy * j;
+            let c = l + sz * k;
+            for (b, r) in b[l..l + n].iter_mut().zip(&r[c..c + n]) {
+                *b = T::from_f64(*r);
+            }
+        }
+    };
+    let par = lv.par();
+    let b = &mut lv.b[k0 * sz..(k1 + 1) * sz];
+    if par {
+        b.par_chunks_mut(sz).enumerate().for_each(f);
+    } else {
+        b.chunks_mut(sz).enumerate().for_each(f);
+    }
+}
+
+/// `(R B)^nu` from a zero guess, then the residual.
+fn pre_smooth<T: Real>(lv: &mut Level<T>, nu: usize) {
+    init_red(lv);
+    half_sweep(lv, BLACK);
+    for _ in 1..nu {
+        half_sweep(lv, RED);
+        half_sweep(lv, BLACK);
+    }
+    residual(lv);
+}
+
+/// `(B R)^nu`: the mirror image of [`pre_smooth`].
+fn post_smooth<T: Real>(lv: &mut Level<T>, nu: usize) {
+    for _ in 0..nu {
+        half_sweep(lv, BLACK);
+        half_sweep(lv, RED);
+    }
+}
+
+/// `R (B R)^pairs` from a zero guess: a palindrome, so a symmetric operator.
+fn coarse_solve<T: Real>(lv: &mut Level<T>, pairs: usize) {
+    init_red(lv);
+    for _ in 0..pairs {
+        half_sweep(lv, BLACK);
+        half_sweep(lv, RED);
+    }
+}

@@ -1,0 +1,514 @@
+//! Solver tests: residuals checked independently with `apply_laplacian`, known solutions,
+//! resolution independence of MGPCG, sealed (pure Neumann) regions, thread-count
+//! determinism, irregular geometry and the symmetry of the preconditioner.
+
+use powder_pressure::{
+    apply_laplacian, Boundary, Cell, Dims, PoissonSolver, Preconditioner, SolveStats,
+};
+
+const ALL: [Preconditioner; 3] = [
+    Preconditioner::Jacobi,
+    Preconditioner::Multigrid,
+    Preconditioner::MultigridF64,
+];
+const WALLS_OPEN_TOP: Boundary = [
+    Cell::Solid,
+    Cell::Solid,
+    Cell::Solid,
+    Cell::Air,
+    Cell::Solid,
+    Cell::Solid,
+];
+const SEALED: Boundary = [Cell::Solid; 6];
+
+struct Rng(u64);
+impl Rng {
+    fn new(seed: u64) -> Self {
+        Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1)
+    }
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+    /// Uniform in `[-0.5, 0.5)`.
+    fn f(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    }
+}
+
+fn idx(d: Dims, i: usize, j: usize, k: usize) -> usize {
+    i + d[0] * (j + d[1] * k)
+}
+
+fn len(d: Dims) -> usize {
+    d[0] * d[1] * d[2]
+}
+
+/// Fluid below `fill * ny` (y is up), Air above.
+fn tank(d: Dims, fill: f64) -> Vec<Cell> {
+    let mut cells = vec![Cell::Air; len(d)];
+    let h = (fill * d[1] as f64).round() as usize;
+    for k in 0..d[2] {
+        for j in 0..h {
+            for i in 0..d[0] {
+                cells[idx(d, i, j, k)] = Cell::Fluid;
+            }
+        }
+    }
+    cells
+}
+
+/// A tank with a solid sphere and a solid slab inside, an air bubble in the fluid, a fluid
+/// blob hanging in the air and a sealed fluid pocket inside a solid box.
+fn irregular(d: Dims) -> Vec<Cell> {
+    let mut cells = tank(d, 0.6);
+    let f = |i: usize, n: usize| (i as f64 + 0.5) / n as f64;
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 0..d[0] {
+                let (x, y, z) = (f(i, d[0]), f(j, d[1]), f(k, d[2]));
+                let c = &mut cells[idx(d, i, j, k)];
+                let r2 = |cx: f64, cy: f64, cz: f64| {
+                    (x - cx).powi(2) + (y - cy).powi(2) + (z - cz).powi(2)
+                };
+                if r2(0.3, 0.25, 0.5) < 0.15f64.powi(2) {
+                    *c = Cell::Solid;
+                }
+                if (0.55..0.6).contains(&x) && y < 0.45 && z > 0.2 {
+                    *c = Cell::Solid;
+                }
+                if r2(0.75, 0.3, 0.4) < 0.1f64.powi(2) {
+                    *c = Cell::Air;
+                }
+                if r2(0.5, 0.85, 0.5) < 0.08f64.powi(2) {
+                    *c = Cell::Fluid;
+                }
+                // Sealed pocket: a solid shell with fluid inside.
+                let shell = (0.72..0.95).contains(&x)
+                    && (0.05..0.2).contains(&y)
+                    && (0.7..0.95).contains(&z);
+                let inner = (0.76..0.91).contains(&x)
+                    && (0.08..0.17).contains(&y)
+                    && (0.74..0.91).contains(&z);
+                if shell {
+                    *c = if inner { Cell::Fluid } else { Cell::Solid };
+                }
+            }
+        }
+    }
+    cells
+}
+
+fn random_rhs(cells: &[Cell], seed: u64) -> Vec<f64> {
+    let mut rng = Rng::new(seed);
+    cells
+        .iter()
+        .map(|c| if *c == Cell::Fluid { rng.f() } else { 0.0 })
+        .collect()
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|v| v * v).sum::<f64>().sqrt()
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(a, b)| a * b).sum()
+}
+
+/// `|b - A x| / |b|` with the reference operator.
+fn check_residual(d: Dims, boundary: Boundary, cells: &[Cell], b: &[f64], x: &[f64]) -> f64 {
+    let mut ax = vec![0.0; len(d)];
+    apply_laplacian(d, boundary, cells, x, &mut ax);
+    let r: Vec<f64> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
+    for (c, x) in cells.iter().zip(x) {
+        assert!(*c == Cell::Fluid || *x == 0.0, "x must be 0 outside Fluid");
+        assert!(x.is_finite());
+    }
+    norm(&r) / norm(b)
+}
+
+fn solve(
+    d: Dims,
+    boundary: Boundary,
+    pc: Preconditioner,
+    cells: &[Cell],
+    b: &[f64],
+    tol: f64,
+) -> (Vec<f64>, SolveStats) {
+    let mut s = PoissonSolver::new(d, boundary).with_preconditioner(pc);
+    let mut x = vec![0.0; len(d)];
+    let st = s.solve(cells, b, &mut x, tol, 2000);
+    (x, st)
+}
+
+/// Removes the mean of `v` over the 6-connected Fluid components with no Air neighbour (a
+/// plain flood fill, independent of the solver's run-based labelling).
+fn project_sealed(d: Dims, boundary: Boundary, cells: &[Cell], v: &mut [f64]) {
+    let mut comp = vec![usize::MAX; len(d)];
+    for start in 0..len(d) {
+        if cells[start] != Cell::Fluid || comp[start] != usize::MAX {
+            continue;
+        }
+        let mut stack = vec![start];
+        let mut members = vec![];
+        let mut open = false;
+        comp[start] = start;
+        while let Some(c) = stack.pop() {
+            members.push(c);
+            let (i, j, k) = (c % d[0], (c / d[0]) % d[1], c / (d[0] * d[1]));
+            let nb = [
+                (i > 0).then(|| c - 1),
+                (i + 1 < d[0]).then(|| c + 1),
+                (j > 0).then(|| c - d[0]),
+                (j + 1 < d[1]).then(|| c + d[0]),
+                (k > 0).then(|| c - d[0] * d[1]),
+                (k + 1 < d[2]).then(|| c + d[0] * d[1]),
+            ];
+            for (side, n) in nb.into_iter().enumerate() {
+                match n {
+                    None => open |= boundary[side] != Cell::Solid,
+                    Some(n) => match cells[n] {
+                        Cell::Air => open = true,
+                        Cell::Solid => {}
+                        Cell::Fluid => {
+                            if comp[n] == usize::MAX {
+                                comp[n] = start;
+                                stack.push(n);
+                            }
+                        }
+                    },
+                }
+            }
+        }
+        if !open {
+            let m = members.iter().map(|&c| v[c]).sum::<f64>() / members.len() as f64;
+            members.iter().for_each(|&c| v[c] -= m);
+        }
+    }
+}
+
+#[test]
+fn residual_is_below_tolerance_for_every_preconditioner() {
+    let d = [24, 20, 16];
+    let cells = tank(d, 0.5);
+    let b = random_rhs(&cells, 1);
+    for pc in ALL {
+        for tol in [1e-4, 1e-8] {
+            let (x, st) = solve(d, WALLS_OPEN_TOP, pc, &cells, &b, tol);
+            assert!(st.converged, "{pc:?} {st:?}");
+            let r = check_residual(d, WALLS_OPEN_TOP, &cells, &b, &x);
+            assert!(
+                r <= tol * 1.0001,
+                "{pc:?}: independent residual {r} vs tol {tol}"
+            );
+            assert!(
+                (r - st.relative_residual).abs() <= 1e-12,
+                "{pc:?}: reported {st:?}, actual {r}"
+            );
+        }
+    }
+}
+
+#[test]
+fn recovers_a_known_solution() {
+    for (d, boundary) in [
+        ([32, 32, 32], WALLS_OPEN_TOP),
+        ([8, 12, 6], [Cell::Air; 6]),
+        ([17, 9, 13], WALLS_OPEN_TOP),
+    ] {
+        let cells = irregular(d);
+        let mut rng = Rng::new(7);
+        let mut x_true: Vec<f64> = cells
+            .iter()
+            .map(|c| if *c == Cell::Fluid { rng.f() } else { 0.0 })
+            .collect();
+        // The sealed pocket only determines x up to a constant: compare zero-mean parts.
+        project_sealed(d, boundary, &cells, &mut x_true);
+        let mut b = vec![0.0; len(d)];
+        apply_laplacian(d, boundary, &cells, &x_true, &mut b);
+        for pc in ALL {
+            let (x, st) = solve(d, boundary, pc, &cells, &b, 1e-12);
+            assert!(st.converged, "{d:?} {pc:?} {st:?}");
+            let err: Vec<f64> = x.iter().zip(&x_true).map(|(a, b)| a - b).collect();
+            let rel = norm(&err) / norm(&x_true);
+            assert!(rel < 1e-7, "{d:?} {pc:?}: relative error {rel}");
+        }
+    }
+}
+
+fn tank_iterations(n: usize, pc: Preconditioner) -> u32 {
+    let d = [n, n, n];
+    let cells = tank(d, 0.5);
+    let b = random_rhs(&cells, 3);
+    let (x, st) = solve(d, WALLS_OPEN_TOP, pc, &cells, &b, 1e-6);
+    assert!(st.converged, "{n} {pc:?} {st:?}");
+    assert!(check_residual(d, WALLS_OPEN_TOP, &cells, &b, &x) <= 1e-6 * 1.0001);
+    st.iterations
+}
+
+#[test]
+fn multigrid_iterations_do_not_grow_with_resolution() {
+    let its: Vec<u32> = [32, 64, 128]
+        .iter()
+        .map(|&n| tank_iterations(n, Preconditioner::Multigrid))
+        .collect();
+    eprintln!("MGPCG iterations at 32^3, 64^3, 128^3: {its:?}");
+    assert!(its.iter().all(|&i| i <= 20), "{its:?}");
+    let (lo, hi) = (its.iter().min().unwrap(), its.iter().max().unwrap());
+    assert!(hi - lo <= 3, "iteration counts vary too much: {its:?}");
+    // Jacobi, by contrast, grows roughly linearly with n.
+    let j: Vec<u32> = [16, 32]
+        .iter()
+        .map(|&n| tank_iterations(n, Preconditioner::Jacobi))
+        .collect();
+    assert!(j[1] > j[0] * 3 / 2, "{j:?}");
+}
+
+#[test]
+fn irregular_geometry_converges_and_stays_resolution_independent() {
+    let mut its = vec![];
+    for (d, boundary) in [
+        ([32, 32, 32], WALLS_OPEN_TOP),
+        ([64, 64, 64], WALLS_OPEN_TOP),
+        (
+            [40, 24, 33],
+            [
+                Cell::Air,
+                Cell::Solid,
+                Cell::Solid,
+                Cell::Air,
+                Cell::Solid,
+                Cell::Air,
+            ],
+        ),
+        ([128, 64, 64], WALLS_OPEN_TOP),
+        ([8, 12, 6], [Cell::Air; 6]),
+        ([5, 7, 3], WALLS_OPEN_TOP),
+    ] {
+        let cells = irregular(d);
+        let mut b = random_rhs(&cells, 11);
+        project_sealed(d, boundary, &cells, &mut b);
+        for pc in ALL {
+            let (x, st) = solve(d, boundary, pc, &cells, &b, 1e-8);
+            assert!(st.converged, "{d:?} {pc:?} {st:?}");
+            let r = check_residual(d, boundary, &cells, &b, &x);
+            assert!(r <= 1e-8 * 1.0001, "{d:?} {pc:?}: residual {r}");
+            if pc == Preconditioner::Multigrid {
+                its.push((d, st.iterations));
+            }
+        }
+    }
+    eprintln!("MGPCG iterations to 1e-8 on irregular geometry: {its:?}");
+    assert!(its.iter().all(|(_, i)| *i <= 25), "{its:?}");
+}
+
+#[test]
+fn sealed_box_is_solved_in_the_projected_sense() {
+    // A closed box full of material: pure Neumann, A singular. b has a nonzero mean.
+    for d in [[16, 16, 16], [33, 20, 9]] {
+        let cells = vec![Cell::Fluid; len(d)];
+        let b: Vec<f64> = random_rhs(&cells, 5).iter().map(|v| v + 0.3).collect();
+        let mut bp = b.clone();
+        project_sealed(d, SEALED, &cells, &mut bp);
+        for pc in ALL {
+            let (x, st) = solve(d, SEALED, pc, &cells, &b, 1e-8);
+            assert!(
+                st.converged && st.relative_residual.is_finite(),
+                "{d:?} {pc:?} {st:?}"
+            );
+            assert!(x.iter().all(|x| x.is_finite()));
+            let r = check_residual(d, SEALED, &cells, &bp, &x);
+            assert!(r <= 1e-8 * 1.0001, "{d:?} {pc:?}: projected residual {r}");
+            let mean = x.iter().sum::<f64>() / x.len() as f64;
+            assert!(
+                mean.abs() < 1e-10 * norm(&x),
+                "{pc:?}: solution mean {mean}"
+            );
+            assert!(
+                st.iterations <= 40 || pc == Preconditioner::Jacobi,
+                "{pc:?} {st:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn sealed_and_open_regions_together() {
+    // Two fluid regions split by a solid wall: the left one sealed, the right one open at the
+    // top; plus isolated fluid cells enclosed by solid (zero rows of A).
+    let d = [20, 12, 10];
+    let mut cells = vec![Cell::Fluid; len(d)];
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 9..12 {
+                cells[idx(d, i, j, k)] = Cell::Solid;
+            }
+        }
+        for i in 12..d[0] {
+            cells[idx(d, i, d[1] - 1, k)] = Cell::Air;
+        }
+    }
+    // A fluid cell inside the wall: a one-cell sealed region whose row of A is zero.
+    cells[idx(d, 10, 5, 5)] = Cell::Fluid;
+    let b = random_rhs(&cells, 9);
+    let mut bp = b.clone();
+    project_sealed(d, SEALED, &cells, &mut bp);
+    for pc in ALL {
+        let (x, st) = solve(d, SEALED, pc, &cells, &b, 1e-9);
+        assert!(st.converged, "{pc:?} {st:?}");
+        let r = check_residual(d, SEALED, &cells, &bp, &x);
+        assert!(r <= 1e-9 * 1.0001, "{pc:?}: {r}");
+        assert_eq!(
+            x[idx(d, 10, 5, 5)],
+            0.0,
+            "a one-cell sealed region has zero mean alone"
+        );
+    }
+}
+
+#[test]
+fn random_labels_with_many_components() {
+    // Salt-and-pepper labels: many small components, isolated cells, sealed pockets.
+    let d = [23, 17, 19];
+    let mut rng = Rng::new(13);
+    let cells: Vec<Cell> = (0..len(d))
+        .map(|_| match rng.next() % 10 {
+            0 => Cell::Air,
+            1..=3 => Cell::Solid,
+            _ => Cell::Fluid,
+        })
+        .collect();
+    let boundary = [
+        Cell::Solid,
+        Cell::Fluid,
+        Cell::Solid,
+        Cell::Solid,
+        Cell::Air,
+        Cell::Solid,
+    ];
+    let mut b = random_rhs(&cells, 2);
+    project_sealed(d, boundary, &cells, &mut b);
+    for pc in ALL {
+        let (x, st) = solve(d, boundary, pc, &cells, &b, 1e-8);
+        assert!(st.converged, "{pc:?} {st:?}");
+        let r = check_residual(d, boundary, &cells, &b, &x);
+        assert!(r <= 1e-8 * 1.0001, "{pc:?}: {r}");
+    }
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let d = [48, 40, 36];
+    let cells = irregular(d);
+    let b = random_rhs(&cells, 21);
+    for pc in ALL {
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut s = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+                let mut x = vec![0.0; len(d)];
+                let st = s.solve(&cells, &b, &mut x, 1e-10, 2000);
+                // A second solve reusing the buffers, with other labels in between.
+                let mut y = vec![0.0; len(d)];
+                s.solve(&tank(d, 0.3), &b, &mut y, 1e-6, 2000);
+                let mut x2 = vec![0.0; len(d)];
+                let st2 = s.solve(&cells, &b, &mut x2, 1e-10, 2000);
+                assert_eq!(st, st2);
+                assert!(
+                    x.iter().zip(&x2).all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "buffer reuse changed the result"
+                );
+                (x, st)
+            })
+        };
+        let (x1, s1) = run(1);
+        for threads in [2, 3] {
+            let (xn, sn) = run(threads);
+            assert_eq!(s1, sn, "{pc:?} stats with {threads} threads");
+            assert!(
+                x1.iter().zip(&xn).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{pc:?}: {threads} threads differ"
+            );
+        }
+    }
+}
+
+#[test]
+fn preconditioner_is_symmetric_and_positive() {
+    for (d, boundary) in [
+        ([32, 24, 20], WALLS_OPEN_TOP),
+        ([8, 12, 6], [Cell::Air; 6]),
+        ([16, 16, 16], SEALED),
+    ] {
+        let cells = if boundary == SEALED {
+            vec![Cell::Fluid; len(d)]
+        } else {
+            irregular(d)
+        };
+        for (pc, tol) in [
+            (Preconditioner::MultigridF64, 1e-10),
+            (Preconditioner::Multigrid, 1e-5),
+            (Preconditioner::Jacobi, 1e-14),
+        ] {
+            let mut s = PoissonSolver::new(d, boundary).with_preconditioner(pc);
+            for seed in 0..3 {
+                let r1 = random_rhs(&cells, 100 + seed);
+                let r2 = random_rhs(&cells, 200 + seed);
+                let (mut z1, mut z2) = (vec![0.0; len(d)], vec![0.0; len(d)]);
+                s.apply_preconditioner(&cells, &r1, &mut z1);
+                s.apply_preconditioner(&cells, &r2, &mut z2);
+                let (a, b) = (dot(&r1, &z2), dot(&r2, &z1));
+                let scale = norm(&r1) * norm(&z2);
+                assert!((a - b).abs() <= tol * scale, "{d:?} {pc:?}: {a} vs {b}");
+                assert!(dot(&r1, &z1) > 0.0, "{d:?} {pc:?}: not positive");
+            }
+        }
+    }
+}
+
+#[test]
+fn degenerate_inputs() {
+    // No fluid, zero rhs, zero iterations allowed, exact start, empty grid, 1x1x1.
+    let d = [6, 5, 4];
+    for pc in ALL {
+        let mut s = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+        let mut x = vec![1.0; len(d)];
+        let st = s.solve(
+            &vec![Cell::Air; len(d)],
+            &vec![1.0; len(d)],
+            &mut x,
+            1e-6,
+            100,
+        );
+        assert!(st.converged && st.iterations == 0 && x.iter().all(|x| *x == 0.0));
+
+        let cells = tank(d, 0.5);
+        let mut x = vec![1.0; len(d)];
+        let st = s.solve(&cells, &vec![0.0; len(d)], &mut x, 1e-6, 100);
+        assert!(st.converged && x.iter().all(|x| *x == 0.0), "{st:?}");
+
+        let b = random_rhs(&cells, 4);
+        let mut x = vec![0.0; len(d)];
+        let st = s.solve(&cells, &b, &mut x, 1e-6, 0);
+        assert!(!st.converged && st.iterations == 0 && (st.relative_residual - 1.0).abs() < 1e-12);
+
+        let st = s.solve(&cells, &b, &mut x, 1e-10, 1000);
+        assert!(st.converged);
+        let st = s.solve(&cells, &b, &mut x, 1e-8, 1000);
+        assert_eq!(st.iterations, 0, "warm start from the solution");
+
+        let mut one = PoissonSolver::new([1, 1, 1], [Cell::Air; 6]).with_preconditioner(pc);
+        let mut x = vec![0.0];
+        let st = one.solve(&[Cell::Fluid], &[6.0], &mut x, 1e-12, 10);
+        assert!(st.converged && (x[0] - 1.0).abs() < 1e-12, "{st:?} {x:?}");
+
+        let mut empty = PoissonSolver::new([0, 4, 4], WALLS_OPEN_TOP).with_preconditioner(pc);
+        let st = empty.solve(&[], &[], &mut [], 1e-6, 10);
+        assert!(st.converged);
+    }
+}
