@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! Sec. 5: each rule of the two tables of DESIGN §2.9 and §2.13, in isolation, and the
 //! mass and momentum they keep.
 mod common;
