@@ -14,6 +14,9 @@ use glam::Vec3;
 use powder_pressure::{Cell, PoissonSolver, SolveStats};
 use rayon::prelude::*;
 
+/// Cells around smog that the smog's own work covers; smog moves under one cell a pass,
+/// so a band of 3 holds everything a step can reach.
+const BAND: usize = 3;
 /// Largest Courant number of one density-advection pass; larger steps are split.
 const MAX_COURANT: f32 = 0.9;
 /// Jacobi sweeps of the implicit diffusion solve.
@@ -32,6 +35,9 @@ pub struct SmogField {
     pub vel: [FaceField; 3],
     /// Per side (`-x, +x, -y, +y, -z, +z`): open instead of a wall.
     pub open: [bool; 6],
+    /// Cells within `BAND` cells of smog, refreshed by `update_band`: only there do the
+    /// velocity advection, diffusion and the density fluxes do any work.
+    pub band: Vec<bool>,
     /// Per-pass fluxes, in density units of the upwind cell, one lattice per axis.
     flux: [Vec<f64>; 3],
     cells: Vec<Cell>,
@@ -52,6 +58,7 @@ impl SmogField {
             vel: [lattice(0), lattice(1), lattice(2)],
             open: grid.open,
             flux: [0, 1, 2].map(|a| vec![0.0; lattice(a).data.len()]),
+            band: vec![false; cells],
             cells: vec![Cell::Fluid; cells],
             rhs: vec![0.0; cells],
             p: vec![0.0; cells],
@@ -218,6 +225,38 @@ impl SmogField {
         true
     }
 
+    /// Marks the cells within `BAND` cells of smog (a separable max filter per axis).
+    pub fn update_band(&mut self) {
+        let n = self.n;
+        let mut band: Vec<bool> = self.rho.par_iter().map(|&r| r > 0.0).collect();
+        for a in 0..3 {
+            let stride = [1, n[0], n[0] * n[1]][a];
+            let prev = band.clone();
+            band.par_iter_mut().enumerate().for_each(|(c, b)| {
+                if *b {
+                    return;
+                }
+                let i = [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])][a];
+                let lo = i.saturating_sub(BAND);
+                let hi = (i + BAND).min(n[a] - 1);
+                *b = (lo..=hi).any(|q| prev[c - i * stride + q * stride]);
+            });
+        }
+        self.band = band;
+    }
+
+    /// Whether face `f` of lattice `a` touches a cell of the band.
+    #[inline]
+    fn face_in_band(&self, a: usize, f: [usize; 3]) -> bool {
+        let lin = |c: [usize; 3]| c[0] + self.n[0] * (c[1] + self.n[1] * c[2]);
+        (f[a] < self.n[a] && self.band[lin(f)])
+            || (f[a] > 0 && {
+                let mut c = f;
+                c[a] -= 1;
+                self.band[lin(c)]
+            })
+    }
+
     /// Eq. 13, advection of `u_d` by itself: semi-Lagrangian MacCormack, clamped to the
     /// values around the departure point so it cannot overshoot (Selle et al. 2008).
     pub fn advect_velocity(&mut self, dt: f32) {
@@ -226,8 +265,24 @@ impl SmogField {
         for a in 0..3 {
             let dims = src[a].dims;
             let off = face_offset(a);
+            let inside: Vec<bool> = (0..src[a].data.len())
+                .into_par_iter()
+                .map(|idx| {
+                    self.face_in_band(
+                        a,
+                        [
+                            idx % dims[0],
+                            (idx / dims[0]) % dims[1],
+                            idx / (dims[0] * dims[1]),
+                        ],
+                    )
+                })
+                .collect();
             let out = &mut self.vel[a].data;
             out.par_iter_mut().enumerate().for_each(|(idx, o)| {
+                if !inside[idx] {
+                    return;
+                }
                 let f = [
                     idx % dims[0],
                     (idx / dims[0]) % dims[1],
@@ -449,12 +504,32 @@ impl SmogField {
         if !self.rho.par_iter().any(|&r| r > 0.0) {
             return 0.0;
         }
+        // Only faces next to smog carry any: the fastest of those sets the passes.
+        let n = self.n;
+        let rho = &self.rho;
         let vmax = (0..3)
             .map(|a| {
+                let dims = self.vel[a].dims;
+                let wet = |idx: usize| {
+                    let f = [
+                        idx % dims[0],
+                        (idx / dims[0]) % dims[1],
+                        idx / (dims[0] * dims[1]),
+                    ];
+                    let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+                    let mut lo = f;
+                    (f[a] < n[a] && rho[lin(f)] > 0.0)
+                        || (f[a] > 0 && {
+                            lo[a] -= 1;
+                            rho[lin(lo)] > 0.0
+                        })
+                };
                 self.vel[a]
                     .data
                     .par_iter()
-                    .map(|u| u.abs())
+                    .enumerate()
+                    .filter(|&(idx, _)| wet(idx))
+                    .map(|(_, u)| u.abs())
                     .reduce(|| 0.0, f32::max)
                     + if a == 1 { settling } else { 0.0 }
             })
@@ -636,10 +711,13 @@ impl SmogField {
         };
         let rho0 = self.rho.clone();
         let mut r = rho0.clone();
+        let band = &self.band;
         for _ in 0..DIFFUSION_SWEEPS {
             let prev = r.clone();
             r.par_iter_mut().enumerate().for_each(|(c, out)| {
-                if !open_cell(c) {
+                // Beyond the band `r` stays 0: what a few sweeps would carry there is
+                // below rounding (lambda^BAND).
+                if !open_cell(c) || !band[c] {
                     return;
                 }
                 let nb = neighbours(c);
@@ -656,6 +734,9 @@ impl SmogField {
                     return rho0[c];
                 }
                 let nb = neighbours(c);
+                if !band[c] && !nb.iter().flatten().any(|&q| band[q]) {
+                    return rho0[c];
+                }
                 let change: f64 = nb.iter().flatten().map(|&q| lambda * (r[q] - r[c])).sum();
                 rho0[c] + change
             })

@@ -194,6 +194,7 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         let sp = &params.smog;
         smog_stats = timed(&mut t.smog, || {
             // Lines 10-13: smog velocity (Eq. 13): advection, forces, drag, projection.
+            smog.update_band();
             smog.advect_velocity(dt);
             smog.apply_air_drag(
                 sp.air_drag,
