@@ -245,42 +245,40 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
     for a in 0..3 {
         let g = &*grid;
         let dims = g.vel[a].dims;
-        let valid = |f: [usize; 3]| {
-            let (lo, hi) = g.face_sides(a, f);
-            lo != Label::Air || hi != Label::Air
+        let coords = |idx: usize| {
+            [
+                idx % dims[0],
+                (idx / dims[0]) % dims[1],
+                idx / (dims[0] * dims[1]),
+            ]
         };
+        // A face is valid when it has a Material or a Solid side.
+        let valid: Vec<bool> = (0..g.vel[a].data.len())
+            .into_par_iter()
+            .map(|idx| {
+                let (lo, hi) = g.face_sides(a, coords(idx));
+                lo != Label::Air || hi != Label::Air
+            })
+            .collect();
         let src = &g.vel[a];
+        let strides = [1, dims[0], dims[0] * dims[1]];
         let new: Vec<f32> = (0..src.data.len())
             .into_par_iter()
             .map(|idx| {
-                let f = [
-                    idx % dims[0],
-                    (idx / dims[0]) % dims[1],
-                    idx / (dims[0] * dims[1]),
-                ];
-                if valid(f) {
+                if valid[idx] {
                     return src.data[idx];
                 }
+                let f = coords(idx);
                 let mut sum = 0.0;
                 let mut count = 0;
                 for d in 0..3 {
-                    for forward in [false, true] {
-                        let mut q = f;
-                        if forward {
-                            if q[d] + 1 >= dims[d] {
-                                continue;
-                            }
-                            q[d] += 1;
-                        } else {
-                            if q[d] == 0 {
-                                continue;
-                            }
-                            q[d] -= 1;
-                        }
-                        if valid(q) {
-                            sum += src.at(q[0], q[1], q[2]);
-                            count += 1;
-                        }
+                    if f[d] > 0 && valid[idx - strides[d]] {
+                        sum += src.data[idx - strides[d]];
+                        count += 1;
+                    }
+                    if f[d] + 1 < dims[d] && valid[idx + strides[d]] {
+                        sum += src.data[idx + strides[d]];
+                        count += 1;
                     }
                 }
                 if count > 0 {
