@@ -62,7 +62,8 @@ pub fn advect_particles(
                     }
                 }
             }
-            x.is_finite()
+            // A non-finite particle stays, for the step's safety check to catch.
+            true
         })
         .collect();
     if keep.iter().all(|&k| k) {

@@ -25,6 +25,10 @@ pub struct FrameReport {
     pub pressure_residual: f64,
     /// Substeps whose pressure solve hit the iteration cap.
     pub pressure_unconverged: u32,
+    /// Substeps rolled back and retried at half the step (numerical safety).
+    pub retries: u32,
+    /// Set when the frame could not be finished: the state is the last good one.
+    pub failure: Option<String>,
     /// Number of rigid groups in the last substep (Eq. 11).
     pub rigid_groups: u32,
     /// Substeps that had to exceed the CFL number to stay within `max_substeps`.
@@ -60,6 +64,8 @@ pub struct Simulation {
     pub steps: u64,
     /// Mass each emitter owes but has not yet emitted as whole grains, kg.
     pub emitter_credit: Vec<f64>,
+    /// A frame failed (see `FrameReport::failure`); the run should stop.
+    pub frame_failed: bool,
     pub(crate) scratch: Scratch,
 }
 
@@ -87,6 +93,7 @@ impl Simulation {
             next_id,
             steps: 0,
             emitter_credit: Vec::new(),
+            frame_failed: false,
             scratch,
         })
     }
@@ -119,7 +126,33 @@ impl Simulation {
             } else if dt > remaining * 0.5 {
                 dt = remaining * 0.5;
             }
-            let sub: SubstepReport = step::substep(self, dt as f32);
+            // Numerical safety: a substep that leaves NaN or infinity behind is rolled back
+            // and retried at half the step, a few times; then the frame stops where it
+            // was last good and says why.
+            let mut retry = 0;
+            let sub: SubstepReport = loop {
+                let saved = (retry < MAX_RETRIES).then(|| Snapshot::take(self));
+                let sub = step::substep(self, dt as f32);
+                if self.is_finite() {
+                    break sub;
+                }
+                match saved {
+                    Some(saved) => {
+                        saved.restore(self);
+                        retry += 1;
+                        report.retries += 1;
+                        dt *= 0.5;
+                    }
+                    None => {
+                        report.failure = Some(format!(
+                            "the state became NaN or infinite at t = {:.6} s even with the step halved {MAX_RETRIES} times (dt = {dt:.3e} s)",
+                            self.time
+                        ));
+                        self.frame_failed = true;
+                        return report;
+                    }
+                }
+            };
             self.time += dt;
             report.substeps += 1;
             report.pressure_iterations += sub.pressure.iterations;
@@ -143,6 +176,67 @@ impl Simulation {
         self.frame += 1;
         report.time = self.time;
         report
+    }
+}
+
+/// Retries of a substep at half the step before a frame gives up.
+const MAX_RETRIES: u32 = 4;
+
+/// What a substep changes, kept to roll it back.
+struct Snapshot {
+    particles: Particles,
+    rho: Vec<f64>,
+    smog_vel: [Vec<f32>; 3],
+    pressure: Vec<f32>,
+    ledger: Ledger,
+    next_id: u32,
+    steps: u64,
+    emitter_credit: Vec<f64>,
+}
+
+impl Snapshot {
+    fn take(s: &Simulation) -> Self {
+        Self {
+            particles: s.particles.clone(),
+            rho: s.smog.rho.clone(),
+            smog_vel: [0, 1, 2].map(|a| s.smog.vel[a].data.clone()),
+            pressure: s.grid.pressure.clone(),
+            ledger: s.ledger,
+            next_id: s.next_id,
+            steps: s.steps,
+            emitter_credit: s.emitter_credit.clone(),
+        }
+    }
+
+    fn restore(self, s: &mut Simulation) {
+        s.particles = self.particles;
+        s.smog.rho = self.rho;
+        for (a, v) in self.smog_vel.into_iter().enumerate() {
+            s.smog.vel[a].data = v;
+        }
+        s.grid.pressure = self.pressure;
+        s.ledger = self.ledger;
+        s.next_id = self.next_id;
+        s.steps = self.steps;
+        s.emitter_credit = self.emitter_credit;
+    }
+}
+
+impl Simulation {
+    /// Whether every particle and the smog are finite.
+    pub fn is_finite(&self) -> bool {
+        use rayon::prelude::*;
+        let p = &self.particles;
+        p.x.par_iter()
+            .zip(p.v.par_iter())
+            .all(|(x, v)| x.is_finite() && v.is_finite())
+            && self.smog.rho.par_iter().all(|r| r.is_finite())
+            && self
+                .smog
+                .vel
+                .iter()
+                .all(|f| f.data.par_iter().all(|u| u.is_finite()))
+            && self.ledger.total().is_finite()
     }
 }
 
