@@ -34,6 +34,8 @@ pub fn scene(quick: bool, frames: u32) -> Scene {
             angular_velocity: Vec3::ZERO,
         }],
         colliders: Vec::new(),
+        camera: None,
+        written_shapes: Vec::new(),
     }
 }
 

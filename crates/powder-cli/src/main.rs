@@ -4,6 +4,7 @@
 //! that failed (one line naming the path or the cause).
 
 mod bench;
+mod render;
 mod run;
 mod validate;
 
@@ -33,6 +34,8 @@ enum Command {
     },
     /// Time the solver on the paper's Throwing size (64^3 cells, 240k grains).
     Bench(BenchArgs),
+    /// Draw a run's frames as PNG images and an animation (several runs with --compare).
+    Render(render::RenderArgs),
 }
 
 #[derive(clap::Args)]
@@ -51,6 +54,9 @@ pub struct RunArgs {
     /// No progress bar or summary; only errors are printed.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Draw each frame into DIR/preview as soon as it is written (as `powder render`).
+    #[arg(long)]
+    pub preview: bool,
 }
 
 #[derive(clap::Args)]
@@ -130,6 +136,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run::run(&args),
         Command::Validate { scene } => validate::validate(&scene),
         Command::Bench(args) => bench::bench(&args),
+        Command::Render(args) => render::render(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

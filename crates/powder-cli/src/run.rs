@@ -69,6 +69,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     write_atomic(&out.scene_path(), scene.resolved_toml().as_bytes()).map_err(io)?;
     out.remove_frames_after(scene.frames).map_err(io)?;
     let mut stats = StatsWriter::create(&out.stats_path()).map_err(io)?;
+    let mut preview = crate::render::preview(args.preview, &scene, &root)?;
 
     let progress = Progress::new(args.quiet, scene.frames, &scene.name, &root);
     let start = Instant::now();
@@ -82,8 +83,13 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             grain_radius,
         )
         .map_err(io)?;
-        let line = FrameStats::new(&report, &sim.particles, &sim.ledger);
+        if sim.params.smog.enabled {
+            out.write_smog(report.frame, &sim.smog).map_err(io)?;
+        }
+        let mut line = FrameStats::new(&report, &sim.particles, &sim.ledger);
+        line.smog_momentum = sim.smog.momentum();
         stats.append(&line).map_err(io)?;
+        crate::render::preview_frame(preview.as_mut(), report.frame)?;
         progress.frame(
             &line,
             sim.ledger.relative_error(),
@@ -91,6 +97,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         );
     }
     progress.finish(start.elapsed().as_secs_f64(), sim.particles.len());
+    crate::render::finish_preview(preview, args.quiet)?;
     Ok(())
 }
 
@@ -127,8 +134,8 @@ impl Progress {
 
     fn frame(&self, s: &FrameStats, ledger_error: f64, seconds: f64) {
         let msg = format!(
-            "{} substeps | {} particles | grains {:.4} kg | ledger error {:.1e}",
-            s.substeps, s.particles, s.mass.grains, ledger_error
+            "{} substeps | {} particles | grains {:.4} dust {:.4} smog {:.4} kg | ledger error {:.1e}",
+            s.substeps, s.particles, s.mass.grains, s.mass.dust, s.mass.smog, ledger_error
         );
         if let Some(bar) = &self.bar {
             bar.set_message(msg);

@@ -13,6 +13,7 @@ fn shape_name(s: &Shape) -> &'static str {
         Shape::Cylinder { .. } => "cylinder",
         Shape::Capsule { .. } => "capsule",
         Shape::Union(_) => "union",
+        Shape::Mesh(_) => "mesh",
     }
 }
 

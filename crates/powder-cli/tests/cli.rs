@@ -239,13 +239,13 @@ fn validate_prints_the_cost_of_a_run() {
 }
 
 #[test]
-fn without_a_scene_the_built_in_column_runs() {
+fn without_a_scene_the_built_in_default_runs() {
     let dir = scratch("default");
     let o = powder(&["run", "--frames", "1", "-q"], &dir);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
-    assert_eq!(frames_in(&dir.join("out/column")), ["0001.ply"]);
-    let resolved = std::fs::read_to_string(dir.join("out/column/scene.toml")).unwrap();
-    assert!(resolved.contains("name = \"column\""), "{resolved}");
+    assert_eq!(frames_in(&dir.join("out/default")), ["0001.ply"]);
+    let resolved = std::fs::read_to_string(dir.join("out/default/scene.toml")).unwrap();
+    assert!(resolved.contains("name = \"default\""), "{resolved}");
 }
 
 #[test]

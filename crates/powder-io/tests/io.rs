@@ -163,6 +163,7 @@ fn a_stats_line_is_json_with_every_key() {
             total: 20.0,
             ..Default::default()
         },
+        ..Default::default()
     };
     let mut w = StatsWriter::create(&path).unwrap();
     w.append(&FrameStats::new(&report, &p, &ledger)).unwrap();

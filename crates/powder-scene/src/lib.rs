@@ -2,8 +2,8 @@
 //! line and key, and build the initial state.
 //!
 //! ```
-//! let scene = powder_scene::Scene::from_str(powder_scene::DEFAULT_SCENE, "column.toml").unwrap();
-//! assert_eq!(scene.name, "column");
+//! let scene = powder_scene::Scene::from_str(powder_scene::DEFAULT_SCENE, "default.toml").unwrap();
+//! assert_eq!(scene.name, "default");
 //! let particles = scene.particles();
 //! assert!(particles.len() > 10_000);
 //! ```
@@ -19,22 +19,35 @@ pub use validate::bytes;
 use locate::{line_col, path_at, KeyPath};
 use powder::{fill_body, BodyFill, Collider, Kind, Params, Particles, Rng};
 use schema::{
-    open_names, wide, wide3, BodyTable, CameraTable, ColliderTable, DomainTable, KindName,
-    MaterialTable, PhysicsTable, SceneFile, ShapeTable, SmogTable, SolverTable, TimeTable,
-    TransitionTable,
+    open_names, wide, wide3, BodyTable, CameraTable, ColliderTable, DomainTable, EmitterTable,
+    ExplosionTable, KindName, MaterialTable, MotionTable, PhysicsTable, SceneFile, ShapeTable,
+    SmogTable, SolverTable, TimeTable, TransitionTable, WindTable,
 };
 use std::path::Path;
 use toml_edit::{ImDocument, Item, Value};
 use validate::Ctx;
 
-/// The built-in scene that `powder run` runs without a file (also `scenes/column.toml`).
-pub const DEFAULT_SCENE: &str = r#"# A column of dry sand collapsing onto the floor: the built-in default scene.
-name = "column"
+/// The built-in scene that `powder run` runs without a file (also `scenes/default.toml`):
+/// the Throwing scene of Fig. 6 at 32^3 cells and 30k grains.
+pub const DEFAULT_SCENE: &str = r#"# The built-in default scene: `powder run` with no scene runs this (it is
+# `powder_scene::DEFAULT_SCENE`) and writes it to out/default.
+#
+# What it shows: the Throwing scene of the paper's Fig. 6 (scenes/throwing.toml) with an
+# eighth of its cells, so that it runs in about a minute on two cores: a ball of dry sand
+# 60 cm across (30k grains, 8 per cell of 1/32 m) thrown from the centre of a closed 1 m
+# box towards the +x +z corner, a little upwards, at 3.2 m/s, with the default thresholds.
+# It hits the walls, smog and dust come off at the impact, and the sand slides into a
+# heap.
+#
+# What to look at: the impact in frames 5-30 and the heap in the corner at frame 60. Every
+# key not written here takes its default; the run writes the scene with all of them filled
+# in to out/default/scene.toml.
+name = "default"
 seed = 1
 
 [domain]
-resolution = [64, 32, 64]
-cell_size = 0.01
+resolution = [32, 32, 32]
+cell_size = 0.03125
 
 [time]
 fps = 30
@@ -48,7 +61,8 @@ particles_per_cell = 8
 
 [[body]]
 kind = "grain"
-shape = { type = "cylinder", base = [0.32, 0.0, 0.32], radius = 0.08, height = 0.16 }
+shape = { type = "sphere", center = [0.5, 0.5, 0.5], radius = 0.30125 }
+velocity = [2.2, 0.8, 2.2]
 "#;
 
 /// Rough memory of one grid cell over a run (face velocities, masses and old velocities,
@@ -73,6 +87,10 @@ pub struct Scene {
     pub colliders: Vec<Collider>,
     /// The `[camera]` table, if the scene has one.
     pub camera: Option<Camera>,
+    /// Shapes whose library form cannot be written back as the file wrote them (meshes,
+    /// hands, unions holding one), each with its resolved table: `resolved_toml` writes a
+    /// shape equal to one of these with its table. Empty for a scene built in code.
+    pub written_shapes: Vec<(powder::Shape, ShapeTable)>,
 }
 
 /// The preview camera of a scene: a pinhole at `position` looking at `target`, y up.
@@ -156,9 +174,20 @@ impl Scene {
                 .map_or_else(KeyPath::root, |s| path_at(root, s.start));
             let mut t = error::translate(e.message(), path.last_key());
             if t.extra_key.as_deref() == Some("type") {
-                let types: Vec<&str> = schema::SHAPE_KEYS.iter().map(|(t, _)| *t).collect();
+                let (what, keys): (&str, &[(&str, &[&str])]) = match path.0.first() {
+                    Some(locate::Seg::Key(k)) if k == "wind" => ("wind", &schema::WIND_KEYS),
+                    _ if path
+                        .0
+                        .iter()
+                        .any(|s| *s == locate::Seg::Key("motion".into())) =>
+                    {
+                        ("motion", &schema::MOTION_KEYS)
+                    }
+                    _ => ("shape", &schema::SHAPE_KEYS),
+                };
+                let types: Vec<&str> = keys.iter().map(|(t, _)| *t).collect();
                 t.message = format!(
-                    "missing key: every shape needs a type ({})",
+                    "missing key: every {what} needs a type ({})",
                     types.join(", ")
                 );
             }
@@ -193,7 +222,7 @@ impl Scene {
     /// The built-in default scene.
     pub fn default_scene() -> Scene {
         // DEFAULT_SCENE is tested to parse; a failure here is a bug in this crate.
-        Self::from_str(DEFAULT_SCENE, "column.toml").expect("the built-in scene is valid")
+        Self::from_str(DEFAULT_SCENE, "default.toml").expect("the built-in scene is valid")
     }
 
     /// Every body filled with particles, in order: grain masses from the material (dust
@@ -268,6 +297,14 @@ impl Scene {
         }
     }
 
+    /// The file form of `shape`: as written, where the scene was read from a file.
+    fn shape_table(&self, shape: &powder::Shape) -> ShapeTable {
+        self.written_shapes
+            .iter()
+            .find(|(s, _)| s == shape)
+            .map_or_else(|| ShapeTable::from_shape(shape), |(_, t)| t.clone())
+    }
+
     fn to_file(&self) -> SceneFile {
         let p = &self.params;
         SceneFile {
@@ -310,7 +347,7 @@ impl Scene {
                         Kind::Grain => KindName::Grain,
                         Kind::Dust => KindName::Dust,
                     },
-                    shape: ShapeTable::from_shape(&b.shape),
+                    shape: self.shape_table(&b.shape),
                     velocity: wide3(b.velocity),
                     angular_velocity: wide3(b.angular_velocity),
                 })
@@ -319,9 +356,27 @@ impl Scene {
                 .colliders
                 .iter()
                 .map(|c| ColliderTable {
-                    shape: ShapeTable::from_shape(&c.shape),
+                    shape: self.shape_table(&c.shape),
                     friction: Some(wide(c.friction)),
+                    motion: MotionTable::from_motion(&c.motion),
                 })
+                .collect(),
+            emitters: p
+                .emitters
+                .iter()
+                .map(|e| EmitterTable {
+                    shape: self.shape_table(&e.shape),
+                    velocity: wide3(e.velocity),
+                    rate: wide(e.rate),
+                    start: wide(e.start),
+                    end: wide(e.end),
+                })
+                .collect(),
+            winds: p.winds.iter().map(WindTable::from_wind).collect(),
+            explosions: p
+                .explosions
+                .iter()
+                .map(ExplosionTable::from_explosion)
                 .collect(),
             camera: self.camera.map(|c| CameraTable {
                 position: wide3(c.position),

@@ -30,6 +30,12 @@ pub struct SceneFile {
     pub bodies: Vec<BodyTable>,
     #[serde(rename = "collider", skip_serializing_if = "Vec::is_empty")]
     pub colliders: Vec<ColliderTable>,
+    #[serde(rename = "emitter", skip_serializing_if = "Vec::is_empty")]
+    pub emitters: Vec<EmitterTable>,
+    #[serde(rename = "wind", skip_serializing_if = "Vec::is_empty")]
+    pub winds: Vec<WindTable>,
+    #[serde(rename = "explosion", skip_serializing_if = "Vec::is_empty")]
+    pub explosions: Vec<ExplosionTable>,
     /// Preview camera; without it the renderer frames the domain itself.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub camera: Option<CameraTable>,
@@ -50,6 +56,9 @@ impl Default for SceneFile {
             transition: TransitionTable::default(),
             bodies: Vec::new(),
             colliders: Vec::new(),
+            emitters: Vec::new(),
+            winds: Vec::new(),
+            explosions: Vec::new(),
             camera: None,
         }
     }
@@ -291,6 +300,263 @@ pub struct ColliderTable {
     /// Coulomb coefficient; defaults to `material.wall_friction`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub friction: Option<f64>,
+    /// How the collider moves; static by default.
+    #[serde(default)]
+    pub motion: MotionTable,
+}
+
+/// A collider's `motion = { type = ... }`: kept flat like `ShapeTable`, checked in
+/// `validate.rs`. `static` takes no keys. `oscillating` takes `axis`, `amplitude` (m),
+/// `period` (s) and `start` (s, default 0): the shape is offset by
+/// `axis * amplitude * sin(2 pi (t - start) / period)`. `keyframed` takes `times` (s,
+/// strictly increasing), `positions` (m) and `rotations` (degrees about x, then y, then z;
+/// default none), one per time: at time `t` the shape as written is turned about the world
+/// origin and then moved by the position, both interpolated linearly (held before the
+/// first keyframe and after the last). To turn a solid in place, write its shape about the
+/// origin and put it in place with `positions`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotionTable {
+    #[serde(rename = "type")]
+    pub kind: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axis: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub amplitude: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub period: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub times: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub positions: Option<Vec<[f64; 3]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotations: Option<Vec<[f64; 3]>>,
+}
+
+impl Default for MotionTable {
+    fn default() -> Self {
+        Self {
+            kind: "static".into(),
+            axis: None,
+            amplitude: None,
+            period: None,
+            start: None,
+            times: None,
+            positions: None,
+            rotations: None,
+        }
+    }
+}
+
+/// Motion types and the keys each one takes (besides `type`).
+pub const MOTION_KEYS: [(&str, &[&str]); 3] = [
+    ("static", &[]),
+    ("oscillating", &["axis", "amplitude", "period", "start"]),
+    ("keyframed", &["times", "positions", "rotations"]),
+];
+
+impl MotionTable {
+    /// The keys present in this table, besides `type`.
+    pub fn present(&self) -> Vec<&'static str> {
+        let flags = [
+            ("axis", self.axis.is_some()),
+            ("amplitude", self.amplitude.is_some()),
+            ("period", self.period.is_some()),
+            ("start", self.start.is_some()),
+            ("times", self.times.is_some()),
+            ("positions", self.positions.is_some()),
+            ("rotations", self.rotations.is_some()),
+        ];
+        flags.iter().filter(|(_, p)| *p).map(|(k, _)| *k).collect()
+    }
+
+    /// The file form of a library motion, every key written.
+    pub fn from_motion(m: &powder::solids::Motion) -> Self {
+        use powder::solids::Motion;
+        match m {
+            Motion::Static => Self::default(),
+            Motion::Oscillating {
+                axis,
+                amplitude,
+                period,
+                start,
+            } => Self {
+                kind: "oscillating".into(),
+                axis: Some(wide3(*axis)),
+                amplitude: Some(wide(*amplitude)),
+                period: Some(wide(*period)),
+                start: Some(wide(*start)),
+                ..Self::default()
+            },
+            Motion::Keyframed {
+                times,
+                positions,
+                rotations,
+            } => Self {
+                kind: "keyframed".into(),
+                times: Some(times.iter().map(|&t| wide(t)).collect()),
+                positions: Some(positions.iter().map(|&p| wide3(p)).collect()),
+                rotations: Some(rotations.iter().map(|&r| wide3(r)).collect()),
+                ..Self::default()
+            },
+        }
+    }
+}
+
+/// An end time that is never reached: the default `end` of winds and emitters (written
+/// `inf` in TOML).
+pub const FOREVER: f64 = f64::INFINITY;
+
+fn forever() -> f64 {
+    FOREVER
+}
+
+/// Wind drag rate on particles when `wind.drag` is not given, 1/s.
+pub const DEFAULT_WIND_DRAG: f64 = 5.0;
+
+fn default_wind_drag() -> f64 {
+    DEFAULT_WIND_DRAG
+}
+
+/// `[[wind]]`: an air velocity during `[start, end)` s that acts on particles by drag
+/// (`drag`, 1/s) and on smog at `smog.air_drag`. Flat like `ShapeTable`: `uniform` takes
+/// `velocity` (m/s); `vortex` takes `centre` (m), `axis`, `radius` (m), `tangential`,
+/// `inward`, `upward` (m/s).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WindTable {
+    #[serde(rename = "type")]
+    pub kind: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<[f64; 3]>,
+    #[serde(default, alias = "center", skip_serializing_if = "Option::is_none")]
+    pub centre: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axis: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tangential: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inward: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub upward: Option<f64>,
+    /// s.
+    #[serde(default)]
+    pub start: f64,
+    /// s; `inf` (the default) blows to the end of the run.
+    #[serde(default = "forever")]
+    pub end: f64,
+    /// 1/s.
+    #[serde(default = "default_wind_drag")]
+    pub drag: f64,
+}
+
+/// Wind types and the keys each one takes (besides `type`, `start`, `end`, `drag`).
+pub const WIND_KEYS: [(&str, &[&str]); 2] = [
+    ("uniform", &["velocity"]),
+    (
+        "vortex",
+        &["centre", "axis", "radius", "tangential", "inward", "upward"],
+    ),
+];
+
+impl WindTable {
+    /// The type-specific keys present in this table.
+    pub fn present(&self) -> Vec<&'static str> {
+        let flags = [
+            ("velocity", self.velocity.is_some()),
+            ("centre", self.centre.is_some()),
+            ("axis", self.axis.is_some()),
+            ("radius", self.radius.is_some()),
+            ("tangential", self.tangential.is_some()),
+            ("inward", self.inward.is_some()),
+            ("upward", self.upward.is_some()),
+        ];
+        flags.iter().filter(|(_, p)| *p).map(|(k, _)| *k).collect()
+    }
+
+    /// The file form of a library wind, every key written.
+    pub fn from_wind(w: &powder::forces::Wind) -> Self {
+        use powder::forces::WindField;
+        let mut t = Self {
+            kind: String::new(),
+            velocity: None,
+            centre: None,
+            axis: None,
+            radius: None,
+            tangential: None,
+            inward: None,
+            upward: None,
+            start: wide(w.start),
+            end: wide(w.end),
+            drag: wide(w.drag),
+        };
+        match &w.field {
+            WindField::Uniform { velocity } => {
+                t.kind = "uniform".into();
+                t.velocity = Some(wide3(*velocity));
+            }
+            WindField::Vortex {
+                centre,
+                axis,
+                radius,
+                tangential,
+                inward,
+                upward,
+            } => {
+                t.kind = "vortex".into();
+                t.centre = Some(wide3(*centre));
+                t.axis = Some(wide3(*axis));
+                t.radius = Some(wide(*radius));
+                t.tangential = Some(wide(*tangential));
+                t.inward = Some(wide(*inward));
+                t.upward = Some(wide(*upward));
+            }
+        }
+        t
+    }
+}
+
+/// `[[explosion]]`: at `time` s, every particle within `radius` m of `centre` gains
+/// `strength (1 - r / radius)` m/s outwards.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExplosionTable {
+    #[serde(alias = "center")]
+    pub centre: [f64; 3],
+    #[serde(default)]
+    pub time: f64,
+    pub strength: f64,
+    pub radius: f64,
+}
+
+impl ExplosionTable {
+    pub fn from_explosion(e: &powder::forces::Explosion) -> Self {
+        Self {
+            centre: wide3(e.centre),
+            time: wide(e.time),
+            strength: wide(e.strength),
+            radius: wide(e.radius),
+        }
+    }
+}
+
+/// `[[emitter]]`: grains appear inside `shape` at `rate` kg/s with `velocity` m/s during
+/// `[start, end)` s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmitterTable {
+    pub shape: ShapeTable,
+    #[serde(default)]
+    pub velocity: [f64; 3],
+    pub rate: f64,
+    #[serde(default)]
+    pub start: f64,
+    #[serde(default = "forever")]
+    pub end: f64,
 }
 
 /// Vertical field of view of the preview camera when `camera.fov` is not given, degrees.
@@ -338,16 +604,41 @@ pub struct ShapeTable {
     pub height: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub parts: Option<Vec<ShapeTable>>,
+    /// Mesh: the OBJ file, relative to the scene file's folder (the resolved scene writes
+    /// it absolute, so that it reads back from anywhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
+    /// Hand: the bottom of the palm, m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wrist: Option<[f64; 3]>,
+    /// Mesh: factor about the OBJ's origin; hand: wrist to middle fingertip, m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<f64>,
+    /// Mesh: added after scaling, m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub translate: Option<[f64; 3]>,
+    /// Hand: finger curl, 0 (flat) to 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curl: Option<f64>,
 }
 
 /// Shape types and the keys each one takes (besides `type`), in the order they are written.
-pub const SHAPE_KEYS: [(&str, &[&str]); 5] = [
+pub const SHAPE_KEYS: [(&str, &[&str]); 7] = [
     ("box", &["min", "max"]),
     ("sphere", &["center", "radius"]),
     ("cylinder", &["base", "radius", "height"]),
     ("capsule", &["a", "b", "radius"]),
     ("union", &["parts"]),
+    ("mesh", &["path", "scale", "translate"]),
+    ("hand", &["wrist", "scale", "curl"]),
 ];
+
+/// `scale` of a mesh shape when not given.
+pub const DEFAULT_MESH_SCALE: f64 = 1.0;
+/// `scale` of a hand shape when not given, m from wrist to middle fingertip.
+pub const DEFAULT_HAND_SCALE: f64 = 0.2;
+/// `curl` of a hand shape when not given.
+pub const DEFAULT_HAND_CURL: f64 = 0.3;
 
 impl ShapeTable {
     /// The keys present in this table, besides `type`.
@@ -363,6 +654,11 @@ impl ShapeTable {
             ("radius", self.radius.is_some()),
             ("height", self.height.is_some()),
             ("parts", self.parts.is_some()),
+            ("path", self.path.is_some()),
+            ("scale", self.scale.is_some()),
+            ("translate", self.translate.is_some()),
+            ("wrist", self.wrist.is_some()),
+            ("curl", self.curl.is_some()),
         ];
         for (k, p) in flags {
             if p {
@@ -372,7 +668,9 @@ impl ShapeTable {
         v
     }
 
-    /// The file form of a library shape.
+    /// The file form of a library shape. A mesh keeps no trace of its file, so a scene
+    /// built in code writes it as its bounding box; scenes read from a file keep the
+    /// tables they were written with (`Scene::written_shapes`).
     pub fn from_shape(s: &powder::Shape) -> Self {
         use powder::Shape;
         let t = |k: &str| Self {
@@ -410,11 +708,15 @@ impl ShapeTable {
                 parts: Some(parts.iter().map(Self::from_shape).collect()),
                 ..t("union")
             },
-            // Mesh shapes keep their file path in the scene (the SDF is rebuilt on load);
-            // until the scene knows that path, a mesh writes as its bounding box.
+            // Scenes from a file write their meshes from `Scene::written_shapes` (path,
+            // scale, translate); a mesh built in code has no path, so its bounding box.
             Shape::Mesh(m) => {
                 let (lo, hi) = m.bounds();
-                Self { min: Some(wide3(lo)), max: Some(wide3(hi)), ..t("box") }
+                Self {
+                    min: Some(wide3(lo)),
+                    max: Some(wide3(hi)),
+                    ..t("box")
+                }
             }
         }
     }

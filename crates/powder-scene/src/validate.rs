@@ -1,15 +1,23 @@
 //! From the file tables to a `Scene`, checking every value against the range the method
 //! needs. Each check names its key path; `Ctx::error` turns that into a line and column.
 
+use crate::error::one_line;
 use crate::error::{did_you_mean, excerpt, Invalid, SceneError};
 use crate::locate::{line_col, span_of, KeyPath};
 use crate::schema::{
-    BodyTable, CameraTable, ColliderTable, KindName, SceneFile, ShapeTable, SHAPE_KEYS,
+    wide, wide3, BodyTable, CameraTable, ColliderTable, EmitterTable, ExplosionTable, KindName,
+    MotionTable, SceneFile, ShapeTable, WindTable, DEFAULT_HAND_CURL, DEFAULT_HAND_SCALE,
+    DEFAULT_MESH_SCALE, MOTION_KEYS, SHAPE_KEYS, WIND_KEYS,
 };
 use crate::{Camera, Scene, BYTES_PER_CELL, BYTES_PER_PARTICLE, MAX_MEMORY_BYTES};
+use powder::forces::{Emitter, Explosion, Wind, WindField};
+use powder::mesh::{MeshError, MeshSdf, SdfOptions, TriangleMesh};
+use powder::solids::Motion;
 use powder::{
     BodyFill, Collider, Domain, Kind, Material, Params, Shape, Solver, Time, Vec3, SIDE_NAMES,
 };
+use std::path::Path;
+use std::sync::Arc;
 use toml_edit::TableLike;
 
 pub(crate) type Result<T> = std::result::Result<T, SceneError>;
@@ -179,7 +187,7 @@ pub(crate) fn build(ctx: &Ctx, file: &SceneFile, default_name: &str) -> Result<S
         None => default_name.to_owned(),
     };
 
-    let params = params(ctx, file)?;
+    let mut params = params(ctx, file)?;
     let frames = ctx.int(
         &root.key("time").key("frames"),
         file.time.frames as u64,
@@ -188,17 +196,49 @@ pub(crate) fn build(ctx: &Ctx, file: &SceneFile, default_name: &str) -> Result<S
         "output frames to run",
     )? as u32;
 
+    // Shapes that cannot be written back from the library's form (meshes, hands), with
+    // the tables that do write them.
+    let mut written = Shapes {
+        dx: params.domain.cell_size,
+        written: Vec::new(),
+    };
     let bodies = file
         .bodies
         .iter()
         .enumerate()
-        .map(|(i, b)| body(ctx, &root.key("body").index(i), b))
+        .map(|(i, b)| body(ctx, &root.key("body").index(i), b, &mut written))
         .collect::<Result<Vec<_>>>()?;
     let colliders = file
         .colliders
         .iter()
         .enumerate()
-        .map(|(i, c)| collider(ctx, &root.key("collider").index(i), c, &params))
+        .map(|(i, c)| {
+            collider(
+                ctx,
+                &root.key("collider").index(i),
+                c,
+                &params,
+                &mut written,
+            )
+        })
+        .collect::<Result<Vec<_>>>()?;
+    params.emitters = file
+        .emitters
+        .iter()
+        .enumerate()
+        .map(|(i, e)| emitter(ctx, &root.key("emitter").index(i), e, &params, &mut written))
+        .collect::<Result<Vec<_>>>()?;
+    params.winds = file
+        .winds
+        .iter()
+        .enumerate()
+        .map(|(i, w)| wind(ctx, &root.key("wind").index(i), w))
+        .collect::<Result<Vec<_>>>()?;
+    params.explosions = file
+        .explosions
+        .iter()
+        .enumerate()
+        .map(|(i, e)| explosion(ctx, &root.key("explosion").index(i), e))
         .collect::<Result<Vec<_>>>()?;
 
     let camera = file
@@ -214,6 +254,7 @@ pub(crate) fn build(ctx: &Ctx, file: &SceneFile, default_name: &str) -> Result<S
         bodies,
         colliders,
         camera,
+        written_shapes: written.written,
     };
     check_bodies(ctx, &scene)?;
     Ok(scene)
@@ -520,9 +561,9 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
     })
 }
 
-fn body(ctx: &Ctx, path: &KeyPath, b: &BodyTable) -> Result<BodyFill> {
+fn body(ctx: &Ctx, path: &KeyPath, b: &BodyTable, shapes: &mut Shapes) -> Result<BodyFill> {
     Ok(BodyFill {
-        shape: shape(ctx, &path.key("shape"), &b.shape)?,
+        shape: shapes.read(ctx, &path.key("shape"), &b.shape)?,
         kind: match b.kind {
             KindName::Grain => Kind::Grain,
             KindName::Dust => Kind::Dust,
@@ -536,7 +577,13 @@ fn body(ctx: &Ctx, path: &KeyPath, b: &BodyTable) -> Result<BodyFill> {
     })
 }
 
-fn collider(ctx: &Ctx, path: &KeyPath, c: &ColliderTable, p: &Params) -> Result<Collider> {
+fn collider(
+    ctx: &Ctx,
+    path: &KeyPath,
+    c: &ColliderTable,
+    p: &Params,
+    shapes: &mut Shapes,
+) -> Result<Collider> {
     let friction = match c.friction {
         Some(f) => ctx.num(
             &path.key("friction"),
@@ -548,9 +595,395 @@ fn collider(ctx: &Ctx, path: &KeyPath, c: &ColliderTable, p: &Params) -> Result<
         None => p.material.wall_friction,
     };
     Ok(Collider {
-        shape: shape(ctx, &path.key("shape"), &c.shape)?,
+        shape: shapes.read(ctx, &path.key("shape"), &c.shape)?,
         friction,
-        motion: powder::solids::Motion::Static,
+        motion: motion(ctx, &path.key("motion"), &c.motion)?,
+    })
+}
+
+/// Checks that `table` has a known `type` and only that type's keys; returns the type.
+fn typed<'k>(
+    ctx: &Ctx,
+    path: &KeyPath,
+    what: &str,
+    kind: &str,
+    present: &[&str],
+    table: &[(&'k str, &'k [&'k str])],
+    common: &[&str],
+) -> Result<&'k str> {
+    let types: Vec<&str> = table.iter().map(|(t, _)| *t).collect();
+    let Some((name, keys)) = table.iter().find(|(t, _)| *t == kind) else {
+        let list: Vec<String> = types.iter().map(|t| format!("\"{t}\"")).collect();
+        return Err(ctx.error(
+            &path.key("type"),
+            Some(format!("{kind:?}")),
+            format!(
+                "unknown {what} type{} (types: {})",
+                did_you_mean(kind, &types, "\""),
+                list.join(", ")
+            ),
+        ));
+    };
+    for k in present {
+        if !keys.contains(k) {
+            let takes: Vec<String> = keys
+                .iter()
+                .chain(common)
+                .map(|k| format!("`{k}`"))
+                .collect();
+            let takes = if takes.is_empty() {
+                "no other keys".to_owned()
+            } else {
+                takes.join(", ")
+            };
+            return Err(ctx.error(
+                &path.key(k),
+                None,
+                format!(
+                    "{a} {name} {what} has no key `{k}` ({a} {name} {what} takes {takes})",
+                    a = article(name)
+                ),
+            ));
+        }
+    }
+    Ok(name)
+}
+
+/// "1 entry", "2 entries".
+fn entries(n: usize) -> String {
+    if n == 1 {
+        "1 entry".into()
+    } else {
+        format!("{n} entries")
+    }
+}
+
+/// "a" or "an" before `word`.
+fn article(word: &str) -> &'static str {
+    // Of our type names only `u` words (uniform, union) start with a consonant sound.
+    if word.starts_with(['a', 'e', 'i', 'o']) {
+        "an"
+    } else {
+        "a"
+    }
+}
+
+/// A direction: finite and not zero.
+fn direction(ctx: &Ctx, path: &KeyPath, v: [f64; 3], what: &str) -> Result<Vec3> {
+    let d = ctx.vec3(path, v, what)?;
+    if d.length() <= 0.0 {
+        return Err(ctx.error(path, Some(fmt3(v)), format!("must not be zero ({what})")));
+    }
+    Ok(d)
+}
+
+/// A time window `[start, end)`, s: `start` finite, `end` finite or `inf`, `end > start`.
+fn window(ctx: &Ctx, path: &KeyPath, start: f64, end: f64) -> Result<(f32, f32)> {
+    let s = ctx.num(
+        &path.key("start"),
+        start,
+        Lim::Any,
+        Lim::Any,
+        "a time in seconds",
+    )?;
+    let e = if end == f64::INFINITY {
+        f32::INFINITY
+    } else {
+        ctx.num(
+            &path.key("end"),
+            end,
+            Lim::Any,
+            Lim::Any,
+            "a time in seconds, or inf for the whole run",
+        )?
+    };
+    if e <= s {
+        return Err(ctx.error(
+            &path.key("end"),
+            Some(end.to_string()),
+            format!("must be later than `start` = {start} s"),
+        ));
+    }
+    Ok((s, e))
+}
+
+fn motion(ctx: &Ctx, path: &KeyPath, m: &MotionTable) -> Result<Motion> {
+    let kind = typed(
+        ctx,
+        path,
+        "motion",
+        &m.kind,
+        &m.present(),
+        &MOTION_KEYS,
+        &[],
+    )?;
+    let need = |k: &str| {
+        let needs = match kind {
+            "oscillating" => "`axis`, `amplitude`, `period`",
+            _ => "`times`, `positions`",
+        };
+        ctx.error(
+            &path.key(k),
+            None,
+            format!(
+                "missing key ({} {kind} motion needs {needs})",
+                article(kind)
+            ),
+        )
+    };
+    Ok(match kind {
+        "oscillating" => Motion::Oscillating {
+            axis: direction(
+                ctx,
+                &path.key("axis"),
+                m.axis.ok_or_else(|| need("axis"))?,
+                "the direction of the oscillation",
+            )?,
+            amplitude: ctx.num(
+                &path.key("amplitude"),
+                m.amplitude.ok_or_else(|| need("amplitude"))?,
+                Lim::Any,
+                Lim::Any,
+                "the largest offset from rest, m",
+            )?,
+            period: ctx.num(
+                &path.key("period"),
+                m.period.ok_or_else(|| need("period"))?,
+                Lim::Above(0.0),
+                Lim::Any,
+                "one back-and-forth, s",
+            )?,
+            start: ctx.num(
+                &path.key("start"),
+                m.start.unwrap_or(0.0),
+                Lim::Any,
+                Lim::Any,
+                "when the oscillation starts, s",
+            )?,
+        },
+        "keyframed" => {
+            let times = m.times.as_ref().ok_or_else(|| need("times"))?;
+            let tp = path.key("times");
+            if times.is_empty() {
+                return Err(ctx.error(
+                    &tp,
+                    Some("[]".into()),
+                    "needs at least one keyframe time".into(),
+                ));
+            }
+            let mut ts = Vec::with_capacity(times.len());
+            for (i, &t) in times.iter().enumerate() {
+                let v = ctx.num(&tp.index(i), t, Lim::Any, Lim::Any, "a keyframe time in s")?;
+                if let Some(&last) = ts.last() {
+                    if v <= last {
+                        return Err(ctx.error(
+                            &tp.index(i),
+                            Some(t.to_string()),
+                            format!(
+                                "keyframe times must increase strictly (the one before is {})",
+                                times[i - 1]
+                            ),
+                        ));
+                    }
+                }
+                ts.push(v);
+            }
+            let list = |key: &str, v: Option<&Vec<[f64; 3]>>, what: &str| -> Result<Vec<Vec3>> {
+                let p = path.key(key);
+                let Some(v) = v else {
+                    return Ok(vec![Vec3::ZERO; ts.len()]);
+                };
+                if v.len() != ts.len() {
+                    return Err(ctx.error(
+                        &p,
+                        None,
+                        format!(
+                            "has {} but `times` has {}: one per keyframe",
+                            entries(v.len()),
+                            ts.len()
+                        ),
+                    ));
+                }
+                v.iter()
+                    .enumerate()
+                    .map(|(i, &x)| ctx.vec3(&p.index(i), x, what))
+                    .collect()
+            };
+            let positions = list(
+                "positions",
+                Some(m.positions.as_ref().ok_or_else(|| need("positions"))?),
+                "an offset from the rest pose, m",
+            )?;
+            let rotations = list("rotations", m.rotations.as_ref(), "degrees about x, y, z")?;
+            Motion::Keyframed {
+                times: ts,
+                positions,
+                rotations,
+            }
+        }
+        _ => Motion::Static,
+    })
+}
+
+fn emitter(
+    ctx: &Ctx,
+    path: &KeyPath,
+    e: &EmitterTable,
+    p: &Params,
+    shapes: &mut Shapes,
+) -> Result<Emitter> {
+    let sp = path.key("shape");
+    let shape = shapes.read(ctx, &sp, &e.shape)?;
+    let size = p.domain.size();
+    let (lo, hi) = shape.bounds();
+    let (clo, chi) = (lo.max(Vec3::ZERO), hi.min(size));
+    let inside = chi.cmpgt(clo).all() && {
+        // Some point of the shape must lie in the domain, or it could never emit.
+        let n = 24;
+        (0..n * n * n).any(|i| {
+            let f = Vec3::new(
+                (i % n) as f32 + 0.5,
+                ((i / n) % n) as f32 + 0.5,
+                (i / (n * n)) as f32 + 0.5,
+            ) / n as f32;
+            shape.sdf(clo + (chi - clo) * f) < 0.0
+        })
+    };
+    if !inside {
+        let span = |a: usize| format!("[0, {}]", size[a]);
+        return Err(ctx.error(
+            &sp,
+            None,
+            format!(
+                "emitter shape is outside the domain {} x {} x {} (its bounds are [{}, {}] x [{}, {}] x [{}, {}])",
+                span(0),
+                span(1),
+                span(2),
+                lo.x,
+                hi.x,
+                lo.y,
+                hi.y,
+                lo.z,
+                hi.z
+            ),
+        ));
+    }
+    let velocity = ctx.vec3(&path.key("velocity"), e.velocity, "m/s")?;
+    let rate = ctx.num(
+        &path.key("rate"),
+        e.rate,
+        Lim::Above(0.0),
+        Lim::Any,
+        "mass emitted per second, kg/s",
+    )?;
+    let (start, end) = window(ctx, path, e.start, e.end)?;
+    Ok(Emitter {
+        shape,
+        velocity,
+        rate,
+        start,
+        end,
+    })
+}
+
+fn wind(ctx: &Ctx, path: &KeyPath, w: &WindTable) -> Result<Wind> {
+    let kind = typed(
+        ctx,
+        path,
+        "wind",
+        &w.kind,
+        &w.present(),
+        &WIND_KEYS,
+        &["start", "end", "drag"],
+    )?;
+    let speed = |k: &str, v: Option<f64>, what: &str| {
+        ctx.num(&path.key(k), v.unwrap_or(0.0), Lim::Any, Lim::Any, what)
+    };
+    let need = |k: &str, what: &str| {
+        ctx.error(
+            &path.key(k),
+            None,
+            format!("missing key (a {kind} wind needs {what})"),
+        )
+    };
+    let field = match kind {
+        "uniform" => WindField::Uniform {
+            velocity: ctx.vec3(
+                &path.key("velocity"),
+                w.velocity.ok_or_else(|| need("velocity", "`velocity`"))?,
+                "air velocity in m/s",
+            )?,
+        },
+        _ => WindField::Vortex {
+            centre: ctx.vec3(
+                &path.key("centre"),
+                w.centre
+                    .ok_or_else(|| need("centre", "`centre` and `radius`"))?,
+                "a point on the axis, m",
+            )?,
+            axis: direction(
+                ctx,
+                &path.key("axis"),
+                w.axis.unwrap_or([0.0, 1.0, 0.0]),
+                "the vortex axis",
+            )?,
+            radius: ctx.num(
+                &path.key("radius"),
+                w.radius
+                    .ok_or_else(|| need("radius", "`centre` and `radius`"))?,
+                Lim::Above(0.0),
+                Lim::Any,
+                "core radius in m",
+            )?,
+            tangential: speed(
+                "tangential",
+                w.tangential,
+                "swirl speed at the core radius, m/s",
+            )?,
+            inward: speed("inward", w.inward, "inflow speed at the core radius, m/s")?,
+            upward: speed("upward", w.upward, "speed along the axis on the axis, m/s")?,
+        },
+    };
+    let (start, end) = window(ctx, path, w.start, w.end)?;
+    let drag = ctx.num(
+        &path.key("drag"),
+        w.drag,
+        Lim::AtLeast(0.0),
+        Lim::Any,
+        "rate at which particles take the wind's velocity, 1/s",
+    )?;
+    Ok(Wind {
+        field,
+        start,
+        end,
+        drag,
+    })
+}
+
+fn explosion(ctx: &Ctx, path: &KeyPath, e: &ExplosionTable) -> Result<Explosion> {
+    Ok(Explosion {
+        centre: ctx.vec3(&path.key("centre"), e.centre, "a point in metres")?,
+        time: ctx.num(
+            &path.key("time"),
+            e.time,
+            Lim::AtLeast(0.0),
+            Lim::Any,
+            "when it goes off, s",
+        )?,
+        strength: ctx.num(
+            &path.key("strength"),
+            e.strength,
+            Lim::Above(0.0),
+            Lim::Any,
+            "outward speed given at the centre, m/s",
+        )?,
+        radius: ctx.num(
+            &path.key("radius"),
+            e.radius,
+            Lim::Above(0.0),
+            Lim::Any,
+            "reach in m",
+        )?,
     })
 }
 
@@ -579,7 +1012,73 @@ fn camera(ctx: &Ctx, path: &KeyPath, c: &CameraTable) -> Result<Camera> {
     })
 }
 
-fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable) -> Result<Shape> {
+/// Reads shapes, keeping the tables of those the library form cannot write back.
+struct Shapes {
+    /// Cell size, m: mesh SDFs are sampled at half of it.
+    dx: f32,
+    written: Vec<(Shape, ShapeTable)>,
+}
+
+impl Shapes {
+    /// The shape at `path`; a mesh or hand (or a union holding one) is also kept with its
+    /// resolved table, so that `Scene::resolved_toml` writes it as written.
+    fn read(&mut self, ctx: &Ctx, path: &KeyPath, s: &ShapeTable) -> Result<Shape> {
+        let (shape, table) = shape(ctx, path, s, self.dx)?;
+        if needs_table(&table) && !self.written.iter().any(|(sh, _)| *sh == shape) {
+            self.written.push((shape.clone(), table));
+        }
+        Ok(shape)
+    }
+}
+
+/// Whether a table names a mesh or a hand somewhere.
+fn needs_table(t: &ShapeTable) -> bool {
+    matches!(&*t.kind, "mesh" | "hand")
+        || t.parts.as_ref().is_some_and(|p| p.iter().any(needs_table))
+}
+
+/// A mesh shape: the OBJ at `text` (relative to the scene file's folder), scaled about its
+/// origin and moved, sampled every `dx / 2`.
+fn mesh(
+    ctx: &Ctx,
+    path: &KeyPath,
+    text: &str,
+    scale: f32,
+    translate: Vec3,
+    dx: f32,
+) -> Result<(Shape, String)> {
+    let given = Path::new(text);
+    let file = if given.is_absolute() {
+        given.to_path_buf()
+    } else {
+        Path::new(ctx.file)
+            .parent()
+            .unwrap_or(Path::new(""))
+            .join(given)
+    };
+    let bad = |e: &dyn std::fmt::Display| {
+        ctx.error(
+            &path.key("path"),
+            Some(format!("{text:?}")),
+            one_line(&e.to_string()),
+        )
+    };
+    let obj = TriangleMesh::from_obj_file(&file).map_err(|e| match e {
+        MeshError::Parse { .. } => bad(&format!("bad OBJ: {e}")),
+        e => bad(&e),
+    })?;
+    let placed = obj.transformed(scale, translate);
+    let sdf = MeshSdf::try_new(&placed, dx * 0.5, SdfOptions::default()).map_err(|e| bad(&e))?;
+    let absolute = std::path::absolute(&file).unwrap_or(file);
+    Ok((
+        Shape::Mesh(Arc::new(sdf)),
+        absolute.to_string_lossy().into_owned(),
+    ))
+}
+
+/// The library shape at `path` and its resolved table (defaults filled in, mesh paths
+/// absolute).
+fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable, dx: f32) -> Result<(Shape, ShapeTable)> {
     let types: Vec<&str> = SHAPE_KEYS.iter().map(|(t, _)| *t).collect();
     let Some((kind, keys)) = SHAPE_KEYS.iter().find(|(t, _)| *t == s.kind) else {
         let list: Vec<String> = types.iter().map(|t| format!("\"{t}\"")).collect();
@@ -607,11 +1106,23 @@ fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable) -> Result<Shape> {
             ));
         }
     }
+    // Keys with a default are not needed.
+    let needs = keys
+        .iter()
+        .filter(|k| {
+            !matches!(
+                (*kind, **k),
+                ("mesh" | "hand", "scale" | "translate" | "curl")
+            )
+        })
+        .map(|k| format!("`{k}`"))
+        .collect::<Vec<_>>()
+        .join(", ");
     let need = |k: &str| {
         ctx.error(
             &path.key(k),
             None,
-            format!("missing key (a {kind} needs {takes})"),
+            format!("missing key (a {kind} needs {needs})"),
         )
     };
     let point = |k: &str, v: Option<[f64; 3]>| -> Result<Vec3> {
@@ -628,7 +1139,7 @@ fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable) -> Result<Shape> {
             "a length in metres",
         )
     };
-    Ok(match *kind {
+    let shape = match *kind {
         "box" => {
             let min = point("min", s.min)?;
             let max = point("max", s.max)?;
@@ -658,6 +1169,55 @@ fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable) -> Result<Shape> {
             b: point("b", s.b)?,
             radius: length("radius", s.radius)?,
         },
+        "mesh" => {
+            let text = s.path.as_deref().ok_or_else(|| need("path"))?;
+            let scale = ctx.num(
+                &path.key("scale"),
+                s.scale.unwrap_or(DEFAULT_MESH_SCALE),
+                Lim::Above(0.0),
+                Lim::Any,
+                "factor from OBJ units to metres",
+            )?;
+            let translate = ctx.vec3(
+                &path.key("translate"),
+                s.translate.unwrap_or([0.0; 3]),
+                "an offset in metres, added after scaling",
+            )?;
+            let (shape, file) = mesh(ctx, path, text, scale, translate, dx)?;
+            let table = ShapeTable {
+                kind: "mesh".into(),
+                path: Some(file),
+                scale: Some(wide(scale)),
+                translate: Some(wide3(translate)),
+                ..Default::default()
+            };
+            return Ok((shape, table));
+        }
+        "hand" => {
+            let wrist = point("wrist", s.wrist)?;
+            let scale = ctx.num(
+                &path.key("scale"),
+                s.scale.unwrap_or(DEFAULT_HAND_SCALE),
+                Lim::Above(0.0),
+                Lim::Any,
+                "wrist to middle fingertip, m",
+            )?;
+            let curl = ctx.num(
+                &path.key("curl"),
+                s.curl.unwrap_or(DEFAULT_HAND_CURL),
+                Lim::AtLeast(0.0),
+                Lim::AtMost(1.0),
+                "finger curl, 0 flat to 1 curled",
+            )?;
+            let table = ShapeTable {
+                kind: "hand".into(),
+                wrist: Some(wide3(wrist)),
+                scale: Some(wide(scale)),
+                curl: Some(wide(curl)),
+                ..Default::default()
+            };
+            return Ok((Shape::hand(wrist, scale, curl), table));
+        }
         _ => {
             let parts = s.parts.as_ref().ok_or_else(|| need("parts"))?;
             if parts.is_empty() {
@@ -667,15 +1227,23 @@ fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable) -> Result<Shape> {
                     "a union needs at least one part".into(),
                 ));
             }
-            Shape::Union(
-                parts
-                    .iter()
-                    .enumerate()
-                    .map(|(i, p)| shape(ctx, &path.key("parts").index(i), p))
-                    .collect::<Result<_>>()?,
-            )
+            let (shapes, tables): (Vec<_>, Vec<_>) = parts
+                .iter()
+                .enumerate()
+                .map(|(i, p)| shape(ctx, &path.key("parts").index(i), p, dx))
+                .collect::<Result<Vec<_>>>()?
+                .into_iter()
+                .unzip();
+            let table = ShapeTable {
+                kind: "union".into(),
+                parts: Some(tables),
+                ..Default::default()
+            };
+            return Ok((Shape::Union(shapes), table));
         }
-    })
+    };
+    let table = ShapeTable::from_shape(&shape);
+    Ok((shape, table))
 }
 
 /// Every body must overlap the domain and sample at least one particle, and all of them

@@ -299,7 +299,9 @@ impl SmogField {
                 // Trace forward from the departure point and correct by half the error.
                 let u_back = interpolate(&src, back, dx);
                 let again = sample_with_bounds(&src[a], back + u_back * dt, dx, a).0;
-                *o = (forward + 0.5 * (src[a].data[idx] - again)).clamp(lo, hi);
+                let corrected = forward + 0.5 * (src[a].data[idx] - again);
+                // `lo > hi` only when the samples are NaN: leave that to the step's check.
+                *o = if lo <= hi { corrected.clamp(lo, hi) } else { corrected };
             });
         }
     }
