@@ -301,7 +301,11 @@ impl SmogField {
                 let again = sample_with_bounds(&src[a], back + u_back * dt, dx, a).0;
                 let corrected = forward + 0.5 * (src[a].data[idx] - again);
                 // `lo > hi` only when the samples are NaN: leave that to the step's check.
-                *o = if lo <= hi { corrected.clamp(lo, hi) } else { corrected };
+                *o = if lo <= hi {
+                    corrected.clamp(lo, hi)
+                } else {
+                    corrected
+                };
             });
         }
     }
