@@ -52,24 +52,33 @@ struct Row {
     ms_frame: f64,
     substeps: f64,
     ms_substep: f64,
-    stages: [f64; 8],
+    stages: [f64; 10],
     iterations: f64,
     particles: f64,
 }
 
-fn stages(t: &StageTimes) -> [f64; 8] {
+fn stages(t: &StageTimes) -> [f64; 10] {
     [
-        t.advect, t.forces, t.sort, t.p2g, t.label, t.pressure, t.granular, t.g2p,
+        t.advect,
+        t.forces,
+        t.sort,
+        t.p2g,
+        t.label,
+        t.pressure,
+        t.granular,
+        t.g2p,
+        t.transition,
+        t.smog,
     ]
 }
 
-const HEADER: &str = "frame substeps ms/frame ms/substep | advect forces   sort    p2g  label pressure granular    g2p | p-iter/sub particles";
+const HEADER: &str = "frame substeps ms/frame ms/substep | advect forces   sort    p2g  label pressure granular    g2p  trans   smog | p-iter/sub particles";
 
 fn print_row(label: &str, r: &Row) {
     let s = r.stages;
     println!(
-        "{label:>5} {:>8.1} {:>8.1} {:>10.2} | {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>8.2} {:>8.2} {:>6.2} | {:>10.1} {:>9.0}",
-        r.substeps, r.ms_frame, r.ms_substep, s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], r.iterations, r.particles
+        "{label:>5} {:>8.1} {:>8.1} {:>10.2} | {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>8.2} {:>8.2} {:>6.2} {:>6.2} {:>6.2} | {:>10.1} {:>9.0}",
+        r.substeps, r.ms_frame, r.ms_substep, s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], r.iterations, r.particles
     );
 }
 
@@ -130,7 +139,7 @@ pub fn bench(args: &BenchArgs) -> Result<(), Failure> {
         rows.push(row);
     }
     let col = |f: &dyn Fn(&Row) -> f64| median(rows.iter().map(f).collect());
-    let mut med_stages = [0.0; 8];
+    let mut med_stages = [0.0; 10];
     for (i, m) in med_stages.iter_mut().enumerate() {
         *m = col(&|r: &Row| r.stages[i]);
     }
