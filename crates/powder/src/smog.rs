@@ -310,9 +310,8 @@ impl SmogField {
         }
     }
 
-    /// Relaxes `u_d` towards the air velocity `wind(x)` at rate `k` (exact for any `dt`).
-    pub fn apply_air_drag(&mut self, k: f32, wind: impl Fn(Vec3) -> Vec3 + Sync, dt: f32) {
-        let s = 1.0 - (-k * dt).exp();
+    /// Calls `f(axis, face position, velocity)` on every face, in parallel.
+    fn update_faces(&mut self, f: impl Fn(usize, Vec3, &mut f32) + Sync) {
         let dx = self.dx;
         for a in 0..3 {
             let dims = self.vel[a].dims;
@@ -322,36 +321,29 @@ impl SmogField {
                 .par_iter_mut()
                 .enumerate()
                 .for_each(|(idx, u)| {
-                    let f = [
+                    let c = [
                         idx % dims[0],
                         (idx / dims[0]) % dims[1],
                         idx / (dims[0] * dims[1]),
                     ];
-                    let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
-                    *u += (wind(x)[a] - *u) * s;
+                    f(
+                        a,
+                        (Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32) + off) * dx,
+                        u,
+                    );
                 });
         }
     }
 
+    /// Relaxes `u_d` towards the air velocity `wind(x)` at rate `k` (exact for any `dt`).
+    pub fn apply_air_drag(&mut self, k: f32, wind: impl Fn(Vec3) -> Vec3 + Sync, dt: f32) {
+        let s = 1.0 - (-k * dt).exp();
+        self.update_faces(|a, x, u| *u += (wind(x)[a] - *u) * s);
+    }
+
     /// Adds `kick(x)` to the smog velocity at every face (an explosion).
     pub fn kick(&mut self, kick: impl Fn(Vec3) -> Vec3 + Sync) {
-        let dx = self.dx;
-        for a in 0..3 {
-            let dims = self.vel[a].dims;
-            let off = face_offset(a);
-            self.vel[a]
-                .data
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(idx, u)| {
-                    let f = [
-                        idx % dims[0],
-                        (idx / dims[0]) % dims[1],
-                        idx / (dims[0] * dims[1]),
-                    ];
-                    *u += kick((Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx)[a];
-                });
-        }
+        self.update_faces(|a, x, u| *u += kick(x)[a]);
     }
 
     /// Makes `u_d` divergence-free in the air: colliders and walls are still solids,
