@@ -76,6 +76,15 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     for _ in 0..scene.frames {
         let t = Instant::now();
         let report = sim.step_frame();
+        if let Some(why) = &report.failure {
+            // Every finished frame is on disk already; this one never is.
+            return Err(Failure::Run(format!(
+                "{label}: frame {} failed: {why}; frames 1 to {} are in {}",
+                report.frame,
+                report.frame - 1,
+                root.display()
+            )));
+        }
         write_ply(
             &out.particles_path(report.frame),
             &sim.particles,
