@@ -161,7 +161,9 @@ impl MacGrid {
     /// The cell holding `x` (clamped into the grid).
     #[inline]
     pub fn cell_of(&self, x: Vec3) -> usize {
-        let s = x / self.dx;
+        // The same arithmetic as `kernel::Stencil` (`x * (1 / dx)`): `x / dx` can round the
+        // other way on a cell boundary and put a particle in a block its stencil leaves.
+        let s = x * (1.0 / self.dx);
         let i = (s.x.max(0.0) as usize).min(self.n[0] - 1);
         let j = (s.y.max(0.0) as usize).min(self.n[1] - 1);
         let k = (s.z.max(0.0) as usize).min(self.n[2] - 1);
