@@ -25,7 +25,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run a scene and write its frames (the built-in column of sand without SCENE).
+    /// Run a scene and write its frames (the built-in small Throwing scene without SCENE).
     Run(RunArgs),
     /// Check a scene and print what a run of it will cost.
     Validate {

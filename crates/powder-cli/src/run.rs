@@ -15,7 +15,7 @@ pub fn load(path: Option<&Path>) -> Result<(Scene, String), Failure> {
         Some(p) => Scene::from_file(p)
             .map(|s| (s, p.display().to_string()))
             .map_err(|e| Failure::Input(e.to_string())),
-        None => Scene::from_str(powder_scene::DEFAULT_SCENE, "<built-in column.toml>")
+        None => Scene::from_str(powder_scene::DEFAULT_SCENE, "<built-in default.toml>")
             .map(|s| (s, "the built-in scene".to_string()))
             .map_err(|e| Failure::Input(e.to_string())),
     }
