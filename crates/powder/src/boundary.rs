@@ -2,7 +2,7 @@
 //! leaves through open sides, solid faces, and the Coulomb friction of Eq. 18.
 
 use crate::granular::{face_group, NO_GROUP};
-use crate::grid::{Label, MacGrid};
+use crate::grid::{node_coords, Label, MacGrid};
 use crate::particles::Particles;
 use crate::solids::Collider;
 use glam::Vec3;
@@ -246,13 +246,7 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
     for a in 0..3 {
         let g = &*grid;
         let dims = g.vel[a].dims;
-        let coords = |idx: usize| {
-            [
-                idx % dims[0],
-                (idx / dims[0]) % dims[1],
-                idx / (dims[0] * dims[1]),
-            ]
-        };
+        let coords = |idx: usize| node_coords(dims, idx);
         // A face is valid when it has a Material or a Solid side.
         let valid: Vec<bool> = (0..g.vel[a].data.len())
             .into_par_iter()

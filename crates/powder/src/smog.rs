@@ -9,7 +9,7 @@
 //! transitions rely on.
 
 use crate::grid::kernel::Stencil;
-use crate::grid::{face_dims, face_offset, FaceField, Label, MacGrid};
+use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
 use glam::Vec3;
 use powder_pressure::{Cell, PoissonSolver, SolveStats};
 use rayon::prelude::*;
@@ -73,11 +73,7 @@ impl SmogField {
 
     #[inline]
     fn coords(&self, c: usize) -> [usize; 3] {
-        [
-            c % self.n[0],
-            (c / self.n[0]) % self.n[1],
-            c / (self.n[0] * self.n[1]),
-        ]
+        node_coords(self.n, c)
     }
 
     /// Total smog mass, kg, in f64.
@@ -236,7 +232,7 @@ impl SmogField {
                 if *b {
                     return;
                 }
-                let i = [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])][a];
+                let i = node_coords(n, c)[a];
                 let lo = i.saturating_sub(BAND);
                 let hi = (i + BAND).min(n[a] - 1);
                 *b = (lo..=hi).any(|q| prev[c - i * stride + q * stride]);
@@ -267,27 +263,14 @@ impl SmogField {
             let off = face_offset(a);
             let inside: Vec<bool> = (0..src[a].data.len())
                 .into_par_iter()
-                .map(|idx| {
-                    self.face_in_band(
-                        a,
-                        [
-                            idx % dims[0],
-                            (idx / dims[0]) % dims[1],
-                            idx / (dims[0] * dims[1]),
-                        ],
-                    )
-                })
+                .map(|idx| self.face_in_band(a, node_coords(dims, idx)))
                 .collect();
             let out = &mut self.vel[a].data;
             out.par_iter_mut().enumerate().for_each(|(idx, o)| {
                 if !inside[idx] {
                     return;
                 }
-                let f = [
-                    idx % dims[0],
-                    (idx / dims[0]) % dims[1],
-                    idx / (dims[0] * dims[1]),
-                ];
+                let f = node_coords(dims, idx);
                 let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
                 let u = interpolate(&src, x, dx);
                 if u == Vec3::ZERO {
@@ -321,11 +304,7 @@ impl SmogField {
                 .par_iter_mut()
                 .enumerate()
                 .for_each(|(idx, u)| {
-                    let c = [
-                        idx % dims[0],
-                        (idx / dims[0]) % dims[1],
-                        idx / (dims[0] * dims[1]),
-                    ];
+                    let c = node_coords(dims, idx);
                     f(
                         a,
                         (Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32) + off) * dx,
@@ -379,11 +358,7 @@ impl SmogField {
                 .par_iter_mut()
                 .enumerate()
                 .for_each(|(idx, u)| {
-                    let f = [
-                        idx % dims[0],
-                        (idx / dims[0]) % dims[1],
-                        idx / (dims[0] * dims[1]),
-                    ];
+                    let f = node_coords(dims, idx);
                     let side = |lo: bool| -> Option<usize> {
                         let mut c = f;
                         if lo {
@@ -446,11 +421,7 @@ impl SmogField {
                 .par_iter_mut()
                 .enumerate()
                 .for_each(|(idx, u)| {
-                    let f = [
-                        idx % dims[0],
-                        (idx / dims[0]) % dims[1],
-                        idx / (dims[0] * dims[1]),
-                    ];
+                    let f = node_coords(dims, idx);
                     let cell_at = |lo: bool| -> (Cell, f64) {
                         let mut c = f;
                         if lo {
@@ -509,11 +480,7 @@ impl SmogField {
             .map(|a| {
                 let dims = self.vel[a].dims;
                 let wet = |idx: usize| {
-                    let f = [
-                        idx % dims[0],
-                        (idx / dims[0]) % dims[1],
-                        idx / (dims[0] * dims[1]),
-                    ];
+                    let f = node_coords(dims, idx);
                     let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
                     let mut lo = f;
                     (f[a] < n[a] && rho[lin(f)] > 0.0)
@@ -567,11 +534,7 @@ impl SmogField {
                 .par_iter_mut()
                 .enumerate()
                 .for_each(|(idx, fl)| {
-                    let f = [
-                        idx % dims[0],
-                        (idx / dims[0]) % dims[1],
-                        idx / (dims[0] * dims[1]),
-                    ];
+                    let f = node_coords(dims, idx);
                     let u = vel[idx] - if a == 1 { settling } else { 0.0 };
                     *fl = 0.0;
                     let cell_at = |d: isize| -> Option<usize> {
@@ -634,11 +597,7 @@ impl SmogField {
             .par_iter_mut()
             .enumerate()
             .for_each(|(idx, fl)| {
-                let f = [
-                    idx % dims[0],
-                    (idx / dims[0]) % dims[1],
-                    idx / (dims[0] * dims[1]),
-                ];
+                let f = node_coords(dims, idx);
                 let donor = if *fl > 0.0 {
                     (f[a] > 0).then(|| {
                         let mut c = f;
@@ -654,7 +613,7 @@ impl SmogField {
             });
         // Apply (antisymmetric, so the sum is kept) and count what left.
         let flux = &self.flux[a];
-        let coords = |c: usize| [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])];
+        let coords = |c: usize| node_coords(n, c);
         self.rho.par_iter_mut().enumerate().for_each(|(c, r)| {
             let ijk = coords(c);
             let mut hi = ijk;
@@ -689,7 +648,7 @@ impl SmogField {
         let lambda = (mu * dt / (self.dx * self.dx)) as f64;
         let open_cell = |c: usize| grid.label[c] != Label::Solid;
         let neighbours = |c: usize| -> [Option<usize>; 6] {
-            let [i, j, k] = [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])];
+            let [i, j, k] = node_coords(n, c);
             let mut out = [None; 6];
             let ijk = [i, j, k];
             for a in 0..3 {

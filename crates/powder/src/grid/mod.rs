@@ -45,6 +45,16 @@ impl FaceField {
     }
 }
 
+/// Coordinates of entry `idx` of an x-fastest array with dimensions `dims`.
+#[inline]
+pub fn node_coords(dims: [usize; 3], idx: usize) -> [usize; 3] {
+    [
+        idx % dims[0],
+        (idx / dims[0]) % dims[1],
+        idx / (dims[0] * dims[1]),
+    ]
+}
+
 /// Dimensions of lattice `axis` for a grid of `n` cells.
 pub fn face_dims(n: [usize; 3], axis: usize) -> [usize; 3] {
     let mut d = n;
