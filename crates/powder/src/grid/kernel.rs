@@ -32,7 +32,9 @@ impl Stencil {
         let mut frac = Vec3::ZERO;
         for d in 0..3 {
             let hi = dims[d].saturating_sub(2) as f32;
-            let b = s[d].floor().clamp(0.0, hi);
+            // floor(clamp(s)) = clamp(floor(s)) for an integer `hi`, and on values >= 0
+            // truncation is floor: no libm `floorf` call in the hottest loops.
+            let b = (s[d].clamp(0.0, hi) as usize) as f32;
             base[d] = b as usize;
             frac[d] = (s[d] - b).clamp(0.0, 1.0);
         }
