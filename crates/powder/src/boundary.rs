@@ -2,7 +2,8 @@
 //! leaves through open sides, solid faces, and the Coulomb friction of Eq. 18.
 
 use crate::granular::{face_group, NO_GROUP};
-use crate::grid::{node_coords, Label, MacGrid};
+use crate::grid::region::for_each_in;
+use crate::grid::{Label, MacGrid};
 use crate::particles::Particles;
 use crate::solids::Collider;
 use glam::Vec3;
@@ -86,19 +87,12 @@ pub fn enforce_solid_faces(grid: &mut MacGrid) {
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
-        let dims = g.vel[a].dims;
-        vel.par_chunks_mut(dims[0] * dims[1])
-            .enumerate()
-            .for_each(|(k, row)| {
-                for j in 0..dims[1] {
-                    for i in 0..dims[0] {
-                        let (lo, hi) = g.face_sides(a, [i, j, k]);
-                        if lo == Label::Solid || hi == Label::Solid {
-                            row[i + dims[0] * j] = 0.0;
-                        }
-                    }
-                }
-            });
+        for_each_in(&mut vel, g.vel[a].dims, g.active_faces(a), |_, f, u| {
+            let (lo, hi) = g.face_sides(a, f);
+            if lo == Label::Solid || hi == Label::Solid {
+                *u = 0.0;
+            }
+        });
         grid.vel[a].data = vel;
     }
 }
@@ -188,25 +182,17 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
     };
     // Faces of rigid groups had their friction as bodies (`granular`).
     for a in 0..3 {
-        let dims = grid.vel[a].dims;
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
-        vel.par_chunks_mut(dims[0] * dims[1])
-            .enumerate()
-            .for_each(|(k, row)| {
-                for j in 0..dims[1] {
-                    for i in 0..dims[0] {
-                        if face_group(g, group, a, [i, j, k]) != NO_GROUP {
-                            continue;
-                        }
-                        let (s, us) = face_factor(g, a, [i, j, k]);
-                        if s < 1.0 {
-                            let u = &mut row[i + dims[0] * j];
-                            *u = us + (*u - us) * s;
-                        }
-                    }
-                }
-            });
+        for_each_in(&mut vel, g.vel[a].dims, g.active_faces(a), |_, f, u| {
+            if face_group(g, group, a, f) != NO_GROUP {
+                return;
+            }
+            let (s, us) = face_factor(g, a, f);
+            if s < 1.0 {
+                *u = us + (*u - us) * s;
+            }
+        });
         grid.vel[a].data = vel;
     }
 }
@@ -246,43 +232,38 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
     for a in 0..3 {
         let g = &*grid;
         let dims = g.vel[a].dims;
-        let coords = |idx: usize| node_coords(dims, idx);
-        // A face is valid when it has a Material or a Solid side.
-        let valid: Vec<bool> = (0..g.vel[a].data.len())
-            .into_par_iter()
-            .map(|idx| {
-                let (lo, hi) = g.face_sides(a, coords(idx));
-                lo != Label::Air || hi != Label::Air
-            })
-            .collect();
+        let faces = g.active_faces(a);
+        // A face is valid when it has a Material or a Solid side. Outside the active
+        // faces nothing moves: those count as not valid.
+        let mut valid = vec![false; g.vel[a].data.len()];
+        for_each_in(&mut valid, dims, faces, |_, f, v| {
+            let (lo, hi) = g.face_sides(a, f);
+            *v = lo != Label::Air || hi != Label::Air;
+        });
         let src = &g.vel[a];
         let strides = [1, dims[0], dims[0] * dims[1]];
-        let new: Vec<f32> = (0..src.data.len())
-            .into_par_iter()
-            .map(|idx| {
-                if valid[idx] {
-                    return src.data[idx];
+        let mut new = src.data.clone();
+        let valid_ref = &valid;
+        for_each_in(&mut new, dims, faces, |idx, f, out| {
+            if valid_ref[idx] {
+                return;
+            }
+            let mut sum = 0.0;
+            let mut count = 0;
+            for d in 0..3 {
+                if f[d] > 0 && valid_ref[idx - strides[d]] {
+                    sum += src.data[idx - strides[d]];
+                    count += 1;
                 }
-                let f = coords(idx);
-                let mut sum = 0.0;
-                let mut count = 0;
-                for d in 0..3 {
-                    if f[d] > 0 && valid[idx - strides[d]] {
-                        sum += src.data[idx - strides[d]];
-                        count += 1;
-                    }
-                    if f[d] + 1 < dims[d] && valid[idx + strides[d]] {
-                        sum += src.data[idx + strides[d]];
-                        count += 1;
-                    }
+                if f[d] + 1 < dims[d] && valid_ref[idx + strides[d]] {
+                    sum += src.data[idx + strides[d]];
+                    count += 1;
                 }
-                if count > 0 {
-                    sum / count as f32
-                } else {
-                    src.data[idx]
-                }
-            })
-            .collect();
+            }
+            if count > 0 {
+                *out = sum / count as f32;
+            }
+        });
         grid.vel[a].data = new;
     }
 }

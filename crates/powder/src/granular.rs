@@ -2,6 +2,7 @@
 //! each Material cell is rigid if friction can stop its deformation within one step;
 //! 6-connected rigid cells move as rigid bodies, the rest feel the frictional stress.
 
+use crate::grid::region::for_each_in;
 use crate::grid::{Label, MacGrid};
 use crate::params::Material;
 use glam::Vec3;
@@ -300,11 +301,11 @@ fn sum_faces(
     k1: usize,
 ) -> GroupSums {
     let mut out = GroupSums::new(ng);
-    let dims = grid.vel[a].dims;
     let off = crate::grid::face_offset(a);
-    for k in k0..k1 {
-        for j in 0..dims[1] {
-            for i in 0..dims[0] {
+    let r = grid.active_faces(a);
+    for k in k0.max(r.lo[2])..k1.min(r.hi[2]) {
+        for j in r.lo[1]..r.hi[1] {
+            for i in r.lo[0]..r.hi[0] {
                 let f = [i, j, k];
                 let pos = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx;
                 let idx = grid.vel[a].idx(i, j, k);
@@ -472,23 +473,17 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
         let motion = &motion;
-        vel.par_chunks_mut(dims[0] * dims[1])
-            .enumerate()
-            .for_each(|(k, row)| {
-                for j in 0..dims[1] {
-                    for i in 0..dims[0] {
-                        let id = face_group(g, group, a, [i, j, k]);
-                        if id == NO_GROUP {
-                            continue;
-                        }
-                        let r = (Vec3::new(i as f32, j as f32, k as f32) + off) * g.dx
-                            - refs[id as usize];
-                        let phi = basis(a, r);
-                        let sol = &motion[id as usize];
-                        row[i + dims[0] * j] = (0..6).map(|p| phi[p] * sol[p]).sum::<f64>() as f32;
-                    }
-                }
-            });
+        for_each_in(&mut vel, dims, g.active_faces(a), |_, f, u| {
+            let id = face_group(g, group, a, f);
+            if id == NO_GROUP {
+                return;
+            }
+            let [i, j, k] = f;
+            let r = (Vec3::new(i as f32, j as f32, k as f32) + off) * g.dx - refs[id as usize];
+            let phi = basis(a, r);
+            let sol = &motion[id as usize];
+            *u = (0..6).map(|p| phi[p] * sol[p]).sum::<f64>() as f32;
+        });
         grid.vel[a].data = vel;
     }
 }
@@ -614,46 +609,39 @@ fn apply_frictional_stress(grid: &mut MacGrid, sigma: &[Sym], group: &[u32], k: 
             }
             sigma[g.cell(c[0] as usize, c[1] as usize, c[2] as usize)][comp]
         };
-        vel.par_chunks_mut(dims[0] * dims[1])
-            .enumerate()
-            .for_each(|(kk, row)| {
-                for jj in 0..dims[1] {
-                    for ii in 0..dims[0] {
-                        let f = [ii, jj, kk];
-                        let (lo, hi) = g.face_sides(a, f);
-                        if lo == Label::Solid
-                            || hi == Label::Solid
-                            || (lo != Label::Fluid && hi != Label::Fluid)
-                        {
-                            continue;
-                        }
-                        if face_group(g, group, a, f) != NO_GROUP {
-                            continue;
-                        }
-                        let h = [ii as isize, jj as isize, kk as isize];
-                        let mut l = h;
-                        l[a] -= 1;
-                        let aa = sym_index(a, a);
-                        let mut div = (s_at(h, aa) - s_at(l, aa)) * inv_dx;
-                        for b in (0..3).filter(|&b| b != a) {
-                            let ab = sym_index(a, b);
-                            let shift = |c: [isize; 3], d: isize| {
-                                let mut q = c;
-                                q[b] += d;
-                                q
-                            };
-                            let edge = |d: isize| {
-                                0.25 * (s_at(l, ab)
-                                    + s_at(h, ab)
-                                    + s_at(shift(l, d), ab)
-                                    + s_at(shift(h, d), ab))
-                            };
-                            div += (edge(1) - edge(-1)) * inv_dx;
-                        }
-                        row[ii + dims[0] * jj] += k * div;
-                    }
-                }
-            });
+        for_each_in(&mut vel, dims, g.active_faces(a), |_, f, u| {
+            let (lo, hi) = g.face_sides(a, f);
+            if lo == Label::Solid
+                || hi == Label::Solid
+                || (lo != Label::Fluid && hi != Label::Fluid)
+            {
+                return;
+            }
+            if face_group(g, group, a, f) != NO_GROUP {
+                return;
+            }
+            let h = [f[0] as isize, f[1] as isize, f[2] as isize];
+            let mut l = h;
+            l[a] -= 1;
+            let aa = sym_index(a, a);
+            let mut div = (s_at(h, aa) - s_at(l, aa)) * inv_dx;
+            for b in (0..3).filter(|&b| b != a) {
+                let ab = sym_index(a, b);
+                let shift = |c: [isize; 3], d: isize| {
+                    let mut q = c;
+                    q[b] += d;
+                    q
+                };
+                let edge = |d: isize| {
+                    0.25 * (s_at(l, ab)
+                        + s_at(h, ab)
+                        + s_at(shift(l, d), ab)
+                        + s_at(shift(h, d), ab))
+                };
+                div += (edge(1) - edge(-1)) * inv_dx;
+            }
+            *u += k * div;
+        });
         grid.vel[a].data = vel;
     }
 }

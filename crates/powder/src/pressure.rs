@@ -1,6 +1,7 @@
 //! Pressure projection (Alg. 1 line 4): make the grid velocity divergence-free on Material
 //! cells, with `p = 0` in Air and the solid's velocity on solid faces.
 
+use crate::grid::region::for_each_in;
 use crate::grid::{Label, MacGrid};
 use powder_pressure::{PoissonSolver, SolveStats};
 use rayon::prelude::*;
@@ -157,32 +158,25 @@ fn apply_pressure_gradient(grid: &mut MacGrid, density: f32, dt: f32) {
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
-        let dims = g.vel[a].dims;
-        let slab = dims[0] * dims[1];
-        vel.par_chunks_mut(slab).enumerate().for_each(|(kk, row)| {
-            for jj in 0..dims[1] {
-                for ii in 0..dims[0] {
-                    let f = [ii, jj, kk];
-                    let (lo, hi) = g.face_sides(a, f);
-                    if lo == Label::Solid
-                        || hi == Label::Solid
-                        || (lo != Label::Fluid && hi != Label::Fluid)
-                    {
-                        continue;
-                    }
-                    let p_lo = if lo == Label::Fluid {
-                        g.pressure[cell_below(g, a, f)]
-                    } else {
-                        0.0
-                    };
-                    let p_hi = if hi == Label::Fluid {
-                        g.pressure[g.cell(ii, jj, kk)]
-                    } else {
-                        0.0
-                    };
-                    row[ii + dims[0] * jj] -= k * (p_hi - p_lo);
-                }
+        for_each_in(&mut vel, g.vel[a].dims, g.active_faces(a), |_, f, u| {
+            let (lo, hi) = g.face_sides(a, f);
+            if lo == Label::Solid
+                || hi == Label::Solid
+                || (lo != Label::Fluid && hi != Label::Fluid)
+            {
+                return;
             }
+            let p_lo = if lo == Label::Fluid {
+                g.pressure[cell_below(g, a, f)]
+            } else {
+                0.0
+            };
+            let p_hi = if hi == Label::Fluid {
+                g.pressure[g.cell(f[0], f[1], f[2])]
+            } else {
+                0.0
+            };
+            *u -= k * (p_hi - p_lo);
         });
         grid.vel[a].data = vel;
     }

@@ -9,6 +9,7 @@
 //! transitions rely on.
 
 use crate::grid::kernel::Stencil;
+use crate::grid::region::{for_each_in, nodes_of, Region};
 use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
 use glam::Vec3;
 use powder_pressure::{Cell, PoissonSolver, SolveStats};
@@ -19,8 +20,12 @@ use rayon::prelude::*;
 const BAND: usize = 3;
 /// Largest Courant number of one density-advection pass; larger steps are split.
 const MAX_COURANT: f32 = 0.9;
-/// Jacobi sweeps of the implicit diffusion solve.
+/// Most Jacobi sweeps of the implicit diffusion solve; fewer when they converge sooner.
 const DIFFUSION_SWEEPS: usize = 8;
+/// Density below which smog is quiet, kg/m^3: it keeps its mass but is not moved, so the
+/// tails that diffusion spreads over the whole domain (down to 1e-300) cost nothing.
+/// Visible dust is around 1e-3 kg/m^3; one dust particle in a cell is about 0.1.
+pub const QUIET_DENSITY: f64 = 1e-9;
 
 /// The smog state and its reused buffers.
 #[derive(Clone)]
@@ -35,15 +40,24 @@ pub struct SmogField {
     pub vel: [FaceField; 3],
     /// Per side (`-x, +x, -y, +y, -z, +z`): open instead of a wall.
     pub open: [bool; 6],
-    /// Cells within `BAND` cells of smog, refreshed by `update_band`: only there do the
-    /// velocity advection, diffusion and the density fluxes do any work.
+    /// Cells within `BAND` cells of smog denser than `QUIET_DENSITY`, refreshed by
+    /// `update_band`: only there does the smog move. Faces outside it are at rest.
     pub band: Vec<bool>,
+    /// The band's bounding box grown by one cell: every cell the smog's work reads or
+    /// writes (empty without smog).
+    pub region: Region,
+    /// The region whose faces `rest_outside_band` last cleared.
+    rested: Region,
     /// Per-pass fluxes, in density units of the upwind cell, one lattice per axis.
     flux: [Vec<f64>; 3],
     cells: Vec<Cell>,
     rhs: Vec<f64>,
-    p: Vec<f64>,
+    /// Smog pressure of the last projection (the next one starts from it).
+    pub(crate) p: Vec<f64>,
     solver_dims: [usize; 3],
+    /// Scratch of the band filter and the diffusion sweeps.
+    mask: Vec<bool>,
+    sweep: [Vec<f64>; 2],
 }
 
 impl SmogField {
@@ -59,10 +73,14 @@ impl SmogField {
             open: grid.open,
             flux: [0, 1, 2].map(|a| vec![0.0; lattice(a).data.len()]),
             band: vec![false; cells],
-            cells: vec![Cell::Fluid; cells],
+            region: Region::default(),
+            rested: Region::default(),
+            cells: vec![Cell::Air; cells],
             rhs: vec![0.0; cells],
             p: vec![0.0; cells],
             solver_dims: n,
+            mask: vec![false; cells],
+            sweep: [vec![0.0; cells], vec![0.0; cells]],
         }
     }
 
@@ -221,36 +239,94 @@ impl SmogField {
         true
     }
 
-    /// Marks the cells within `BAND` cells of smog (a separable max filter per axis).
+    /// Marks the cells within `BAND` cells of smog denser than `QUIET_DENSITY` (a
+    /// separable max filter per axis, inside the box that can hold them) and sets `region`.
     pub fn update_band(&mut self) {
         let n = self.n;
-        let mut band: Vec<bool> = self.rho.par_iter().map(|&r| r > 0.0).collect();
+        let plane = n[0] * n[1];
+        // Bounding box of the cells that are not quiet, one z slab at a time.
+        let rho = &self.rho;
+        let boxes: Vec<Option<Region>> = (0..n[2])
+            .into_par_iter()
+            .map(|k| {
+                let mut b: Option<Region> = None;
+                for (l, &r) in rho[k * plane..(k + 1) * plane].iter().enumerate() {
+                    if r > QUIET_DENSITY {
+                        let (i, j) = (l % n[0], l / n[0]);
+                        let b = b.get_or_insert(Region {
+                            lo: [i, j, k],
+                            hi: [i + 1, j + 1, k + 1],
+                        });
+                        b.lo = [b.lo[0].min(i), b.lo[1].min(j), k];
+                        b.hi = [b.hi[0].max(i + 1), b.hi[1].max(j + 1), k + 1];
+                    }
+                }
+                b
+            })
+            .collect();
+        let mut active: Option<Region> = None;
+        for b in boxes.into_iter().flatten() {
+            let a = active.get_or_insert(b);
+            for d in 0..3 {
+                a.lo[d] = a.lo[d].min(b.lo[d]);
+                a.hi[d] = a.hi[d].max(b.hi[d]);
+            }
+        }
+        // Clear the old band, then fill the new one inside `grown`.
+        let old = self.region;
+        for_each_in(&mut self.band, n, old, |_, _, b| *b = false);
+        let Some(active) = active else {
+            self.region = Region::default();
+            return;
+        };
+        let grown = active.grown(BAND, n);
+        for_each_in(&mut self.band, n, grown, |c, _, b| {
+            *b = rho[c] > QUIET_DENSITY;
+        });
         for a in 0..3 {
-            let stride = [1, n[0], n[0] * n[1]][a];
-            let prev = band.clone();
-            band.par_iter_mut().enumerate().for_each(|(c, b)| {
+            let stride = [1, n[0], plane][a];
+            self.mask.copy_from_slice(&self.band);
+            let prev = &self.mask;
+            for_each_in(&mut self.band, n, grown, |c, ijk, b| {
                 if *b {
                     return;
                 }
-                let i = node_coords(n, c)[a];
-                let lo = i.saturating_sub(BAND);
-                let hi = (i + BAND).min(n[a] - 1);
+                let i = ijk[a];
+                let lo = i.saturating_sub(BAND).max(grown.lo[a]);
+                let hi = (i + BAND).min(grown.hi[a] - 1);
                 *b = (lo..=hi).any(|q| prev[c - i * stride + q * stride]);
             });
         }
-        self.band = band;
+        self.region = grown.grown(1, n);
     }
 
-    /// Whether face `f` of lattice `a` touches a cell of the band.
-    #[inline]
-    fn face_in_band(&self, a: usize, f: [usize; 3]) -> bool {
-        let lin = |c: [usize; 3]| c[0] + self.n[0] * (c[1] + self.n[1] * c[2]);
-        (f[a] < self.n[a] && self.band[lin(f)])
-            || (f[a] > 0 && {
-                let mut c = f;
-                c[a] -= 1;
-                self.band[lin(c)]
-            })
+    /// Fastest smog velocity component on a face of the band, m/s (for the CFL step).
+    pub fn max_speed(&self) -> f32 {
+        (0..3).map(|a| self.max_face_speed(a)).fold(0.0, f32::max)
+    }
+
+    /// Largest `|u_a|` on the band's faces of lattice `a`.
+    fn max_face_speed(&self, a: usize) -> f32 {
+        let (band, n, f) = (&self.band, self.n, &self.vel[a]);
+        nodes_of(self.region.faces(a))
+            .filter(|&q| face_in_band(band, n, a, q))
+            .map(|q| f.at(q[0], q[1], q[2]).abs())
+            .reduce(|| 0.0, f32::max)
+    }
+
+    /// Sets the faces that left the band to rest (air without smog is not simulated).
+    pub fn rest_outside_band(&mut self) {
+        let old = self.rested;
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            let (band, n) = (&self.band, self.n);
+            for_each_in(&mut self.vel[a].data, dims, old.faces(a), |_, f, u| {
+                if !face_in_band(band, n, a, f) {
+                    *u = 0.0;
+                }
+            });
+        }
+        self.rested = self.region;
     }
 
     /// Eq. 13, advection of `u_d` by itself: semi-Lagrangian MacCormack, clamped to the
@@ -258,59 +334,61 @@ impl SmogField {
     pub fn advect_velocity(&mut self, dt: f32) {
         let dx = self.dx;
         let src = self.vel.clone();
+        let (band, n) = (&self.band, self.n);
         for a in 0..3 {
             let dims = src[a].dims;
             let off = face_offset(a);
-            let inside: Vec<bool> = (0..src[a].data.len())
-                .into_par_iter()
-                .map(|idx| self.face_in_band(a, node_coords(dims, idx)))
-                .collect();
-            let out = &mut self.vel[a].data;
-            out.par_iter_mut().enumerate().for_each(|(idx, o)| {
-                if !inside[idx] {
-                    return;
-                }
-                let f = node_coords(dims, idx);
-                let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
-                let u = interpolate(&src, x, dx);
-                if u == Vec3::ZERO {
-                    *o = src[a].data[idx];
-                    return;
-                }
-                let back = x - u * dt;
-                let (forward, lo, hi) = sample_with_bounds(&src[a], back, dx, a);
-                // Trace forward from the departure point and correct by half the error.
-                let u_back = interpolate(&src, back, dx);
-                let again = sample_with_bounds(&src[a], back + u_back * dt, dx, a).0;
-                let corrected = forward + 0.5 * (src[a].data[idx] - again);
-                // `lo > hi` only when the samples are NaN: leave that to the step's check.
-                *o = if lo <= hi {
-                    corrected.clamp(lo, hi)
-                } else {
-                    corrected
-                };
-            });
+            for_each_in(
+                &mut self.vel[a].data,
+                dims,
+                self.region.faces(a),
+                |idx, f, o| {
+                    if !face_in_band(band, n, a, f) {
+                        return;
+                    }
+                    let u = velocity_on_face(&src, a, f);
+                    if u == Vec3::ZERO {
+                        return;
+                    }
+                    let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
+                    let back = x - u * dt;
+                    let (u_back, lo, hi) = interpolate_with_bounds(&src, back, dx, a);
+                    // Trace forward from the departure point and correct by half the error.
+                    let again = sample_with_bounds(&src[a], back + u_back * dt, dx, a).0;
+                    let forward = u_back[a];
+                    let corrected = forward + 0.5 * (src[a].data[idx] - again);
+                    // `lo > hi` only when the samples are NaN: leave that to the step's check.
+                    *o = if lo <= hi {
+                        corrected.clamp(lo, hi)
+                    } else {
+                        corrected
+                    };
+                },
+            );
         }
     }
 
-    /// Calls `f(axis, face position, velocity)` on every face, in parallel.
+    /// Calls `f(axis, face position, velocity)` on every face of the band, in parallel.
     fn update_faces(&mut self, f: impl Fn(usize, Vec3, &mut f32) + Sync) {
         let dx = self.dx;
+        let (band, n) = (&self.band, self.n);
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let off = face_offset(a);
-            self.vel[a]
-                .data
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(idx, u)| {
-                    let c = node_coords(dims, idx);
-                    f(
-                        a,
-                        (Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32) + off) * dx,
-                        u,
-                    );
-                });
+            for_each_in(
+                &mut self.vel[a].data,
+                dims,
+                self.region.faces(a),
+                |_, c, u| {
+                    if face_in_band(band, n, a, c) {
+                        f(
+                            a,
+                            (Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32) + off) * dx,
+                            u,
+                        );
+                    }
+                },
+            );
         }
     }
 
@@ -325,9 +403,10 @@ impl SmogField {
         self.update_faces(|a, x, u| *u += kick(x)[a]);
     }
 
-    /// Makes `u_d` divergence-free in the air: colliders and walls are still solids,
+    /// Makes `u_d` divergence-free in the band: colliders and walls are still solids,
     /// Material cells are solids moving with the grains (their faces take the grain grid's
-    /// velocity), open sides are free. Returns the solve's statistics.
+    /// velocity), open sides are free, and so is the still air beyond the band (`p = 0`
+    /// there, as at an open side). Returns the solve's statistics.
     pub fn project(
         &mut self,
         grid: &MacGrid,
@@ -336,75 +415,68 @@ impl SmogField {
         max_iterations: u32,
     ) -> SolveStats {
         debug_assert_eq!(self.solver_dims, grid.n);
-        self.cells
-            .par_iter_mut()
-            .zip(grid.label.par_iter())
-            .for_each(|(c, l)| {
-                *c = if *l == Label::Air {
-                    Cell::Fluid
-                } else {
-                    Cell::Solid
-                };
-            });
+        let (n, dx, region) = (self.n, self.dx, self.region);
+        let band = &self.band;
+        self.cells.par_iter_mut().for_each(|c| *c = Cell::Air);
+        for_each_in(&mut self.cells, n, region, |c, _, cell| {
+            *cell = match (band[c], grid.label[c]) {
+                (false, _) => Cell::Air,
+                (true, Label::Air) => Cell::Fluid,
+                (true, _) => Cell::Solid,
+            };
+        });
         // Faces touching a solid take its velocity: the grains' where Material, else zero.
         for a in 0..3 {
             let dims = self.vel[a].dims;
-            let cells = &self.cells;
-            let open = self.open;
-            let n = self.n;
+            let (cells, open) = (&self.cells, self.open);
             let grain = &grid.vel[a].data;
-            self.vel[a]
-                .data
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(idx, u)| {
-                    let f = node_coords(dims, idx);
-                    let side = |lo: bool| -> Option<usize> {
-                        let mut c = f;
-                        if lo {
-                            if f[a] == 0 {
-                                return None;
-                            }
-                            c[a] -= 1;
-                        } else if f[a] == n[a] {
+            for_each_in(&mut self.vel[a].data, dims, region.faces(a), |idx, f, u| {
+                if !face_in_band(band, n, a, f) {
+                    return;
+                }
+                let side = |lo: bool| -> Option<usize> {
+                    let mut c = f;
+                    if lo {
+                        if f[a] == 0 {
                             return None;
                         }
-                        Some(c[0] + n[0] * (c[1] + n[1] * c[2]))
-                    };
-                    let mut touches_material = false;
-                    let mut touches_solid = false;
-                    for (lo, s) in [(true, side(true)), (false, side(false))] {
-                        match s {
-                            None => touches_solid |= !open[2 * a + usize::from(!lo)],
-                            Some(c) if cells[c] == Cell::Solid => {
-                                if grid.label[c] == Label::Fluid {
-                                    touches_material = true;
-                                } else {
-                                    touches_solid = true;
-                                }
+                        c[a] -= 1;
+                    } else if f[a] == n[a] {
+                        return None;
+                    }
+                    Some(c[0] + n[0] * (c[1] + n[1] * c[2]))
+                };
+                let mut touches_material = false;
+                let mut touches_solid = false;
+                for (lo, s) in [(true, side(true)), (false, side(false))] {
+                    match s {
+                        None => touches_solid |= !open[2 * a + usize::from(!lo)],
+                        Some(c) if cells[c] == Cell::Solid => {
+                            if grid.label[c] == Label::Fluid {
+                                touches_material = true;
+                            } else {
+                                touches_solid = true;
                             }
-                            Some(_) => {}
                         }
+                        Some(_) => {}
                     }
-                    if touches_solid {
-                        *u = 0.0;
-                    } else if touches_material {
-                        *u = grain[idx];
-                    }
-                });
-        }
-        let dx = self.dx;
-        let div: Vec<f64> = (0..self.rho.len())
-            .into_par_iter()
-            .map(|c| {
-                if self.cells[c] == Cell::Fluid {
-                    -(self.divergence(c) * dx * dx) as f64
-                } else {
-                    0.0
                 }
-            })
-            .collect();
-        self.rhs.copy_from_slice(&div);
+                if touches_solid {
+                    *u = 0.0;
+                } else if touches_material {
+                    *u = grain[idx];
+                }
+            });
+        }
+        {
+            let (cells, vel) = (&self.cells, &self.vel);
+            self.rhs.par_iter_mut().for_each(|r| *r = 0.0);
+            for_each_in(&mut self.rhs, n, region, |c, ijk, r| {
+                if cells[c] == Cell::Fluid {
+                    *r = -(divergence(vel, ijk, dx) * dx * dx) as f64;
+                }
+            });
+        }
         let stats = solver.solve(
             &self.cells,
             &self.rhs,
@@ -415,94 +487,69 @@ impl SmogField {
         // u -= grad p on faces with a Fluid side and no Solid side.
         for a in 0..3 {
             let dims = self.vel[a].dims;
-            let (cells, p, open, n) = (&self.cells, &self.p, self.open, self.n);
-            self.vel[a]
-                .data
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(idx, u)| {
-                    let f = node_coords(dims, idx);
-                    let cell_at = |lo: bool| -> (Cell, f64) {
-                        let mut c = f;
-                        if lo {
-                            if f[a] == 0 {
-                                return (if open[2 * a] { Cell::Air } else { Cell::Solid }, 0.0);
-                            }
-                            c[a] -= 1;
-                        } else if f[a] == n[a] {
-                            return (
-                                if open[2 * a + 1] {
-                                    Cell::Air
-                                } else {
-                                    Cell::Solid
-                                },
-                                0.0,
-                            );
+            let (cells, p, open) = (&self.cells, &self.p, self.open);
+            for_each_in(&mut self.vel[a].data, dims, region.faces(a), |_, f, u| {
+                let cell_at = |lo: bool| -> (Cell, f64) {
+                    let mut c = f;
+                    if lo {
+                        if f[a] == 0 {
+                            return (if open[2 * a] { Cell::Air } else { Cell::Solid }, 0.0);
                         }
-                        let i = c[0] + n[0] * (c[1] + n[1] * c[2]);
-                        (cells[i], p[i])
-                    };
-                    let (lo, p_lo) = cell_at(true);
-                    let (hi, p_hi) = cell_at(false);
-                    if lo == Cell::Solid
-                        || hi == Cell::Solid
-                        || (lo != Cell::Fluid && hi != Cell::Fluid)
-                    {
-                        return;
+                        c[a] -= 1;
+                    } else if f[a] == n[a] {
+                        return (
+                            if open[2 * a + 1] {
+                                Cell::Air
+                            } else {
+                                Cell::Solid
+                            },
+                            0.0,
+                        );
                     }
-                    *u -= ((p_hi - p_lo) / dx as f64) as f32;
-                });
+                    let i = c[0] + n[0] * (c[1] + n[1] * c[2]);
+                    (cells[i], p[i])
+                };
+                let (lo, p_lo) = cell_at(true);
+                let (hi, p_hi) = cell_at(false);
+                if lo == Cell::Solid
+                    || hi == Cell::Solid
+                    || (lo != Cell::Fluid && hi != Cell::Fluid)
+                {
+                    return;
+                }
+                *u -= ((p_hi - p_lo) / dx as f64) as f32;
+            });
         }
         stats
     }
 
     /// Divergence of `u_d` in cell `c`, 1/s.
     pub fn divergence(&self, c: usize) -> f32 {
-        let [i, j, k] = self.coords(c);
-        let (u, v, w) = (&self.vel[0], &self.vel[1], &self.vel[2]);
-        (u.at(i + 1, j, k) - u.at(i, j, k) + v.at(i, j + 1, k) - v.at(i, j, k) + w.at(i, j, k + 1)
-            - w.at(i, j, k))
-            / self.dx
+        divergence(&self.vel, self.coords(c), self.dx)
     }
 
     /// Eq. 14, advection: `rho` moves with `u_d` plus the settling velocity `-w_s y`, in
     /// flux form with slope-limited upwind fluxes (second order where smooth). Fluxes
     /// never take more than a cell holds, so density stays non-negative and the sum is
-    /// kept exactly, but for what leaves through open sides (returned, kg).
+    /// kept exactly, but for what leaves through open sides (returned, kg). Quiet smog
+    /// beyond the band stays where it is.
     pub fn advect_density(&mut self, grid: &MacGrid, settling: f32, dt: f32) -> f64 {
-        if !self.rho.par_iter().any(|&r| r > 0.0) {
+        self.update_band();
+        if self.region.is_empty() {
             return 0.0;
         }
-        // Only faces next to smog carry any: the fastest of those sets the passes.
-        let n = self.n;
-        let rho = &self.rho;
+        // Only faces of the band carry any: the fastest of those sets the passes.
         let vmax = (0..3)
-            .map(|a| {
-                let dims = self.vel[a].dims;
-                let wet = |idx: usize| {
-                    let f = node_coords(dims, idx);
-                    let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
-                    let mut lo = f;
-                    (f[a] < n[a] && rho[lin(f)] > 0.0)
-                        || (f[a] > 0 && {
-                            lo[a] -= 1;
-                            rho[lin(lo)] > 0.0
-                        })
-                };
-                self.vel[a]
-                    .data
-                    .par_iter()
-                    .enumerate()
-                    .filter(|&(idx, _)| wet(idx))
-                    .map(|(_, u)| u.abs())
-                    .reduce(|| 0.0, f32::max)
-                    + if a == 1 { settling } else { 0.0 }
-            })
+            .map(|a| self.max_face_speed(a) + if a == 1 { settling } else { 0.0 })
             .fold(0.0, f32::max);
         let passes = ((vmax * dt / self.dx / MAX_COURANT).ceil() as usize).max(1);
         let h = dt / passes as f32;
         let mut out = 0.0;
         for pass in 0..passes {
+            // Smog moves under one cell a pass: refresh the band before it can leave it.
+            if pass > 0 && pass % BAND == 0 {
+                self.update_band();
+            }
             out += self.advect_pass(grid, settling, h, pass % 2 == 1);
         }
         out
@@ -517,120 +564,118 @@ impl SmogField {
             .sum()
     }
 
-    /// Flux-form advection along axis `a`. Returns the mass that left through open sides, kg.
+    /// Flux-form advection along axis `a` on the faces of the band. Returns the mass that
+    /// left through open sides, kg.
     fn sweep(&mut self, grid: &MacGrid, settling: f32, dt: f32, a: usize) -> f64 {
-        let n = self.n;
-        let dx = self.dx;
-        let open = self.open;
+        let (n, dx, open, region) = (self.n, self.dx, self.open, self.region);
         let blocked = |c: usize| grid.label[c] == Label::Solid;
         let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
         let dims = self.vel[a].dims;
         let fidx = |f: [usize; 3]| f[0] + dims[0] * (f[1] + dims[1] * f[2]);
+        let faces = region.faces(a);
         // Fluxes through each face, in density units (kg/m^3 moved into the high side).
         {
-            let vel = &self.vel[a].data;
-            let rho = &self.rho;
-            self.flux[a]
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(idx, fl)| {
-                    let f = node_coords(dims, idx);
-                    let u = vel[idx] - if a == 1 { settling } else { 0.0 };
-                    *fl = 0.0;
-                    let cell_at = |d: isize| -> Option<usize> {
-                        let q = f[a] as isize + d;
-                        if q < 0 || q >= n[a] as isize {
-                            return None;
-                        }
-                        let mut c = f;
-                        c[a] = q as usize;
-                        Some(lin(c)).filter(|&c| !blocked(c))
-                    };
-                    let courant = (u * dt / dx) as f64;
-                    match (cell_at(-1), cell_at(0)) {
-                        (Some(l), Some(h)) => {
-                            let (up, down, far) = if u > 0.0 {
-                                (l, h, cell_at(-2))
-                            } else {
-                                (h, l, cell_at(1))
-                            };
-                            let r_up = rho[up];
-                            let r_far = far.map_or(r_up, |c| rho[c]);
-                            // QUICKEST (Leonard 1979): third order in space and time. It is not
-                            // limited, which keeps peaks; positivity comes from the scaling below.
-                            let c = courant.abs().min(1.0);
-                            let r_down = rho[down];
-                            let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
-                                - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
-                            *fl = courant * face.max(0.0);
-                        }
-                        // Out through an open side; nothing comes in.
-                        (Some(l), None) if f[a] == n[a] && open[2 * a + 1] && u > 0.0 => {
-                            *fl = courant * rho[l]
-                        }
-                        (None, Some(h)) if f[a] == 0 && open[2 * a] && u < 0.0 => {
-                            *fl = courant * rho[h]
-                        }
-                        _ => {}
+            let (vel, rho, band) = (&self.vel[a].data, &self.rho, &self.band);
+            for_each_in(&mut self.flux[a], dims, faces, |idx, f, fl| {
+                *fl = 0.0;
+                if !face_in_band(band, n, a, f) {
+                    return;
+                }
+                let u = vel[idx] - if a == 1 { settling } else { 0.0 };
+                let cell_at = |d: isize| -> Option<usize> {
+                    let q = f[a] as isize + d;
+                    if q < 0 || q >= n[a] as isize {
+                        return None;
                     }
-                });
-        }
-        // Scale each cell's outgoing fluxes so it never gives more than it holds.
-        let scale: Vec<f64> = {
-            let (flux, rho) = (&self.flux[a], &self.rho);
-            (0..rho.len())
-                .into_par_iter()
-                .map(|c| {
-                    let ijk = self.coords(c);
-                    let mut hi = ijk;
-                    hi[a] += 1;
-                    let outgoing = flux[fidx(hi)].max(0.0) + (-flux[fidx(ijk)]).max(0.0);
-                    if outgoing > rho[c] {
-                        rho[c] / outgoing
-                    } else {
-                        1.0
-                    }
-                })
-                .collect()
-        };
-        self.flux[a]
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(idx, fl)| {
-                let f = node_coords(dims, idx);
-                let donor = if *fl > 0.0 {
-                    (f[a] > 0).then(|| {
-                        let mut c = f;
-                        c[a] -= 1;
-                        c
-                    })
-                } else {
-                    (f[a] < n[a]).then_some(f)
+                    let mut c = f;
+                    c[a] = q as usize;
+                    Some(lin(c)).filter(|&c| !blocked(c))
                 };
-                if let Some(c) = donor {
-                    *fl *= scale[lin(c)];
+                let courant = (u * dt / dx) as f64;
+                match (cell_at(-1), cell_at(0)) {
+                    (Some(l), Some(h)) => {
+                        let (up, down, far) = if u > 0.0 {
+                            (l, h, cell_at(-2))
+                        } else {
+                            (h, l, cell_at(1))
+                        };
+                        let r_up = rho[up];
+                        let r_far = far.map_or(r_up, |c| rho[c]);
+                        // QUICKEST (Leonard 1979): third order in space and time. It is not
+                        // limited, which keeps peaks; positivity comes from the scaling below.
+                        let c = courant.abs().min(1.0);
+                        let r_down = rho[down];
+                        let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
+                            - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
+                        *fl = courant * face.max(0.0);
+                    }
+                    // Out through an open side; nothing comes in.
+                    (Some(l), None) if f[a] == n[a] && open[2 * a + 1] && u > 0.0 => {
+                        *fl = courant * rho[l]
+                    }
+                    (None, Some(h)) if f[a] == 0 && open[2 * a] && u < 0.0 => {
+                        *fl = courant * rho[h]
+                    }
+                    _ => {}
                 }
             });
+        }
+        // Scale each cell's outgoing fluxes so it never gives more than it holds.
+        {
+            let (flux, rho) = (&self.flux[a], &self.rho);
+            for_each_in(&mut self.sweep[0], n, region, |c, ijk, s| {
+                let mut hi = ijk;
+                hi[a] += 1;
+                let outgoing = flux[fidx(hi)].max(0.0) + (-flux[fidx(ijk)]).max(0.0);
+                *s = if outgoing > rho[c] {
+                    rho[c] / outgoing
+                } else {
+                    1.0
+                };
+            });
+        }
+        let scale = &self.sweep[0];
+        for_each_in(&mut self.flux[a], dims, faces, |_, f, fl| {
+            let donor = if *fl > 0.0 {
+                (f[a] > 0).then(|| {
+                    let mut c = f;
+                    c[a] -= 1;
+                    c
+                })
+            } else {
+                (f[a] < n[a]).then_some(f)
+            };
+            if let Some(c) = donor.filter(|&c| c[a] >= region.lo[a] && c[a] < region.hi[a]) {
+                *fl *= scale[lin(c)];
+            }
+        });
         // Apply (antisymmetric, so the sum is kept) and count what left.
         let flux = &self.flux[a];
-        let coords = |c: usize| node_coords(n, c);
-        self.rho.par_iter_mut().enumerate().for_each(|(c, r)| {
-            let ijk = coords(c);
+        for_each_in(&mut self.rho, n, region, |_, ijk, r| {
             let mut hi = ijk;
             hi[a] += 1;
             *r = (*r + flux[fidx(ijk)] - flux[fidx(hi)]).max(0.0);
         });
         let vol = (dx as f64).powi(3);
         let mut left = 0.0f64;
-        for k in 0..dims[2] {
-            for j in 0..dims[1] {
-                for i in 0..dims[0] {
-                    let f = [i, j, k];
-                    if f[a] == 0 {
-                        left += (-flux[fidx(f)]).max(0.0) * vol;
-                    } else if f[a] == n[a] {
-                        left += flux[fidx(f)].max(0.0) * vol;
-                    }
+        for (side, fa) in [(0, 0), (1, n[a])] {
+            if !open[2 * a + side] || fa < faces.lo[a] || fa >= faces.hi[a] {
+                continue;
+            }
+            let mut plane = faces;
+            plane.lo[a] = fa;
+            plane.hi[a] = fa + 1;
+            let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+            for q in plane.lo[c]..plane.hi[c] {
+                for p in plane.lo[b]..plane.hi[b] {
+                    let mut f = [0; 3];
+                    (f[a], f[b], f[c]) = (fa, p, q);
+                    let fl = flux[fidx(f)];
+                    left += if side == 0 {
+                        (-fl).max(0.0)
+                    } else {
+                        fl.max(0.0)
+                    } * vol;
                 }
             }
         }
@@ -639,12 +684,13 @@ impl SmogField {
 
     /// Eq. 14, diffusion `mu lap(rho)`, implicit: Jacobi sweeps of `(1 - dt mu lap) r = rho`
     /// give `r`, and the step applies the fluxes `dt mu grad r` between cells, so mass is
-    /// kept exactly even where the sweeps have not converged. Solids take no flux.
+    /// kept exactly even where the sweeps have not converged. Solids take no flux, and
+    /// only faces of the band carry any (quiet smog beyond it stays).
     pub fn diffuse(&mut self, grid: &MacGrid, mu: f32, dt: f32) {
-        if mu <= 0.0 || !self.rho.par_iter().any(|&r| r > 0.0) {
+        if mu <= 0.0 || self.region.is_empty() {
             return;
         }
-        let n = self.n;
+        let (n, region) = (self.n, self.region);
         let lambda = (mu * dt / (self.dx * self.dx)) as f64;
         let open_cell = |c: usize| grid.label[c] != Label::Solid;
         let neighbours = |c: usize| -> [Option<usize>; 6] {
@@ -666,15 +712,21 @@ impl SmogField {
             }
             out
         };
-        let rho0 = self.rho.clone();
-        let mut r = rho0.clone();
-        let band = &self.band;
-        for _ in 0..DIFFUSION_SWEEPS {
-            let prev = r.clone();
-            r.par_iter_mut().enumerate().for_each(|(c, out)| {
-                // Beyond the band `r` stays 0: what a few sweeps would carry there is
-                // below rounding (lambda^BAND).
+        // Jacobi contracts the error by 6 lambda / (1 + 6 lambda) a sweep: stop at 1e-12.
+        let rate = 6.0 * lambda / (1.0 + 6.0 * lambda);
+        let sweeps = if rate <= 0.0 {
+            1
+        } else {
+            ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
+        };
+        let (band, rho0) = (&self.band, &self.rho);
+        let [mut r, mut prev] = std::mem::take(&mut self.sweep);
+        for_each_in(&mut prev, n, region, |c, _, x| *x = rho0[c]);
+        for _ in 0..sweeps {
+            for_each_in(&mut r, n, region, |c, _, out| {
+                // Beyond the band `r` stays `rho`: quiet smog is not moved.
                 if !open_cell(c) || !band[c] {
+                    *out = rho0[c];
                     return;
                 }
                 let nb = neighbours(c);
@@ -682,25 +734,28 @@ impl SmogField {
                 let sum: f64 = nb.iter().flatten().map(|&q| prev[q]).sum();
                 *out = (rho0[c] + lambda * sum) / (1.0 + lambda * count);
             });
+            std::mem::swap(&mut r, &mut prev);
         }
-        // Conservative update from the fluxes of `r`, limited so no cell goes negative.
-        let new: Vec<f64> = (0..rho0.len())
-            .into_par_iter()
-            .map(|c| {
-                if !open_cell(c) {
-                    return rho0[c];
+        let (r, mut new) = (prev, r);
+        // Conservative update from the fluxes of `r` across faces of the band.
+        for_each_in(&mut new, n, region, |c, _, out| {
+            *out = rho0[c];
+            if !open_cell(c) {
+                return;
+            }
+            for q in neighbours(c).into_iter().flatten() {
+                if band[c] || band[q] {
+                    *out += lambda * (r[q] - r[c]);
                 }
-                let nb = neighbours(c);
-                if !band[c] && !nb.iter().flatten().any(|&q| band[q]) {
-                    return rho0[c];
-                }
-                let change: f64 = nb.iter().flatten().map(|&q| lambda * (r[q] - r[c])).sum();
-                rho0[c] + change
-            })
-            .collect();
-        if new.par_iter().all(|&x| x >= 0.0) {
-            self.rho = new;
+            }
+        });
+        // Only a wildly unconverged solve could take a cell below zero: keep the old field.
+        let ok = nodes_of(region).all(|q| new[q[0] + n[0] * (q[1] + n[1] * q[2])] >= 0.0);
+        if ok {
+            let new = &new;
+            for_each_in(&mut self.rho, n, region, |c, _, x| *x = new[c]);
         }
+        self.sweep = [new, r];
     }
 
     /// Eq. 14, dissipation `-d rho`, exact for any step. Returns the mass removed, kg.
@@ -743,6 +798,67 @@ pub fn air_stencil(grid: &MacGrid, x: Vec3) -> ([usize; 8], [f32; 8]) {
     (cells, weights)
 }
 
+/// Divergence of `vel` in cell `c`, 1/s.
+#[inline]
+fn divergence(vel: &[FaceField; 3], c: [usize; 3], dx: f32) -> f32 {
+    let [i, j, k] = c;
+    let (u, v, w) = (&vel[0], &vel[1], &vel[2]);
+    (u.at(i + 1, j, k) - u.at(i, j, k) + v.at(i, j + 1, k) - v.at(i, j, k) + w.at(i, j, k + 1)
+        - w.at(i, j, k))
+        / dx
+}
+
+/// Whether face `f` of lattice `a` touches a cell of `band`.
+#[inline]
+fn face_in_band(band: &[bool], n: [usize; 3], a: usize, f: [usize; 3]) -> bool {
+    let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+    (f[a] < n[a] && band[lin(f)])
+        || (f[a] > 0 && {
+            let mut c = f;
+            c[a] -= 1;
+            band[lin(c)]
+        })
+}
+
+/// The velocity at face `f` of lattice `a`: its own component, and the mean of the four
+/// nearest faces of each other lattice (what trilinear interpolation gives there, with
+/// the same clamping at walls).
+#[inline]
+fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
+    let mut out = Vec3::ZERO;
+    out[a] = vel[a].at(f[0], f[1], f[2]);
+    for b in (0..3).filter(|&b| b != a) {
+        let field = &vel[b];
+        let top = field.dims[a] - 1;
+        let mut s = 0.0;
+        for ga in [f[a].saturating_sub(1).min(top), f[a].min(top)] {
+            for gb in [f[b], f[b] + 1] {
+                let mut g = f;
+                g[a] = ga;
+                g[b] = gb;
+                s += field.at(g[0], g[1], g[2]);
+            }
+        }
+        out[b] = 0.25 * s;
+    }
+    out
+}
+
+/// All three components at `x`, with the smallest and largest nodes of component `a`.
+#[inline]
+fn interpolate_with_bounds(vel: &[FaceField; 3], x: Vec3, dx: f32, a: usize) -> (Vec3, f32, f32) {
+    let mut out = Vec3::ZERO;
+    let (mut lo, mut hi) = (0.0, 0.0);
+    for b in 0..3 {
+        let (v, l, h) = sample_with_bounds(&vel[b], x, dx, b);
+        out[b] = v;
+        if b == a {
+            (lo, hi) = (l, h);
+        }
+    }
+    (out, lo, hi)
+}
+
 /// Trilinear interpolation of the three face lattices at `x`, m/s.
 pub fn interpolate(vel: &[FaceField; 3], x: Vec3, dx: f32) -> Vec3 {
     let mut out = Vec3::ZERO;
@@ -753,6 +869,7 @@ pub fn interpolate(vel: &[FaceField; 3], x: Vec3, dx: f32) -> Vec3 {
 }
 
 /// Component `a` at `x`, with the smallest and largest of the 8 nodes used.
+#[inline]
 fn sample_with_bounds(f: &FaceField, x: Vec3, dx: f32, a: usize) -> (f32, f32, f32) {
     let st = Stencil::new(x, 1.0 / dx, a, f.dims);
     let (mut s, mut lo, mut hi) = (0.0, f32::INFINITY, f32::NEG_INFINITY);

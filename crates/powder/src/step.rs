@@ -53,7 +53,7 @@ pub struct SubstepReport {
     pub times: StageTimes,
 }
 
-/// Largest stable step, s: the fastest particle moves at most `cfl * dx`, counting the
+/// Largest stable step, s: the fastest particle or smog moves at most `cfl * dx`, counting the
 /// speed gravity adds over one cell (`sqrt(g dx)`), so a body at rest still starts slowly.
 pub fn cfl_dt(sim: &Simulation) -> f32 {
     let vmax = sim
@@ -62,6 +62,12 @@ pub fn cfl_dt(sim: &Simulation) -> f32 {
         .par_iter()
         .map(|v| v.length())
         .reduce(|| 0.0, f32::max);
+    // DESIGN §2: the smog moves at most `cfl` cells a step too.
+    let vmax = if sim.params.smog.enabled {
+        vmax.max(sim.smog.max_speed())
+    } else {
+        vmax
+    };
     let dx = sim.params.domain.cell_size;
     let g = sim.params.gravity.length();
     sim.params.time.cfl * dx / (vmax + (g * dx).sqrt()).max(1e-6)
@@ -195,6 +201,7 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         smog_stats = timed(&mut t.smog, || {
             // Lines 10-13: smog velocity (Eq. 13): advection, forces, drag, projection.
             smog.update_band();
+            smog.rest_outside_band();
             smog.advect_velocity(dt);
             smog.apply_air_drag(
                 sp.air_drag,

@@ -52,6 +52,8 @@ pub struct BlockBuffer {
     slabs: [usize; 3],
     mass: [Vec<f32>; 3],
     momentum: [Vec<f32>; 3],
+    /// Whether this step's particles reached the block (else its buffers are stale).
+    used: bool,
 }
 
 /// Buffers reused across steps.
@@ -86,7 +88,8 @@ impl P2gScratch {
 
 /// Eq. 3-4: face masses `m_ai = sum m_p w` and velocities from the momenta
 /// `sum m_p w (v_pa + c_pa . (x_ai - x_p))` (the affine term only for APIC). Also keeps
-/// the result in `vel_old` for FLIP. `cell_start` is from `sort_by_cell`.
+/// the result in `vel_old` for FLIP. `cell_start` is from `sort_by_cell`. Sets the
+/// grid's active region around the particles; only its faces are written.
 pub fn particles_to_grid(
     particles: &Particles,
     grid: &mut MacGrid,
@@ -94,25 +97,43 @@ pub fn particles_to_grid(
     transfer: TransferKind,
     scratch: &mut P2gScratch,
 ) {
+    grid.set_active(&particles.x);
     let n = grid.n;
     let dx = grid.dx;
     let inv_dx = 1.0 / dx;
     let slab_cells = n[0] * n[1];
     let dims = [grid.vel[0].dims, grid.vel[1].dims, grid.vel[2].dims];
     let affine = transfer == TransferKind::Apic;
+    let faces = [0, 1, 2].map(|a| grid.active_faces(a));
 
     scratch
         .blocks
         .par_iter_mut()
         .enumerate()
         .for_each(|(b, buf)| {
-            for a in 0..3 {
-                buf.mass[a].fill(0.0);
-                buf.momentum[a].fill(0.0);
-            }
             let c0 = (b * BLOCK).min(n[2]) * slab_cells;
             let c1 = ((b + 1) * BLOCK).min(n[2]) * slab_cells;
             let range = cell_start[c0] as usize..cell_start[c1] as usize;
+            // An empty block adds nothing; the merge skips it.
+            buf.used = !range.is_empty();
+            if !buf.used {
+                return;
+            }
+            for a in 0..3 {
+                // Only the active rows can receive anything.
+                let (d, r) = (dims[a], faces[a]);
+                for s in 0..buf.slabs[a] {
+                    let k = buf.first_slab[a] + s;
+                    if k < r.lo[2] || k >= r.hi[2] {
+                        continue;
+                    }
+                    for j in r.lo[1]..r.hi[1] {
+                        let row = (s * d[1] + j) * d[0];
+                        buf.mass[a][row + r.lo[0]..row + r.hi[0]].fill(0.0);
+                        buf.momentum[a][row + r.lo[0]..row + r.hi[0]].fill(0.0);
+                    }
+                }
+            }
             for p in range {
                 let x = particles.x[p];
                 let v = particles.v[p];
@@ -142,32 +163,39 @@ pub fn particles_to_grid(
 
     let blocks = &scratch.blocks;
     for a in 0..3 {
-        let slab = dims[a][0] * dims[a][1];
+        let d = dims[a];
+        let slab = d[0] * d[1];
+        let r = faces[a];
         let (vel, mass, old) = (&mut grid.vel[a], &mut grid.mass[a], &mut grid.vel_old[a]);
-        vel.data
+        let ks = r.slabs();
+        vel.data[ks.start * slab..ks.end * slab]
             .par_chunks_mut(slab)
-            .zip(mass.data.par_chunks_mut(slab))
-            .zip(old.data.par_chunks_mut(slab))
+            .zip(mass.data[ks.start * slab..ks.end * slab].par_chunks_mut(slab))
+            .zip(old.data[ks.start * slab..ks.end * slab].par_chunks_mut(slab))
             .enumerate()
-            .for_each(|(s, ((vel, mass), old))| {
-                vel.fill(0.0);
-                mass.fill(0.0);
+            .for_each(|(ds, ((vel, mass), old))| {
+                let s = ks.start + ds;
                 let b_lo = (s + 1).saturating_sub(BLOCK + 1) / BLOCK;
                 let b_hi = ((s + 1) / BLOCK).min(blocks.len().saturating_sub(1));
-                for buf in &blocks[b_lo..=b_hi] {
-                    let f = buf.first_slab[a];
-                    if s < f || s >= f + buf.slabs[a] {
-                        continue;
+                for j in r.lo[1]..r.hi[1] {
+                    let row = j * d[0] + r.lo[0]..j * d[0] + r.hi[0];
+                    vel[row.clone()].fill(0.0);
+                    mass[row.clone()].fill(0.0);
+                    for buf in &blocks[b_lo..=b_hi] {
+                        let f = buf.first_slab[a];
+                        if !buf.used || s < f || s >= f + buf.slabs[a] {
+                            continue;
+                        }
+                        let off = (s - f) * slab;
+                        for q in row.clone() {
+                            mass[q] += buf.mass[a][off + q];
+                            vel[q] += buf.momentum[a][off + q];
+                        }
                     }
-                    let off = (s - f) * slab;
-                    for q in 0..slab {
-                        mass[q] += buf.mass[a][off + q];
-                        vel[q] += buf.momentum[a][off + q];
+                    for q in row {
+                        vel[q] = if mass[q] > 0.0 { vel[q] / mass[q] } else { 0.0 };
+                        old[q] = vel[q];
                     }
-                }
-                for q in 0..slab {
-                    vel[q] = if mass[q] > 0.0 { vel[q] / mass[q] } else { 0.0 };
-                    old[q] = vel[q];
                 }
             });
     }

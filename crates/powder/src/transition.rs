@@ -304,7 +304,8 @@ pub fn drag_particles(
         .into_par_iter()
         .map(|c| {
             let count = (cell_start[c + 1] - cell_start[c]) as f64;
-            if count == 0.0 || smog.rho[c] <= 0.0 {
+            // Quiet smog beyond the band does not move, and so takes no impulse.
+            if count == 0.0 || smog.rho[c] <= 0.0 || !smog.band[c] {
                 (Vec3::ZERO, 0.0)
             } else {
                 (smog.cell_velocity(c), smog.rho[c] * vol / count)

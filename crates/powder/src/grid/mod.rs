@@ -7,6 +7,9 @@
 //! along the others, at `(j + 1/2) dx`.
 
 pub mod kernel;
+pub mod region;
+
+pub use region::Region;
 
 use crate::params::Domain;
 use crate::solids::Collider;
@@ -95,7 +98,14 @@ pub struct MacGrid {
     pub wall_friction: f32,
     /// Per side (`-x, +x, -y, +y, -z, +z`): open instead of a wall.
     pub open: [bool; 6],
+    /// Cells within `ACTIVE_MARGIN` of a particle, set by the transfer to the grid. Faces
+    /// outside have no mass and no velocity, and the grid passes skip them.
+    pub active: Region,
 }
+
+/// Cells around the particles' box that the grid passes cover: a particle's stencil
+/// reaches one cell beyond its own, and the extrapolation one more.
+pub const ACTIVE_MARGIN: usize = 2;
 
 impl MacGrid {
     pub fn new(domain: &Domain, colliders: &[Collider], wall_friction: f32) -> Self {
@@ -115,6 +125,7 @@ impl MacGrid {
             solid_velocity: vec![Vec3::ZERO; cells],
             wall_friction,
             open: domain.open,
+            active: Region::all(n),
         };
         g.rasterise_solids(colliders, 0.0);
         g
@@ -178,6 +189,37 @@ impl MacGrid {
         let j = (s.y.max(0.0) as usize).min(self.n[1] - 1);
         let k = (s.z.max(0.0) as usize).min(self.n[2] - 1);
         self.cell(i, j, k)
+    }
+
+    /// Faces of lattice `a` in the active region.
+    #[inline]
+    pub fn active_faces(&self, a: usize) -> Region {
+        self.active.faces(a)
+    }
+
+    /// Sets `active` to the cells within `ACTIVE_MARGIN` of the particles at `x`, and
+    /// clears the velocities and masses of the faces of the old region.
+    pub fn set_active(&mut self, x: &[Vec3]) {
+        use rayon::prelude::*;
+        let old = self.active;
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            let faces = old.faces(a);
+            for f in [&mut self.vel[a], &mut self.mass[a], &mut self.vel_old[a]] {
+                region::for_each_in(&mut f.data, dims, faces, |_, _, u| *u = 0.0);
+            }
+        }
+        let bounds = x
+            .par_iter()
+            .map(|&x| {
+                let c = self.cell_coords(self.cell_of(x));
+                Region {
+                    lo: c,
+                    hi: c.map(|q| q + 1),
+                }
+            })
+            .reduce(Region::default, |a, b| a.union(&b));
+        self.active = bounds.grown(ACTIVE_MARGIN, self.n);
     }
 
     /// Domain size, m.
