@@ -32,7 +32,7 @@ enum Command {
         /// Scene file (TOML).
         scene: PathBuf,
     },
-    /// Time the solver on the paper's Throwing size (64^3 cells, 240k grains).
+    /// Time scenes per stage against the paper's Table 1 (the built-in throw without SCENE).
     Bench(BenchArgs),
     /// Draw a run's frames as PNG images and an animation (several runs with --compare).
     Render(render::RenderArgs),
@@ -61,15 +61,50 @@ pub struct RunArgs {
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// A small version (32^3 cells, 30k grains, 3 frames) for a quick check.
+    /// Scene files to time, each in its own process [default: the built-in 64^3 throw].
+    pub scenes: Vec<PathBuf>,
+    /// The six Table 1 scenes (throwing, sandstorm, interaction1-3, explosion).
+    #[arg(long)]
+    pub table1: bool,
+    /// Folder of the Table 1 scene files [default: scenes/].
+    #[arg(long = "scenes", value_name = "DIR")]
+    pub scenes_dir: Option<PathBuf>,
+    /// Throwing (or SCENE) at 1, 8 and 27 particles per cell, then at 1 and 2 threads.
+    #[arg(long)]
+    pub scaling: bool,
+    /// Particles per cell for --scaling (cubes) [default: 1,8,27].
+    #[arg(long, value_name = "LIST", value_delimiter = ',', value_parser = clap::value_parser!(u32).range(1..))]
+    pub scale_ppc: Vec<u32>,
+    /// Thread counts for --scaling [default: 1,2].
+    #[arg(long, value_name = "LIST", value_delimiter = ',', value_parser = clap::value_parser!(u16).range(1..))]
+    pub scale_threads: Vec<u16>,
+    /// Replace the scenes' `material.particles_per_cell`.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub ppc: Option<u32>,
+    /// A small built-in scene (32^3 cells, 30k grains, 3 frames) for a quick check.
     #[arg(long)]
     pub quick: bool,
     /// Worker threads [default: one per core].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
-    /// Frames to run [default: 10, or 3 with --quick].
+    /// Frames to run [default: 40 for scene files, 10 built-in, 3 with --quick].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     pub frames: Option<u32>,
+    /// First frame of the median window [default: 10; built-in: 1].
+    #[arg(long, value_name = "A", value_parser = clap::value_parser!(u32).range(1..))]
+    pub from: Option<u32>,
+    /// Last frame of the median window, clipped to the frames run [default: 40].
+    #[arg(long, value_name = "B", value_parser = clap::value_parser!(u32).range(1..))]
+    pub to: Option<u32>,
+    /// Also print the rows as a Markdown table for BENCHMARKS.md.
+    #[arg(long)]
+    pub markdown: bool,
+    /// Write every run's per-frame numbers to FILE as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Run one scene and print its record as one JSON line (the child of the others).
+    #[arg(long, value_name = "SCENE", hide = true)]
+    pub one: Option<PathBuf>,
 }
 
 /// Why a command failed, and so its exit code.

@@ -1,0 +1,245 @@
+//! `powder bench`: the columns and JSON keys it promises, and its one-line errors.
+//! Timings are not checked: the machine may be loaded.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const BIN: &str = env!("CARGO_BIN_EXE_powder");
+
+/// 16^3 cells of 1 cm, a cylinder of about 2k grains.
+const TINY: &str = r#"
+name = "tiny"
+[domain]
+resolution = [16, 16, 16]
+cell_size = 0.01
+[[body]]
+kind = "grain"
+shape = { type = "cylinder", base = [0.08, 0.0, 0.08], radius = 0.04, height = 0.05 }
+"#;
+
+/// A folder holding tiny.toml.
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("powder-bench-{name}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
+    dir
+}
+
+fn powder(args: &[&str], cwd: &Path) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .current_dir(cwd)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap()
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn has_all(s: &str, words: &[&str]) {
+    for w in words {
+        assert!(s.contains(w), "`{w}` missing:\n{s}");
+    }
+}
+
+#[test]
+fn quick_prints_per_frame_rows_and_the_median() {
+    let dir = scratch("quick");
+    let o = powder(&["bench", "--quick", "--frames", "1", "--markdown"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    has_all(
+        &s,
+        &[
+            "30000 grains",
+            "ms/frame",
+            "ms/substep",
+            "pressure",
+            "smog",
+            "p-iter/sub",
+            "med",
+            "peak RSS",
+            "| scene | grid | particles | substeps/frame | ms/frame | paper ms/frame |",
+        ],
+    );
+}
+
+#[test]
+fn one_prints_a_single_json_record() {
+    let dir = scratch("one");
+    let o = powder(&["bench", "--one", "tiny.toml", "--frames", "1"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    assert_eq!(s.lines().count(), 1, "{s}");
+    let v: serde_json::Value = serde_json::from_str(&s).unwrap();
+    for key in [
+        "scene",
+        "grid",
+        "particles_per_cell",
+        "threads",
+        "setup_ms",
+        "particles_start",
+        "peak_rss_bytes",
+        "failure",
+        "frames",
+    ] {
+        assert!(v.get(key).is_some(), "`{key}` missing: {s}");
+    }
+    assert_eq!(v["scene"], "tiny");
+    let frames = v["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 1);
+    for key in [
+        "frame",
+        "ms",
+        "substeps",
+        "pressure_iterations",
+        "pressure_iterations_max",
+        "smog_pressure_iterations",
+        "particles",
+    ] {
+        assert!(frames[0].get(key).is_some(), "frame `{key}` missing: {s}");
+    }
+    for stage in [
+        "advect",
+        "p2g",
+        "pressure",
+        "granular",
+        "g2p",
+        "transition",
+        "smog",
+    ] {
+        assert!(
+            frames[0]["stage_ms"][stage].is_number(),
+            "stage `{stage}`: {s}"
+        );
+    }
+}
+
+#[test]
+fn a_scene_file_gets_one_row_markdown_and_raw_json() {
+    let dir = scratch("file");
+    let o = powder(
+        &[
+            "bench",
+            "tiny.toml",
+            "--frames",
+            "2",
+            "--ppc",
+            "1",
+            "--markdown",
+            "--json",
+            "r.json",
+        ],
+        &dir,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    has_all(
+        &s,
+        &[
+            "ms/frame",
+            "paper",
+            "ratio",
+            "ms/substep",
+            "p-it (max)",
+            "smog-it",
+            "peak RSS",
+            "B/part",
+            "ms per stage per substep",
+            "ms per stage per frame",
+            "frame 1",
+            "| tiny | 16x16x16 |",
+        ],
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("r.json")).unwrap()).unwrap();
+    let run = &v["runs"][0];
+    assert_eq!(run["record"]["particles_per_cell"], 1);
+    assert_eq!(run["record"]["frames"].as_array().unwrap().len(), 2);
+    for key in [
+        "ms_frame_median",
+        "substeps_mean",
+        "bytes_per_particle",
+        "first_ms",
+    ] {
+        assert!(run["summary"].get(key).is_some(), "summary `{key}`: {v}");
+    }
+}
+
+#[test]
+fn scaling_reports_the_ratio_to_linear_and_the_speed_up() {
+    let dir = scratch("scaling");
+    let o = powder(
+        &[
+            "bench",
+            "--scaling",
+            "tiny.toml",
+            "--frames",
+            "1",
+            "--scale-ppc",
+            "1,8",
+            "--scale-threads",
+            "1,2",
+            "--threads",
+            "2",
+        ],
+        &dir,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    has_all(
+        &s,
+        &["ppc=1", "ppc=8", "threads=1", "linear (frame)", "speed-up"],
+    );
+    // The 8-per-cell run at 2 threads stands for threads=2: not run twice.
+    assert!(!s.contains("threads=2 "), "{s}");
+}
+
+#[test]
+fn the_table1_figures_are_keyed_by_scene_name() {
+    let dir = scratch("paper");
+    std::fs::write(
+        dir.join("explosion.toml"),
+        TINY.replace("\"tiny\"", "\"explosion\""),
+    )
+    .unwrap();
+    let o = powder(&["bench", "explosion.toml", "--frames", "1"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    has_all(&s, &["187.09", "Explosion peak RSS"]);
+}
+
+#[test]
+fn bad_arguments_and_missing_files_get_one_line_and_exit_2() {
+    let dir = scratch("errors");
+    std::fs::create_dir_all(dir.join("empty")).unwrap();
+    for (args, says) in [
+        (&["bench", "no-such.toml"][..], "no-such.toml"),
+        (&["bench", "--one", "no-such.toml"], "no-such.toml"),
+        (&["bench", "--table1", "--scenes", "empty"], "throwing.toml"),
+        (&["bench", "--from", "20", "--to", "10"], "--from"),
+        (&["bench", "--quick", "tiny.toml"], "--quick"),
+        (
+            &["bench", "--scaling", "--scale-ppc", "4", "tiny.toml"],
+            "cube",
+        ),
+        (&["bench", "--scale-threads", "1"], "--scaling"),
+        (&["bench", "--table1", "tiny.toml"], "--table1"),
+    ] {
+        let o = powder(args, &dir);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(
+            !err.contains("panicked") && !err.contains("internal error"),
+            "{err}"
+        );
+        assert!(o.stdout.is_empty(), "{args:?}");
+    }
+    let o = powder(&["bench", "--frames", "0"], &dir);
+    assert_eq!(o.status.code(), Some(2));
+}
