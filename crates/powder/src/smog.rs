@@ -872,12 +872,16 @@ pub fn interpolate(vel: &[FaceField; 3], x: Vec3, dx: f32) -> Vec3 {
 #[inline]
 fn sample_with_bounds(f: &FaceField, x: Vec3, dx: f32, a: usize) -> (f32, f32, f32) {
     let st = Stencil::new(x, 1.0 / dx, a, f.dims);
+    let w = st.axis_weights();
+    let (d, base) = (f.dims, f.idx(st.base[0], st.base[1], st.base[2]));
     let (mut s, mut lo, mut hi) = (0.0, f32::INFINITY, f32::NEG_INFINITY);
     for dk in 0..2 {
         for dj in 0..2 {
+            let at = base + d[0] * (dj + d[1] * dk);
+            let wjk = w[1][dj] * w[2][dk];
             for di in 0..2 {
-                let v = f.at(st.base[0] + di, st.base[1] + dj, st.base[2] + dk);
-                s += st.weight(di, dj, dk) * v;
+                let v = f.data[at + di];
+                s += w[0][di] * wjk * v;
                 lo = lo.min(v);
                 hi = hi.max(v);
             }

@@ -50,8 +50,8 @@ pub struct BlockBuffer {
     first_slab: [usize; 3],
     /// Slabs held, per lattice.
     slabs: [usize; 3],
-    mass: [Vec<f32>; 3],
-    momentum: [Vec<f32>; 3],
+    /// Mass and momentum per node, side by side (one cache line for both).
+    mm: [Vec<[f32; 2]>; 3],
     /// Whether this step's particles reached the block (else its buffers are stale).
     used: bool,
 }
@@ -76,8 +76,7 @@ impl P2gScratch {
                     buf.first_slab[a] = lo;
                     buf.slabs[a] = hi - lo;
                     let len = (hi - lo) * dims[0] * dims[1];
-                    buf.mass[a] = vec![0.0; len];
-                    buf.momentum[a] = vec![0.0; len];
+                    buf.mm[a] = vec![[0.0; 2]; len];
                 }
                 buf
             })
@@ -129,8 +128,7 @@ pub fn particles_to_grid(
                     }
                     for j in r.lo[1]..r.hi[1] {
                         let row = (s * d[1] + j) * d[0];
-                        buf.mass[a][row + r.lo[0]..row + r.hi[0]].fill(0.0);
-                        buf.momentum[a][row + r.lo[0]..row + r.hi[0]].fill(0.0);
+                        buf.mm[a][row + r.lo[0]..row + r.hi[0]].fill([0.0; 2]);
                     }
                 }
             }
@@ -143,17 +141,24 @@ pub fn particles_to_grid(
                     let st = Stencil::new(x, inv_dx, a, dims[a]);
                     let row = if affine { c.row(a) } else { Vec3::ZERO };
                     let d = dims[a];
-                    let k_first = buf.first_slab[a];
+                    let w = st.axis_weights();
+                    // The affine velocity at node (di, dj, dk) is `u0 + step . (di, dj, dk)`.
+                    let x0 = st.node_pos(0, 0, 0, dx, a);
+                    let u0 = v[a] + row.dot(x0 - x);
+                    let step = row * dx;
+                    let base =
+                        st.base[0] + d[0] * (st.base[1] + d[1] * (st.base[2] - buf.first_slab[a]));
+                    let mm = &mut buf.mm[a];
                     for dk in 0..2 {
                         for dj in 0..2 {
+                            let wjk = m * w[1][dj] * w[2][dk];
+                            let ujk = u0 + step.y * dj as f32 + step.z * dk as f32;
+                            let at = base + d[0] * (dj + d[1] * dk);
                             for di in 0..2 {
-                                let w = st.weight(di, dj, dk);
-                                let xi = st.node_pos(di, dj, dk, dx, a);
-                                let local = st.base[0]
-                                    + di
-                                    + d[0] * (st.base[1] + dj + d[1] * (st.base[2] + dk - k_first));
-                                buf.mass[a][local] += m * w;
-                                buf.momentum[a][local] += m * w * (v[a] + row.dot(xi - x));
+                                let mw = wjk * w[0][di];
+                                let node = &mut mm[at + di];
+                                node[0] += mw;
+                                node[1] += mw * (ujk + step.x * di as f32);
                             }
                         }
                     }
@@ -188,8 +193,9 @@ pub fn particles_to_grid(
                         }
                         let off = (s - f) * slab;
                         for q in row.clone() {
-                            mass[q] += buf.mass[a][off + q];
-                            vel[q] += buf.momentum[a][off + q];
+                            let [bm, bp] = buf.mm[a][off + q];
+                            mass[q] += bm;
+                            vel[q] += bp;
                         }
                     }
                     for q in row {
@@ -222,26 +228,39 @@ pub fn grid_to_particles(particles: &mut Particles, grid: &MacGrid, solver: &Sol
             for a in 0..3 {
                 let field: &FaceField = &vel[a];
                 let st = Stencil::new(x, inv_dx, a, field.dims);
+                let w = st.axis_weights();
+                let d = field.dims;
+                let base = field.idx(st.base[0], st.base[1], st.base[2]);
                 let mut u = 0.0;
                 let mut du = 0.0;
                 let mut grad = Vec3::ZERO;
+                const SIGN: [f32; 2] = [-1.0, 1.0];
                 for dk in 0..2 {
                     for dj in 0..2 {
+                        let at = base + d[0] * (dj + d[1] * dk);
+                        let wjk = w[1][dj] * w[2][dk];
                         for di in 0..2 {
-                            let idx = field.idx(st.base[0] + di, st.base[1] + dj, st.base[2] + dk);
-                            let w = st.weight(di, dj, dk);
+                            let idx = at + di;
                             let ui = field.data[idx];
-                            u += w * ui;
+                            u += w[0][di] * wjk * ui;
                             match transfer {
+                                // Eq. 6: the gradient of the trilinear weights.
                                 TransferKind::Apic => {
-                                    grad += st.weight_grad(di, dj, dk, inv_dx) * ui
+                                    grad += Vec3::new(
+                                        SIGN[di] * wjk,
+                                        w[0][di] * SIGN[dj] * w[2][dk],
+                                        w[0][di] * w[1][dj] * SIGN[dk],
+                                    ) * ui
                                 }
-                                TransferKind::Flip => du += w * (ui - old[a].data[idx]),
+                                TransferKind::Flip => {
+                                    du += w[0][di] * wjk * (ui - old[a].data[idx])
+                                }
                                 TransferKind::Pic => {}
                             }
                         }
                     }
                 }
+                let grad = grad * inv_dx;
                 new_v[a] = u;
                 change[a] = du;
                 rows[a] = grad;

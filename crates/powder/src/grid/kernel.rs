@@ -33,12 +33,21 @@ impl Stencil {
         for d in 0..3 {
             let hi = dims[d].saturating_sub(2) as f32;
             // floor(clamp(s)) = clamp(floor(s)) for an integer `hi`, and on values >= 0
-            // truncation is floor: no libm `floorf` call in the hottest loops.
-            let b = (s[d].clamp(0.0, hi) as usize) as f32;
+            // truncation is floor: no libm `floorf` call in the hottest loops. (NaN goes
+            // to 0 as before.)
+            let b = (s[d].max(0.0).min(hi) as usize) as f32;
             base[d] = b as usize;
             frac[d] = (s[d] - b).clamp(0.0, 1.0);
         }
         Self { base, frac }
+    }
+
+    /// Per-axis weights `[[1 - fx, fx], [1 - fy, fy], [1 - fz, fz]]`: corner `(di, dj, dk)`
+    /// weighs `w[0][di] * w[1][dj] * w[2][dk]`, as `weight` computes.
+    #[inline]
+    pub fn axis_weights(&self) -> [[f32; 2]; 3] {
+        let f = self.frac;
+        [[1.0 - f.x, f.x], [1.0 - f.y, f.y], [1.0 - f.z, f.z]]
     }
 
     /// Weight of corner `(di, dj, dk)` (each 0 or 1).
@@ -49,30 +58,6 @@ impl Stencil {
         let wy = if dj == 0 { 1.0 - f.y } else { f.y };
         let wz = if dk == 0 { 1.0 - f.z } else { f.z };
         wx * wy * wz
-    }
-
-    /// Gradient of the weight of corner `(di, dj, dk)` with respect to the particle's
-    /// position, 1/m (Eq. 6's `grad w`): `sum grad w u` is the gradient of the
-    /// interpolated field, exact for linear fields.
-    #[inline]
-    pub fn weight_grad(&self, di: usize, dj: usize, dk: usize, inv_dx: f32) -> Vec3 {
-        let f = self.frac;
-        let (wx, gx) = if di == 0 {
-            (1.0 - f.x, -1.0)
-        } else {
-            (f.x, 1.0)
-        };
-        let (wy, gy) = if dj == 0 {
-            (1.0 - f.y, -1.0)
-        } else {
-            (f.y, 1.0)
-        };
-        let (wz, gz) = if dk == 0 {
-            (1.0 - f.z, -1.0)
-        } else {
-            (f.z, 1.0)
-        };
-        Vec3::new(gx * wy * wz, wx * gy * wz, wx * wy * gz) * inv_dx
     }
 
     /// Position of corner `(di, dj, dk)`, m.
