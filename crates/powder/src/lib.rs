@@ -8,6 +8,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod boundary;
+pub mod checkpoint;
 pub mod error;
 pub mod forces;
 pub mod granular;
@@ -26,6 +27,7 @@ pub mod timing;
 pub mod transfer;
 pub mod transition;
 
+pub use checkpoint::CheckpointError;
 pub use error::Error;
 pub use glam::{Mat3, Vec3};
 pub use ledger::Ledger;

@@ -42,7 +42,7 @@ pub struct SmogField {
     flux: [Vec<f64>; 3],
     cells: Vec<Cell>,
     rhs: Vec<f64>,
-    p: Vec<f64>,
+    pub(crate) p: Vec<f64>,
     solver_dims: [usize; 3],
 }
 
