@@ -38,7 +38,8 @@ fn write_then_rename(
         .write(true)
         .create_new(true)
         .open(tmp)
-        .map_err(|e| IoError::new("create", tmp, e))?;
+        // Named by the target: the temporary is an implementation detail.
+        .map_err(|e| IoError::new("write", path, e))?;
     let mut w = BufWriter::with_capacity(1 << 20, file);
     write(&mut w).map_err(|e| IoError::new("write", path, e))?;
     let file = w
@@ -61,6 +62,17 @@ fn temp_name(path: &Path) -> PathBuf {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     path.with_file_name(format!(".{name}.{}.{n}.tmp", std::process::id()))
+}
+
+/// Whether `name` is one of the temporaries `temp_name` makes (`.NAME.PID.N.tmp`).
+pub fn is_temporary(name: &str) -> bool {
+    let Some(inner) = name.strip_prefix('.').and_then(|n| n.strip_suffix(".tmp")) else {
+        return false;
+    };
+    let mut parts = inner.rsplitn(3, '.');
+    let digits =
+        |s: Option<&str>| s.is_some_and(|s| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()));
+    digits(parts.next()) && digits(parts.next()) && parts.next().is_some_and(|n| !n.is_empty())
 }
 
 /// Makes a rename durable. Not every platform can open a folder; that is not an error.

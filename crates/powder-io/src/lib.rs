@@ -5,6 +5,7 @@
 //! DIR/scene.toml            the scene as resolved
 //! DIR/particles/0001.ply    one file per frame, numbered from 1
 //! DIR/stats.jsonl           one JSON object per frame
+//! DIR/checkpoint.bin        the state after the last saved frame (`powder::checkpoint`)
 //! ```
 
 pub mod atomic;
@@ -72,6 +73,10 @@ impl OutputDir {
         self.root.join("stats.jsonl")
     }
 
+    pub fn checkpoint_path(&self) -> PathBuf {
+        self.root.join("checkpoint.bin")
+    }
+
     pub fn particles_dir(&self) -> PathBuf {
         self.root.join("particles")
     }
@@ -121,6 +126,26 @@ impl OutputDir {
         let smog = self.smog_dir();
         if smog.is_dir() {
             remove_numbered_after(&smog, &["npy", "vdb"], frames)?;
+        }
+        Ok(())
+    }
+
+    /// Removes the temporaries of atomic writes that a killed run left behind (in the
+    /// folder, `particles` and `smog`).
+    pub fn remove_temporaries(&self) -> Result<(), IoError> {
+        for dir in [self.root.clone(), self.particles_dir(), self.smog_dir()] {
+            if !dir.is_dir() {
+                continue;
+            }
+            let entries =
+                std::fs::read_dir(&dir).map_err(|e| IoError::new("list the folder", &dir, e))?;
+            for entry in entries.flatten() {
+                if entry.file_name().to_str().is_some_and(atomic::is_temporary) {
+                    let path = entry.path();
+                    std::fs::remove_file(&path)
+                        .map_err(|e| IoError::new("remove the temporary file", &path, e))?;
+                }
+            }
         }
         Ok(())
     }

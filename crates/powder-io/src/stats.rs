@@ -134,10 +134,13 @@ impl FrameStats {
 }
 
 /// Appends lines to `stats.jsonl`, each in one write and synced, so that a crash leaves
-/// whole lines only (up to the last one written).
+/// whole lines only (up to the last one written); a write that fails part way (a full
+/// disk) is cut off again.
 pub struct StatsWriter {
     file: File,
     path: PathBuf,
+    /// Bytes of whole lines in the file.
+    len: u64,
 }
 
 impl StatsWriter {
@@ -152,6 +155,7 @@ impl StatsWriter {
         Ok(Self {
             file,
             path: path.to_owned(),
+            len: 0,
         })
     }
 
@@ -162,17 +166,59 @@ impl StatsWriter {
             .append(true)
             .open(path)
             .map_err(|e| IoError::new("open", path, e))?;
+        let len = file
+            .metadata()
+            .map_err(|e| IoError::new("open", path, e))?
+            .len();
         Ok(Self {
             file,
             path: path.to_owned(),
+            len,
         })
+    }
+
+    /// Continues `path` after its first `frames` lines, dropping any after them (frames a
+    /// stopped run wrote after its last checkpoint). The shortened file replaces the old
+    /// one atomically. Fails when the file has fewer whole lines than that.
+    pub fn resume(path: &Path, frames: u32) -> Result<Self, IoError> {
+        let text = std::fs::read(path).map_err(|e| IoError::new("read", path, e))?;
+        let ends: Vec<usize> = text
+            .iter()
+            .enumerate()
+            .filter(|(_, &b)| b == b'\n')
+            .map(|(i, _)| i + 1)
+            .take(frames as usize)
+            .collect();
+        if ends.len() < frames as usize {
+            let why = format!(
+                "it has {} whole lines, the checkpoint is at frame {frames}",
+                ends.len()
+            );
+            return Err(IoError::new("resume", path, std::io::Error::other(why)));
+        }
+        let keep = ends.last().copied().unwrap_or(0);
+        if keep < text.len() {
+            crate::write_atomic(path, &text[..keep])?;
+        }
+        Self::append_to(path)
     }
 
     pub fn append(&mut self, stats: &FrameStats) -> Result<(), IoError> {
         let line = stats.to_line();
-        self.file
+        let result = self
+            .file
             .write_all(line.as_bytes())
-            .and_then(|_| self.file.sync_data())
-            .map_err(|e| IoError::new("append to", &self.path, e))
+            .and_then(|_| self.file.sync_data());
+        match result {
+            Ok(()) => {
+                self.len += line.len() as u64;
+                Ok(())
+            }
+            Err(e) => {
+                // Best effort: leave whole lines only.
+                let _ = self.file.set_len(self.len);
+                Err(IoError::new("append to", &self.path, e))
+            }
+        }
     }
 }

@@ -256,3 +256,56 @@ fn output_dir_names_frames_from_one_and_clears_stale_ones() {
     let err = OutputDir::create(&dir.join("file/run")).unwrap_err();
     assert!(err.to_string().contains("file/run"), "{err}");
 }
+
+#[test]
+fn stats_resume_keeps_the_checkpointed_lines() {
+    let dir = scratch("stats-resume");
+    let path = dir.join("stats.jsonl");
+    let line = |f: u32| {
+        let report = FrameReport {
+            frame: f,
+            ..Default::default()
+        };
+        FrameStats::new(&report, &sample(), &Ledger::new(&sample()))
+    };
+    let mut w = StatsWriter::create(&path).unwrap();
+    for f in 1..=4 {
+        w.append(&line(f)).unwrap();
+    }
+    drop(w);
+    let full = std::fs::read_to_string(&path).unwrap();
+    // A killed run may also leave part of a line.
+    std::fs::write(&path, format!("{full}{{\"frame\":5,")).unwrap();
+    let mut w = StatsWriter::resume(&path, 2).unwrap();
+    w.append(&line(3)).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    let first: String = full.lines().take(3).map(|l| format!("{l}\n")).collect();
+    assert_eq!(text, first);
+    // Fewer lines than the checkpoint's frames: nothing to continue from.
+    let err = StatsWriter::resume(&path, 7).err().expect("refused");
+    assert!(err.to_string().contains("stats.jsonl"), "{err}");
+    assert!(err.to_string().contains("frame 7"), "{err}");
+    assert_eq!(std::fs::read_to_string(&path).unwrap(), first);
+}
+
+#[test]
+fn temporaries_of_a_killed_run_are_removed() {
+    let dir = scratch("temporaries");
+    let out = OutputDir::create(&dir.join("run")).unwrap();
+    let left = [
+        out.root.join(".checkpoint.bin.4242.0.tmp"),
+        out.particles_dir().join(".0003.ply.17.5.tmp"),
+    ];
+    let kept = [
+        out.root.join("notes.tmp"),
+        out.root.join(".hidden.tmp"),
+        out.particles_dir().join("0001.ply"),
+    ];
+    for p in left.iter().chain(&kept) {
+        std::fs::write(p, b"x").unwrap();
+    }
+    out.remove_temporaries().unwrap();
+    assert!(left.iter().all(|p| !p.exists()));
+    assert!(kept.iter().all(|p| p.exists()));
+    assert_eq!(out.checkpoint_path(), dir.join("run/checkpoint.bin"));
+}
