@@ -1,7 +1,8 @@
 //! `powder`: run, check and benchmark scenes.
 //!
 //! Exit codes: 0 success; 2 a bad scene or bad arguments (one line on stderr); 1 a run
-//! that failed (one line naming the path or the cause).
+//! that failed (one line naming the path or the cause); 130 (143) a run stopped by
+//! Ctrl-C (SIGTERM) after writing its frame and a checkpoint (one line: how to resume).
 
 mod bench;
 mod render;
@@ -57,6 +58,13 @@ pub struct RunArgs {
     /// Draw each frame into DIR/preview as soon as it is written (as `powder render`).
     #[arg(long)]
     pub preview: bool,
+    /// Continue from DIR/checkpoint.bin: the frames after it are made again, bit for bit
+    /// as an uninterrupted run would have made them.
+    #[arg(long)]
+    pub resume: bool,
+    /// Save DIR/checkpoint.bin every N frames (and after the last one) [default: 1].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub checkpoint_every: Option<u32>,
 }
 
 #[derive(clap::Args)]
@@ -79,6 +87,8 @@ pub enum Failure {
     Input(String),
     /// The run itself failed: exit 1.
     Run(String),
+    /// A signal stopped the run cleanly: exit `code` (128 + the signal).
+    Interrupted { code: u8, message: String },
 }
 
 impl Failure {
@@ -91,6 +101,10 @@ impl Failure {
             Failure::Run(m) => {
                 eprintln!("error: {m}");
                 ExitCode::from(1)
+            }
+            Failure::Interrupted { code, message } => {
+                eprintln!("{message}");
+                ExitCode::from(code)
             }
         }
     }

@@ -2,11 +2,13 @@
 
 use crate::{set_threads, Failure, RunArgs};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use powder::Simulation;
+use powder::{CheckpointError, Simulation};
 use powder_io::{write_atomic, write_ply, FrameStats, OutputDir, StatsWriter};
 use powder_scene::{bytes, Scene};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The scene from `path`, or the built-in one; with the label used in messages.
@@ -35,6 +37,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         scene.frames = n;
     }
     set_threads(args.threads)?;
+    let stop = StopSignal::install(args.quiet)?;
 
     let particles = scene.particles();
     let estimate = scene.estimate(particles.len());
@@ -65,15 +68,54 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
     let io = |e: powder_io::IoError| Failure::Run(e.to_string());
+    let hash = scene_hash(&scene);
+    let checkpoint = OutputDir { root: root.clone() }.checkpoint_path();
+    // The frame of the checkpoint on disk that belongs to this run, if any.
+    let mut saved = None;
+    if args.resume {
+        let header = resume(&mut sim, &checkpoint, hash, scene.frames)?;
+        saved = Some(header.frame);
+    }
     let out = OutputDir::create(&root).map_err(io)?;
+    if !args.resume && checkpoint.exists() {
+        // An older run's: resuming from it after this run began would mix the two.
+        std::fs::remove_file(&checkpoint).map_err(|e| {
+            io(powder_io::IoError::new(
+                "remove the old checkpoint",
+                &checkpoint,
+                e,
+            ))
+        })?;
+    }
+    out.remove_temporaries().map_err(io)?;
     write_atomic(&out.scene_path(), scene.resolved_toml().as_bytes()).map_err(io)?;
-    out.remove_frames_after(scene.frames).map_err(io)?;
-    let mut stats = StatsWriter::create(&out.stats_path()).map_err(io)?;
+    let mut stats = if args.resume {
+        out.remove_frames_after(sim.frame).map_err(io)?;
+        StatsWriter::resume(&out.stats_path(), sim.frame).map_err(io)?
+    } else {
+        out.remove_frames_after(scene.frames).map_err(io)?;
+        StatsWriter::create(&out.stats_path()).map_err(io)?
+    };
     let mut preview = crate::render::preview(args.preview, &scene, &root)?;
 
-    let progress = Progress::new(args.quiet, scene.frames, &scene.name, &root);
+    // One line for a fault: what failed, what is complete, and how to go on.
+    let fault = |e: powder_io::IoError, done: u32, saved: Option<u32>| {
+        let complete = match done {
+            0 => "no frame is complete".to_string(),
+            1 => "frame 1 is complete".to_string(),
+            n => format!("frames 1 to {n} are complete"),
+        };
+        let again = match saved {
+            Some(f) => format!("; --resume continues from frame {f}"),
+            None => String::new(),
+        };
+        Failure::Run(format!("{e}; {complete} in {}{again}", root.display()))
+    };
+    let every = args.checkpoint_every.unwrap_or(1);
+    let first = sim.frame;
+    let progress = Progress::new(args.quiet, scene.frames, first, &scene.name, &root);
     let start = Instant::now();
-    for _ in 0..scene.frames {
+    while sim.frame < scene.frames {
         let t = Instant::now();
         let report = sim.step_frame();
         if let Some(why) = &report.failure {
@@ -85,29 +127,148 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
                 root.display()
             )));
         }
+        let frame = report.frame;
+        let mut line = FrameStats::new(&report, &sim.particles, &sim.ledger);
+        line.smog_momentum = sim.smog.momentum();
         write_ply(
-            &out.particles_path(report.frame),
+            &out.particles_path(frame),
             &sim.particles,
             grain_mass,
             grain_radius,
         )
-        .map_err(io)?;
-        if sim.params.smog.enabled {
-            out.write_smog(report.frame, &sim.smog).map_err(io)?;
+        .and_then(|_| {
+            if sim.params.smog.enabled {
+                out.write_smog(frame, &sim.smog)?;
+            }
+            stats.append(&line)
+        })
+        .map_err(|e| fault(e, frame - 1, saved))?;
+        let signal = stop.received();
+        if frame % every == 0 || frame == scene.frames || signal.is_some() {
+            write_atomic(&checkpoint, &sim.checkpoint(hash)).map_err(|e| fault(e, frame, saved))?;
+            saved = Some(frame);
         }
-        let mut line = FrameStats::new(&report, &sim.particles, &sim.ledger);
-        line.smog_momentum = sim.smog.momentum();
-        stats.append(&line).map_err(io)?;
-        crate::render::preview_frame(preview.as_mut(), report.frame)?;
+        crate::render::preview_frame(preview.as_mut(), frame)?;
         progress.frame(
             &line,
             sim.ledger.relative_error(),
             t.elapsed().as_secs_f64(),
         );
+        if let Some(signal) = signal {
+            progress.abandon();
+            return Err(Failure::Interrupted {
+                code: 128 + signal as u8,
+                message: format!(
+                    "interrupted after frame {frame} of {}; the frames and a checkpoint are in {}; resume with: {}",
+                    scene.frames,
+                    root.display(),
+                    resume_command(args, &root)
+                ),
+            });
+        }
     }
     progress.finish(start.elapsed().as_secs_f64(), sim.particles.len());
     crate::render::finish_preview(preview, args.quiet)?;
     Ok(())
+}
+
+/// The hash a checkpoint is tied to: the resolved scene without its frame count, so that a
+/// finished run can be extended with `--frames` and `--resume`.
+fn scene_hash(scene: &Scene) -> u64 {
+    let mut s = scene.clone();
+    s.frames = 0;
+    powder::checkpoint::hash64(s.resolved_toml().as_bytes())
+}
+
+/// Loads the checkpoint at `path` into `sim`.
+fn resume(
+    sim: &mut Simulation,
+    path: &Path,
+    hash: u64,
+    frames: u32,
+) -> Result<powder::checkpoint::Header, Failure> {
+    let bytes = std::fs::read(path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => Failure::Input(format!(
+            "no checkpoint to resume from: `{}` does not exist (run without --resume to start)",
+            path.display()
+        )),
+        _ => Failure::Run(format!("cannot read `{}`: {e}", path.display())),
+    })?;
+    let header = sim.restore_checkpoint(&bytes, hash).map_err(|e| match e {
+        CheckpointError::SceneChanged { .. } => Failure::Input(format!(
+            "cannot resume from `{}`: {e}; run without --resume to start again",
+            path.display()
+        )),
+        _ => Failure::Run(format!("cannot resume from `{}`: {e}", path.display())),
+    })?;
+    if header.frame > frames {
+        return Err(Failure::Input(format!(
+            "`{}` is at frame {}, past the {frames} frames of this run: ask for more with --frames",
+            path.display(),
+            header.frame
+        )));
+    }
+    Ok(header)
+}
+
+/// The command that continues this run, to print when it stops.
+fn resume_command(args: &RunArgs, root: &Path) -> String {
+    let quote = |p: &Path| {
+        let s = p.display().to_string();
+        if s.is_empty() || s.contains(|c: char| c.is_whitespace() || "'\"$`\\".contains(c)) {
+            format!("'{}'", s.replace('\'', "'\\''"))
+        } else {
+            s
+        }
+    };
+    let mut cmd = "powder run".to_string();
+    if let Some(scene) = &args.scene {
+        cmd += &format!(" {}", quote(scene));
+    }
+    cmd += &format!(" --out {}", quote(root));
+    if let Some(n) = args.frames {
+        cmd += &format!(" --frames {n}");
+    }
+    if let Some(n) = args.checkpoint_every {
+        cmd += &format!(" --checkpoint-every {n}");
+    }
+    cmd + " --resume"
+}
+
+/// SIGINT (Ctrl-C) and SIGTERM: the first asks the run to stop once the frame it is on is
+/// written; a second ends the process at once (the last checkpoint is whole either way:
+/// every file is written atomically).
+struct StopSignal {
+    received: Arc<AtomicUsize>,
+}
+
+impl StopSignal {
+    fn install(quiet: bool) -> Result<Self, Failure> {
+        use signal_hook::consts::{SIGINT, SIGTERM};
+        let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])
+            .map_err(|e| Failure::Run(format!("cannot handle Ctrl-C: {e}")))?;
+        let received = Arc::new(AtomicUsize::new(0));
+        let seen = received.clone();
+        std::thread::spawn(move || {
+            for signal in signals.forever() {
+                if seen.swap(signal as usize, Ordering::SeqCst) != 0 {
+                    std::process::exit(128 + signal);
+                }
+                if !quiet {
+                    eprintln!("\nstopping once this frame is written (Ctrl-C again stops at once)");
+                }
+            }
+        });
+        Ok(Self { received })
+    }
+
+    /// The signal received, if any.
+    fn received(&self) -> Option<i32> {
+        match self.received.load(Ordering::SeqCst) {
+            0 => None,
+            s => Some(s as i32),
+        }
+    }
 }
 
 /// The progress bar on a terminal, one line per frame in a log, nothing when quiet.
@@ -115,11 +276,13 @@ struct Progress {
     bar: Option<ProgressBar>,
     log: bool,
     frames: u32,
+    /// Frames done before this process started (a resumed run).
+    first: u32,
     root: PathBuf,
 }
 
 impl Progress {
-    fn new(quiet: bool, frames: u32, name: &str, root: &Path) -> Self {
+    fn new(quiet: bool, frames: u32, first: u32, name: &str, root: &Path) -> Self {
         let tty = std::io::stderr().is_terminal();
         let bar = (!quiet && tty).then(|| {
             let bar =
@@ -131,12 +294,14 @@ impl Progress {
             .progress_chars("=> ");
             bar.set_style(style);
             bar.set_prefix(name.to_owned());
+            bar.set_position(first as u64);
             bar
         });
         Self {
             bar,
             log: !quiet && !tty,
             frames,
+            first,
             root: root.to_owned(),
         }
     }
@@ -163,12 +328,29 @@ impl Progress {
         if let Some(bar) = &self.bar {
             bar.finish();
         }
-        if self.bar.is_some() || self.log {
+        if (self.bar.is_some() || self.log) && self.first == self.frames {
             eprintln!(
-                "wrote {} frames of {particles} particles to {} in {seconds:.1} s",
+                "nothing to do: all {} frames are in {}",
                 self.frames,
                 self.root.display()
             );
+        } else if self.bar.is_some() || self.log {
+            let resumed = match self.first {
+                0 => String::new(),
+                f => format!(" (resumed after frame {f})"),
+            };
+            eprintln!(
+                "wrote {} frames of {particles} particles to {} in {seconds:.1} s{resumed}",
+                self.frames - self.first,
+                self.root.display()
+            );
+        }
+    }
+
+    /// Leaves the bar where it is, for the line that says why the run stopped.
+    fn abandon(&self) {
+        if let Some(bar) = &self.bar {
+            bar.abandon();
         }
     }
 }
