@@ -334,12 +334,17 @@ fn size(p: &Path) -> u64 {
 fn a_full_disk_stops_with_one_line_and_whole_frames() {
     let a = reference();
     let ply = |f: u32| size(&a.join(format!("particles/{f:04}.ply")));
-    // Files may grow to the larger of the first two frames: the first later frame with
-    // more particles is the one that fails.
-    let limit = ply(1).max(ply(2));
-    let fails = (3..=FRAMES)
-        .find(|&f| ply(f) > limit)
-        .expect("the scene needs a frame larger than its first two");
+    // Files may grow to the largest of the first `j` frames (two if that works): the first
+    // later frame with more particles is the one that fails.
+    let (limit, fails) = (2..FRAMES)
+        .chain([1])
+        .find_map(|j| {
+            let limit = (1..=j).map(ply).max().unwrap();
+            (j + 1..=FRAMES)
+                .find(|&f| ply(f) > limit)
+                .map(|f| (limit, f))
+        })
+        .expect("the scene needs a frame larger than all before it");
     let b = fresh("disk-full");
     let o = limited(powder(&b, &["--checkpoint-every", "100"]), limit);
     assert_one_line_failure(&o, &format!("particles/{fails:04}.ply"));

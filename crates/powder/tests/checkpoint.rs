@@ -4,10 +4,11 @@ mod common;
 use common::*;
 use powder::checkpoint::hash64;
 use powder::forces::{Emitter, Wind, WindField};
-use powder::{step, CheckpointError, Particles, Shape, Simulation, Vec3};
+use powder::solids::Motion;
+use powder::{step, CheckpointError, Collider, Particles, Shape, Simulation, Vec3};
 
-/// 16^3 cells: a ball thrown at a wall (smog and dust come off it), a wind blowing and an
-/// emitter running, so that every saved field matters (each one left out of the restore
+/// 16^3 cells: a ball thrown at a wall (smog and dust come off it), a wind blowing, an
+/// emitter running and (`paddle`) a collider moving, so that every saved field matters (each one left out of the restore
 /// fails the first test).
 fn scene() -> (powder::Params, Particles) {
     let mut p = params([16, 16, 16], 0.02);
@@ -42,9 +43,26 @@ fn scene() -> (powder::Params, Particles) {
     (p, parts)
 }
 
+/// A paddle moving through the floor of the box: solids are rasterised again each substep.
+fn paddle() -> Vec<Collider> {
+    vec![Collider {
+        shape: Shape::Box {
+            min: Vec3::new(0.2, 0.0, 0.04),
+            max: Vec3::new(0.24, 0.06, 0.28),
+        },
+        friction: 0.5,
+        motion: Motion::Oscillating {
+            axis: Vec3::X,
+            amplitude: 0.04,
+            period: 0.2,
+            start: 0.0,
+        },
+    }]
+}
+
 fn fresh() -> Simulation {
     let (p, parts) = scene();
-    sim(p, Vec::new(), parts)
+    sim(p, paddle(), parts)
 }
 
 /// The state's bits, including what a checkpoint leaves out and the next step rebuilds.
@@ -78,7 +96,7 @@ fn restored_state_steps_to_the_same_bits() {
     }
     // A fresh run with other particles: all of them are replaced.
     let (p, _) = scene();
-    let mut b = sim(p, Vec::new(), Particles::default());
+    let mut b = sim(p, paddle(), Particles::default());
     let header = b.restore_checkpoint(&saved, hash).expect("restores");
     assert_eq!(header.frame, 3);
     let mut reports = Vec::new();
