@@ -47,7 +47,7 @@ pub struct SmogField {
     /// writes (empty without smog).
     pub region: Region,
     /// The region whose faces `rest_outside_band` last cleared.
-    rested: Region,
+    pub(crate) rested: Region,
     /// Per-pass fluxes, in density units of the upwind cell, one lattice per axis.
     flux: [Vec<f64>; 3],
     cells: Vec<Cell>,
