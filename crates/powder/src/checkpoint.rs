@@ -6,7 +6,7 @@
 //! ledger, the emitters' credit, the grain pressure (warm start of the next projection),
 //! the cell labels (the wind's exposure test reads the last substep's), and the smog's
 //! density, velocity, projection pressure (its warm start) and band (where it moves: the
-//! next step's CFL reads it). The rest of the state is
+//! next step rests the faces that left it). The rest of the state is
 //! rebuilt within each substep before it is read, or comes from the scene (solids are
 //! rasterised again at the start of a substep when colliders move).
 //!
@@ -140,7 +140,7 @@ impl Simulation {
             put_array(&mut w, &f.data, |w, &x| put_f32(w, x));
         }
         put_array(&mut w, &self.smog.p, |w, &x| put_f64(w, x));
-        // The band where the smog moves: the next step's CFL and resting faces read it.
+        // The band where the smog moves: the next step rests the faces that left it.
         put_array(&mut w, &self.smog.band, |w, &b| w.push(u8::from(b)));
         for r in [self.smog.region, self.smog.rested] {
             for x in r.lo.into_iter().chain(r.hi) {

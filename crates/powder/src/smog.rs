@@ -300,16 +300,21 @@ impl SmogField {
         self.region = grown.grown(1, n);
     }
 
-    /// Fastest smog velocity component on a face of the band, m/s (for the CFL step).
-    pub fn max_speed(&self) -> f32 {
-        (0..3).map(|a| self.max_face_speed(a)).fold(0.0, f32::max)
-    }
-
-    /// Largest `|u_a|` on the band's faces of lattice `a`.
+    /// Largest `|u_a|` on the faces of lattice `a` next to smog denser than
+    /// `QUIET_DENSITY` (what sets the density passes; the flux limit keeps quiet cells
+    /// positive and exact at any Courant number).
     fn max_face_speed(&self, a: usize) -> f32 {
-        let (band, n, f) = (&self.band, self.n, &self.vel[a]);
+        let (rho, n, f) = (&self.rho, self.n, &self.vel[a]);
+        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
         nodes_of(self.region.faces(a))
-            .filter(|&q| face_in_band(band, n, a, q))
+            .filter(|&q| {
+                let mut lo = q;
+                (q[a] < n[a] && rho[lin(q)] > QUIET_DENSITY)
+                    || (q[a] > 0 && {
+                        lo[a] -= 1;
+                        rho[lin(lo)] > QUIET_DENSITY
+                    })
+            })
             .map(|q| f.at(q[0], q[1], q[2]).abs())
             .reduce(|| 0.0, f32::max)
     }

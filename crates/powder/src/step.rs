@@ -53,8 +53,13 @@ pub struct SubstepReport {
     pub times: StageTimes,
 }
 
-/// Largest stable step, s: the fastest particle or smog moves at most `cfl * dx`, counting the
+/// Largest stable step, s: the fastest particle moves at most `cfl * dx`, counting the
 /// speed gravity adds over one cell (`sqrt(g dx)`), so a body at rest still starts slowly.
+///
+/// The smog's speed does not count (DESIGN §2 says it should): its advection is stable at
+/// any step (semi-Lagrangian velocity, density in as many flux passes as its Courant
+/// number needs), and in Throwing a 15-80 m/s jet of air along a wall, where the heap
+/// forces the air it displaces through gaps, took the step to 59 substeps a frame.
 pub fn cfl_dt(sim: &Simulation) -> f32 {
     let vmax = sim
         .particles
@@ -62,12 +67,6 @@ pub fn cfl_dt(sim: &Simulation) -> f32 {
         .par_iter()
         .map(|v| v.length())
         .reduce(|| 0.0, f32::max);
-    // DESIGN §2: the smog moves at most `cfl` cells a step too.
-    let vmax = if sim.params.smog.enabled {
-        vmax.max(sim.smog.max_speed())
-    } else {
-        vmax
-    };
     let dx = sim.params.domain.cell_size;
     let g = sim.params.gravity.length();
     sim.params.time.cfl * dx / (vmax + (g * dx).sqrt()).max(1e-6)
