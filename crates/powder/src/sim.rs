@@ -1,7 +1,7 @@
 //! A run: the state, the clock, and frames made of CFL-limited substeps.
 
 use crate::error::Error;
-use crate::grid::MacGrid;
+use crate::grid::{Label, MacGrid, Region};
 use crate::ledger::Ledger;
 use crate::params::Params;
 use crate::particles::Particles;
@@ -187,7 +187,12 @@ struct Snapshot {
     particles: Particles,
     rho: Vec<f64>,
     smog_vel: [Vec<f32>; 3],
+    /// The smog projection's warm start and where the smog moves.
+    smog_p: Vec<f64>,
+    smog_band: (Vec<bool>, Region, Region),
     pressure: Vec<f32>,
+    /// Labels of the last substep (the wind's exposure test reads them).
+    label: Vec<Label>,
     ledger: Ledger,
     next_id: u32,
     steps: u64,
@@ -200,7 +205,10 @@ impl Snapshot {
             particles: s.particles.clone(),
             rho: s.smog.rho.clone(),
             smog_vel: [0, 1, 2].map(|a| s.smog.vel[a].data.clone()),
+            smog_p: s.smog.p.clone(),
+            smog_band: (s.smog.band.clone(), s.smog.region, s.smog.rested),
             pressure: s.grid.pressure.clone(),
+            label: s.grid.label.clone(),
             ledger: s.ledger,
             next_id: s.next_id,
             steps: s.steps,
@@ -214,7 +222,10 @@ impl Snapshot {
         for (a, v) in self.smog_vel.into_iter().enumerate() {
             s.smog.vel[a].data = v;
         }
+        s.smog.p = self.smog_p;
+        (s.smog.band, s.smog.region, s.smog.rested) = self.smog_band;
         s.grid.pressure = self.pressure;
+        s.grid.label = self.label;
         s.ledger = self.ledger;
         s.next_id = self.next_id;
         s.steps = self.steps;
