@@ -65,11 +65,21 @@ shape = { type = "sphere", center = [0.5, 0.5, 0.5], radius = 0.30125 }
 velocity = [2.2, 0.8, 2.2]
 "#;
 
-/// Rough memory of one grid cell over a run (face velocities, masses and old velocities,
-/// labels, pressure and the solver's vectors), bytes.
-pub const BYTES_PER_CELL: u64 = 128;
-/// Rough memory of one particle (SoA attributes and sorting scratch), bytes.
-pub const BYTES_PER_PARTICLE: u64 = 160;
+// Memory of a run, measured as peak RSS of `powder run` on two threads (64^3 to 128^3
+// cells, 512 to 240k grains): base + cells * (solver + smog) + particles + mesh samples
+// lands within 6% of it.
+/// Memory a run takes besides its grid and particles (code, threads, buffers), bytes.
+pub const BASE_BYTES: u64 = 16 << 20;
+/// Memory of one grid cell for the particle solver (face velocities, masses and old
+/// velocities, labels, pressure and the solver's vectors), bytes.
+pub const BYTES_PER_CELL: u64 = 224;
+/// Extra memory of one cell once smog exists (density, its MAC velocity and projection),
+/// bytes: counted whenever the scene can make smog.
+pub const BYTES_PER_SMOG_CELL: u64 = 176;
+/// Memory of one particle (SoA attributes, sorting and transfer scratch), bytes.
+pub const BYTES_PER_PARTICLE: u64 = 240;
+/// Memory of one sample of a mesh collider's distance field (an f32), bytes.
+pub const BYTES_PER_MESH_SAMPLE: u64 = 4;
 /// Scenes whose estimate exceeds this are refused before anything is allocated.
 pub const MAX_MEMORY_BYTES: u64 = 16 << 30;
 /// PLY bytes per particle: 8 floats, a uchar and a uint.
@@ -106,9 +116,15 @@ pub struct Camera {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Estimate {
     pub cells: u64,
+    /// Particles at the start.
     pub particles: u64,
+    /// Grains the emitters add over the run's frames.
+    pub emitted: u64,
+    /// Samples of the mesh colliders' distance fields.
+    pub mesh_samples: u64,
+    /// Peak memory of the run with `particles + emitted` particles.
     pub memory_bytes: u64,
-    /// One `particles/NNNN.ply` plus one `stats.jsonl` line.
+    /// One `particles/NNNN.ply` plus one `stats.jsonl` line, at the start.
     pub frame_bytes: u64,
 }
 
@@ -264,21 +280,46 @@ impl Scene {
     /// Cost of a run that starts with `particles` particles.
     pub fn estimate(&self, particles: usize) -> Estimate {
         // Saturating: a scene built in code skips the checks of a file.
-        let cells = self
-            .params
+        let p = &self.params;
+        let cells = p
             .domain
             .resolution
             .iter()
             .fold(1u64, |a, &n| a.saturating_mul(n as u64));
         let particles = particles as u64;
+        let emitted = self.emitted_grains() as u64;
+        let mut mesh_samples = 0u64;
+        let mut count = |s: &powder::Shape| mesh_samples += shape_samples(s);
+        self.bodies.iter().for_each(|b| count(&b.shape));
+        self.colliders.iter().for_each(|c| count(&c.shape));
+        p.emitters.iter().for_each(|e| count(&e.shape));
         Estimate {
             cells,
             particles,
-            memory_bytes: cells
-                .saturating_mul(BYTES_PER_CELL)
-                .saturating_add(particles.saturating_mul(BYTES_PER_PARTICLE)),
+            emitted,
+            mesh_samples,
+            memory_bytes: memory_bytes(
+                cells as f64,
+                self.makes_smog(),
+                (particles + emitted) as f64,
+                mesh_samples as f64,
+            ) as u64,
             frame_bytes: particles.saturating_mul(PLY_BYTES_PER_PARTICLE) + 1400,
         }
+    }
+
+    /// Whether smog can appear, and so its fields be allocated.
+    pub fn makes_smog(&self) -> bool {
+        let p = &self.params;
+        p.smog.enabled && p.transition.enabled && p.transition.smog
+    }
+
+    /// Grains all emitters add over `frames` (f64: a bad scene may ask for 1e30).
+    pub fn emitted_grains(&self) -> f64 {
+        let p = &self.params;
+        let m = p.material.grain_mass(p.domain.cell_size) as f64;
+        let end = self.frames as f64 / p.time.fps as f64;
+        p.emitters.iter().map(|e| emitter_grains(e, end, m)).sum()
     }
 
     /// The scene in file form with every default filled in; it parses back to `self`.
@@ -384,6 +425,30 @@ impl Scene {
                 fov: wide(c.fov),
             }),
         }
+    }
+}
+
+/// Peak memory of a run, bytes, in f64 so that absurd scenes do not overflow.
+pub(crate) fn memory_bytes(cells: f64, smog: bool, particles: f64, mesh_samples: f64) -> f64 {
+    let per_cell = BYTES_PER_CELL + if smog { BYTES_PER_SMOG_CELL } else { 0 };
+    BASE_BYTES as f64
+        + cells * per_cell as f64
+        + particles * BYTES_PER_PARTICLE as f64
+        + mesh_samples * BYTES_PER_MESH_SAMPLE as f64
+}
+
+/// Grains `e` adds by time `end`, s, at `grain_mass` kg each.
+pub(crate) fn emitter_grains(e: &powder::forces::Emitter, end: f64, grain_mass: f64) -> f64 {
+    let open = (e.end as f64).min(end) - (e.start as f64).max(0.0);
+    (e.rate as f64 * open.max(0.0) / grain_mass).ceil()
+}
+
+/// Distance-field samples of the meshes in `s`.
+fn shape_samples(s: &powder::Shape) -> u64 {
+    match s {
+        powder::Shape::Mesh(m) => m.values().len() as u64,
+        powder::Shape::Union(parts) => parts.iter().map(shape_samples).sum(),
+        _ => 0,
     }
 }
 

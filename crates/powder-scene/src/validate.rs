@@ -9,18 +9,37 @@ use crate::schema::{
     MotionTable, SceneFile, ShapeTable, WindTable, DEFAULT_HAND_CURL, DEFAULT_HAND_SCALE,
     DEFAULT_MESH_SCALE, MOTION_KEYS, SHAPE_KEYS, WIND_KEYS,
 };
-use crate::{Camera, Scene, BYTES_PER_CELL, BYTES_PER_PARTICLE, MAX_MEMORY_BYTES};
+use crate::{
+    emitter_grains, memory_bytes, Camera, Scene, BYTES_PER_CELL, BYTES_PER_MESH_SAMPLE,
+    BYTES_PER_SMOG_CELL, MAX_MEMORY_BYTES,
+};
 use powder::forces::{Emitter, Explosion, Wind, WindField};
 use powder::mesh::{MeshError, MeshSdf, SdfOptions, TriangleMesh};
 use powder::solids::Motion;
 use powder::{
-    BodyFill, Collider, Domain, Kind, Material, Params, Shape, Solver, Time, Vec3, SIDE_NAMES,
+    BodyFill, Collider, Domain, Kind, Material, Params, Particles, Shape, Solver, Time, Vec3,
+    SIDE_NAMES,
 };
 use std::path::Path;
 use std::sync::Arc;
 use toml_edit::TableLike;
 
 pub(crate) type Result<T> = std::result::Result<T, SceneError>;
+
+/// Longest side of the domain, m.
+const MAX_DOMAIN_SIDE: f64 = 1e6;
+/// A grain's mass, kg: well inside f32's normal range, dust a 64th of it included.
+const MIN_GRAIN_MASS: f64 = 1e-30;
+const MAX_GRAIN_MASS: f64 = 1e30;
+/// Largest OBJ file read, bytes.
+const MAX_OBJ_BYTES: u64 = 1 << 30;
+/// A mesh's distance field may have at most this many samples per grid cell (a mesh
+/// inside the domain has about 8), plus the slack below for small grids: beyond that the
+/// mesh reaches far outside the domain, and sampling it takes minutes.
+const MAX_MESH_SAMPLES_PER_CELL: f64 = 64.0;
+const MESH_SAMPLES_SLACK: f64 = (1u64 << 22) as f64;
+/// Smallest `transition.dust_mass`, as many dust per grain as `split_max` allows.
+const MIN_DUST_MASS: f64 = 1.0 / 64.0;
 
 /// What an error needs to point into the text.
 pub(crate) struct Ctx<'a> {
@@ -94,6 +113,15 @@ fn range_text(lo: Lim, hi: Lim) -> String {
             };
             format!("must be in {a}, {b}")
         }
+    }
+}
+
+/// A number as a person writes it: `0.01`, `1600`, `1e-12`.
+fn short(x: f64) -> String {
+    if x == 0.0 || (1e-4..1e6).contains(&x.abs()) {
+        x.to_string()
+    } else {
+        format!("{x:e}")
     }
 }
 
@@ -200,6 +228,14 @@ pub(crate) fn build(ctx: &Ctx, file: &SceneFile, default_name: &str) -> Result<S
     // the tables that do write them.
     let mut written = Shapes {
         dx: params.domain.cell_size,
+        cells: params.domain.resolution.iter().map(|&n| n as f64).product(),
+        grid_bytes: memory_bytes(
+            params.domain.resolution.iter().map(|&n| n as f64).product(),
+            params.smog.enabled && params.transition.enabled && params.transition.smog,
+            0.0,
+            0.0,
+        ),
+        mesh_samples: 0.0,
         written: Vec::new(),
     };
     let bodies = file
@@ -226,7 +262,10 @@ pub(crate) fn build(ctx: &Ctx, file: &SceneFile, default_name: &str) -> Result<S
         .emitters
         .iter()
         .enumerate()
-        .map(|(i, e)| emitter(ctx, &root.key("emitter").index(i), e, &params, &mut written))
+        .map(|(i, e)| {
+            let path = root.key("emitter").index(i);
+            emitter(ctx, &path, e, &params, &colliders, &mut written)
+        })
         .collect::<Result<Vec<_>>>()?;
     params.winds = file
         .winds
@@ -256,7 +295,9 @@ pub(crate) fn build(ctx: &Ctx, file: &SceneFile, default_name: &str) -> Result<S
         camera,
         written_shapes: written.written,
     };
+    check_colliders(ctx, &scene)?;
     check_bodies(ctx, &scene)?;
+    check_emitters(ctx, &scene)?;
     Ok(scene)
 }
 
@@ -275,16 +316,19 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
     }
     // In f64: three usize entries can overflow any integer product.
     let cells: f64 = res.iter().map(|&n| n as f64).product();
-    let grid_bytes = cells * BYTES_PER_CELL as f64;
+    let smog_on = f.smog.enabled && f.transition.enabled && f.transition.smog;
+    let grid_bytes = memory_bytes(cells, smog_on, 0.0, 0.0);
     if grid_bytes > MAX_MEMORY_BYTES as f64 {
+        let per_cell = BYTES_PER_CELL + if smog_on { BYTES_PER_SMOG_CELL } else { 0 };
         return Err(ctx.error(
             &d.key("resolution"),
             Some(format!("{res:?}")),
             format!(
-                "{cells:.3e} cells need about {} for the grid alone; the limit is {} (about {:.3e} cells)",
+                "{cells:.3e} cells need about {} for the grid alone ({per_cell} B a cell{}); the limit is {} (about {:.3e} cells)",
                 bytes(grid_bytes),
+                if smog_on { " with smog" } else { "" },
                 bytes(MAX_MEMORY_BYTES as f64),
-                (MAX_MEMORY_BYTES / BYTES_PER_CELL) as f64
+                (MAX_MEMORY_BYTES / per_cell) as f64
             ),
         ));
     }
@@ -295,6 +339,17 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
         Lim::Any,
         "a cell side in metres",
     )?;
+    // Positions, distances and their squares are f32 in the solver.
+    let longest = res.iter().map(|&n| n as f64).fold(0.0, f64::max) * cell_size as f64;
+    if longest > MAX_DOMAIN_SIDE {
+        return Err(ctx.error(
+            &d.key("cell_size"),
+            Some(f.domain.cell_size.to_string()),
+            format!(
+                "makes the domain {longest:e} m long; at most {MAX_DOMAIN_SIDE:e} m (positions and their squares are f32)"
+            ),
+        ));
+    }
     let mut open = [false; 6];
     for (i, side) in f.domain.open.iter().enumerate() {
         let path = d.key("open").index(i);
@@ -422,6 +477,34 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
             "must be 1, 8, 27 or 64 (bodies are sampled on an s x s x s sub-grid of each cell, so other counts would change the body's mass)".into(),
         ));
     }
+    // Masses are f32: a grain too light or too heavy for it turns into 0 or inf.
+    let grain = density as f64 * (cell_size as f64).powi(3) / ppc as f64;
+    if !(MIN_GRAIN_MASS..=MAX_GRAIN_MASS).contains(&grain) {
+        // Point at the density if the file sets it, else at the cell size.
+        let (path, other) = if crate::locate::span_of(ctx.root, &m.key("density")).1 {
+            (
+                m.key("density"),
+                format!("cell_size = {}", short(f.domain.cell_size)),
+            )
+        } else {
+            (
+                d.key("cell_size"),
+                format!("density = {}", short(f.material.density)),
+            )
+        };
+        let value = if path == d.key("cell_size") {
+            f.domain.cell_size
+        } else {
+            f.material.density
+        };
+        return Err(ctx.error(
+            &path,
+            Some(short(value)),
+            format!(
+                "with {other} and {ppc} particles per cell a grain would weigh {grain:.3e} kg; it must be in [{MIN_GRAIN_MASS:e}, {MAX_GRAIN_MASS:e}] kg (masses are f32)",
+            ),
+        ));
+    }
 
     let sm = root.key("smog");
     let smog = powder::params::Smog {
@@ -504,12 +587,14 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
             Some(64),
             "most dust particles one grain splits into",
         )? as u32,
+        // A cell condenses whole dust masses at a time: a tiny dust mass would turn a
+        // puff of smog into billions of particles.
         dust_mass: ctx.num(
             &tr.key("dust_mass"),
             t.dust_mass,
-            Lim::Above(0.0),
+            Lim::AtLeast(MIN_DUST_MASS),
             Lim::AtMost(1.0),
-            "mass of dust made from smog, as a fraction of a grain's",
+            "mass of dust made from smog, as a fraction of a grain's: at most 64 dust per grain",
         )?,
         size_exponent: ctx.num(
             &tr.key("size_exponent"),
@@ -830,6 +915,7 @@ fn emitter(
     path: &KeyPath,
     e: &EmitterTable,
     p: &Params,
+    colliders: &[Collider],
     shapes: &mut Shapes,
 ) -> Result<Emitter> {
     let sp = path.key("shape");
@@ -837,18 +923,31 @@ fn emitter(
     let size = p.domain.size();
     let (lo, hi) = shape.bounds();
     let (clo, chi) = (lo.max(Vec3::ZERO), hi.min(size));
-    let inside = chi.cmpgt(clo).all() && {
-        // Some point of the shape must lie in the domain, or it could never emit.
-        let n = 24;
-        (0..n * n * n).any(|i| {
-            let f = Vec3::new(
-                (i % n) as f32 + 0.5,
-                ((i / n) % n) as f32 + 0.5,
-                (i / (n * n)) as f32 + 0.5,
-            ) / n as f32;
-            shape.sdf(clo + (chi - clo) * f) < 0.0
-        })
+    let n = 24;
+    let probe = |i: usize| {
+        let f = Vec3::new(
+            (i % n) as f32 + 0.5,
+            ((i / n) % n) as f32 + 0.5,
+            (i / (n * n)) as f32 + 0.5,
+        ) / n as f32;
+        clo + (chi - clo) * f
     };
+    // Some point of the shape must lie in the domain, or it could never emit.
+    let inside = chi.cmpgt(clo).all() && (0..n * n * n).any(|i| shape.sdf(probe(i)) < 0.0);
+    if inside {
+        let start = (e.start as f32).max(0.0);
+        let free = (0..n * n * n).any(|i| {
+            let x = probe(i);
+            shape.sdf(x) < 0.0 && colliders.iter().all(|c| c.sdf(x, start) >= 0.0)
+        });
+        if !free {
+            return Err(ctx.error(
+                &sp,
+                None,
+                "emitter shape lies inside the colliders wherever it is in the domain: its grains would start inside a solid".into(),
+            ));
+        }
+    }
     if !inside {
         let span = |a: usize| format!("[0, {}]", size[a]);
         return Err(ctx.error(
@@ -1016,6 +1115,11 @@ fn camera(ctx: &Ctx, path: &KeyPath, c: &CameraTable) -> Result<Camera> {
 struct Shapes {
     /// Cell size, m: mesh SDFs are sampled at half of it.
     dx: f32,
+    /// Memory of the grid, bytes, and the mesh samples so far: meshes are weighed before
+    /// they are sampled.
+    cells: f64,
+    grid_bytes: f64,
+    mesh_samples: f64,
     written: Vec<(Shape, ShapeTable)>,
 }
 
@@ -1023,7 +1127,7 @@ impl Shapes {
     /// The shape at `path`; a mesh or hand (or a union holding one) is also kept with its
     /// resolved table, so that `Scene::resolved_toml` writes it as written.
     fn read(&mut self, ctx: &Ctx, path: &KeyPath, s: &ShapeTable) -> Result<Shape> {
-        let (shape, table) = shape(ctx, path, s, self.dx)?;
+        let (shape, table) = shape(ctx, path, s, self)?;
         if needs_table(&table) && !self.written.iter().any(|(sh, _)| *sh == shape) {
             self.written.push((shape.clone(), table));
         }
@@ -1045,7 +1149,7 @@ fn mesh(
     text: &str,
     scale: f32,
     translate: Vec3,
-    dx: f32,
+    shapes: &mut Shapes,
 ) -> Result<(Shape, String)> {
     let given = Path::new(text);
     let file = if given.is_absolute() {
@@ -1063,12 +1167,57 @@ fn mesh(
             one_line(&e.to_string()),
         )
     };
+    // A device or a fifo (`/dev/zero`, `/dev/stdin`) would be read forever.
+    match std::fs::metadata(&file) {
+        Ok(m) if !m.is_file() => {
+            return Err(bad(&format!(
+                "{} is not a regular file (an OBJ mesh file is needed)",
+                file.display()
+            )))
+        }
+        Ok(m) if m.len() > MAX_OBJ_BYTES => {
+            return Err(bad(&format!(
+                "{} is {}; OBJ files of at most {} are read",
+                file.display(),
+                bytes(m.len() as f64),
+                bytes(MAX_OBJ_BYTES as f64)
+            )))
+        }
+        _ => {}
+    }
     let obj = TriangleMesh::from_obj_file(&file).map_err(|e| match e {
         MeshError::Parse { .. } => bad(&format!("bad OBJ: {e}")),
         e => bad(&e),
     })?;
     let placed = obj.transformed(scale, translate);
-    let sdf = MeshSdf::try_new(&placed, dx * 0.5, SdfOptions::default()).map_err(|e| bad(&e))?;
+    let spacing = shapes.dx * 0.5;
+    let options = SdfOptions::default();
+    // Weigh the distance field before sampling it: a mesh scaled by mistake (an OBJ in
+    // millimetres read as metres) can ask for billions of samples. In f64, as
+    // `MeshSdf::layout` counts them (bounds plus a margin each side), without its limit.
+    let (lo, hi) = placed.bounds();
+    let pad = 2.0 * options.margin.max(1) as f64 + 2.0;
+    let samples = (0..3)
+        .map(|a| ((hi[a] as f64 - lo[a] as f64) / spacing as f64).ceil() + pad)
+        .product::<f64>();
+    let total = shapes.grid_bytes + (shapes.mesh_samples + samples) * BYTES_PER_MESH_SAMPLE as f64;
+    let allowed = MAX_MESH_SAMPLES_PER_CELL * shapes.cells + MESH_SAMPLES_SLACK;
+    // NaN (no finite bounds) falls through to `layout`, which names the problem.
+    if total > MAX_MEMORY_BYTES as f64 || samples > allowed {
+        return Err(ctx.error(
+            path,
+            None,
+            format!(
+                "the mesh spans [{}, {}] x [{}, {}] x [{}, {}] m: its distance field at dx/2 would need {samples:.3e} samples ({}), more than {MAX_MESH_SAMPLES_PER_CELL} per grid cell or the memory limit {}; check `scale` (OBJ units to metres)",
+                lo.x, hi.x, lo.y, hi.y, lo.z, hi.z,
+                bytes(samples * BYTES_PER_MESH_SAMPLE as f64),
+                bytes(MAX_MEMORY_BYTES as f64)
+            ),
+        ));
+    }
+    let (_, dims) = MeshSdf::layout(&placed, spacing, options).map_err(|e| bad(&e))?;
+    let sdf = MeshSdf::try_new(&placed, spacing, options).map_err(|e| bad(&e))?;
+    shapes.mesh_samples += dims.iter().map(|&n| n as f64).product::<f64>();
     let absolute = std::path::absolute(&file).unwrap_or(file);
     Ok((
         Shape::Mesh(Arc::new(sdf)),
@@ -1078,7 +1227,12 @@ fn mesh(
 
 /// The library shape at `path` and its resolved table (defaults filled in, mesh paths
 /// absolute).
-fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable, dx: f32) -> Result<(Shape, ShapeTable)> {
+fn shape(
+    ctx: &Ctx,
+    path: &KeyPath,
+    s: &ShapeTable,
+    shapes: &mut Shapes,
+) -> Result<(Shape, ShapeTable)> {
     let types: Vec<&str> = SHAPE_KEYS.iter().map(|(t, _)| *t).collect();
     let Some((kind, keys)) = SHAPE_KEYS.iter().find(|(t, _)| *t == s.kind) else {
         let list: Vec<String> = types.iter().map(|t| format!("\"{t}\"")).collect();
@@ -1183,7 +1337,7 @@ fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable, dx: f32) -> Result<(Shape, S
                 s.translate.unwrap_or([0.0; 3]),
                 "an offset in metres, added after scaling",
             )?;
-            let (shape, file) = mesh(ctx, path, text, scale, translate, dx)?;
+            let (shape, file) = mesh(ctx, path, text, scale, translate, shapes)?;
             let table = ShapeTable {
                 kind: "mesh".into(),
                 path: Some(file),
@@ -1230,7 +1384,7 @@ fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable, dx: f32) -> Result<(Shape, S
             let (shapes, tables): (Vec<_>, Vec<_>) = parts
                 .iter()
                 .enumerate()
-                .map(|(i, p)| shape(ctx, &path.key("parts").index(i), p, dx))
+                .map(|(i, p)| shape(ctx, &path.key("parts").index(i), p, shapes))
                 .collect::<Result<Vec<_>>>()?
                 .into_iter()
                 .unzip();
@@ -1246,15 +1400,85 @@ fn shape(ctx: &Ctx, path: &KeyPath, s: &ShapeTable, dx: f32) -> Result<(Shape, S
     Ok((shape, table))
 }
 
-/// Every body must overlap the domain and sample at least one particle, and all of them
-/// together must fit the memory limit.
+/// The colliders must leave at least one cell free at the start, or nothing can move.
+fn check_colliders(ctx: &Ctx, scene: &Scene) -> Result<()> {
+    let d = &scene.params.domain;
+    let covers = |cs: &[Collider]| !cs.is_empty() && free_cell(d, cs).is_none();
+    if !covers(&scene.colliders) {
+        return Ok(());
+    }
+    // Name the collider that completes the cover.
+    let i = (0..scene.colliders.len())
+        .find(|&i| covers(&scene.colliders[..=i]))
+        .unwrap_or(scene.colliders.len() - 1);
+    let size = d.size();
+    let what = if i == 0 {
+        "collider[0] fills".to_owned()
+    } else if covers(&scene.colliders[i..=i]) {
+        format!("collider[{i}] fills")
+    } else {
+        format!("collider[0] to collider[{i}] together fill")
+    };
+    Err(ctx.error(
+        &KeyPath::root().key("collider").index(i).key("shape"),
+        None,
+        format!(
+            "{what} every cell of the domain [0, {}] x [0, {}] x [0, {}]: no room is left for material to move",
+            size.x, size.y, size.z
+        ),
+    ))
+}
+
+/// A cell whose centre is outside every collider at time 0, if there is one: an octree
+/// descent that skips blocks a collider's SDF proves solid (SDFs are distance bounds).
+fn free_cell(d: &Domain, colliders: &[Collider]) -> Option<[usize; 3]> {
+    fn search(
+        lo: [usize; 3],
+        hi: [usize; 3],
+        dx: f32,
+        colliders: &[Collider],
+    ) -> Option<[usize; 3]> {
+        let centre = Vec3::new(
+            (lo[0] + hi[0]) as f32,
+            (lo[1] + hi[1]) as f32,
+            (lo[2] + hi[2]) as f32,
+        ) * (0.5 * dx);
+        let cells = [0, 1, 2].map(|a| hi[a] - lo[a]);
+        if cells == [1, 1, 1] {
+            let solid = colliders.iter().any(|c| c.sdf(centre, 0.0) < 0.0);
+            return (!solid).then_some(lo);
+        }
+        // Every cell centre of the block lies within `reach` of the block's centre.
+        let half = Vec3::new(
+            cells[0] as f32 - 1.0,
+            cells[1] as f32 - 1.0,
+            cells[2] as f32 - 1.0,
+        ) * (0.5 * dx);
+        let reach = half.length();
+        if colliders.iter().any(|c| c.sdf(centre, 0.0) < -reach) {
+            return None;
+        }
+        let a = (0..3).max_by_key(|&a| cells[a]).unwrap_or(0);
+        let mid = lo[a] + cells[a] / 2;
+        let (mut hi0, mut lo1) = (hi, lo);
+        hi0[a] = mid;
+        lo1[a] = mid;
+        search(lo, hi0, dx, colliders).or_else(|| search(lo1, hi, dx, colliders))
+    }
+    search([0; 3], d.resolution, d.cell_size, colliders)
+}
+
+/// Every body must overlap the domain, sample at least one particle and not lie wholly
+/// inside the colliders, and all of them together must fit the memory limit.
 fn check_bodies(ctx: &Ctx, scene: &Scene) -> Result<()> {
     let d = &scene.params.domain;
     let size = d.size();
     let dx = d.cell_size;
     let span = |a: usize| format!("[0, {}]", size[a]);
     let domain = format!("{} x {} x {}", span(0), span(1), span(2));
-    let cells: u64 = d.resolution.iter().map(|&n| n as u64).product();
+    let cells: f64 = d.resolution.iter().map(|&n| n as f64).product();
+    let smog = scene.makes_smog();
+    let mesh_samples = scene.estimate(0).mesh_samples as f64;
     let s = (scene.params.material.particles_per_cell as f64)
         .cbrt()
         .round();
@@ -1276,7 +1500,7 @@ fn check_bodies(ctx: &Ctx, scene: &Scene) -> Result<()> {
         // Upper bound on the samples, from the clipped bounding box.
         let boxed = (chi - clo) / dx * s as f32 + Vec3::splat(1.0);
         estimate += boxed.x as f64 * boxed.y as f64 * boxed.z as f64;
-        let total = cells as f64 * BYTES_PER_CELL as f64 + estimate * BYTES_PER_PARTICLE as f64;
+        let total = memory_bytes(cells, smog, estimate, mesh_samples);
         if total > MAX_MEMORY_BYTES as f64 {
             return Err(ctx.error(
                 &path,
@@ -1289,16 +1513,74 @@ fn check_bodies(ctx: &Ctx, scene: &Scene) -> Result<()> {
             ));
         }
     }
-    let counts = scene.body_counts();
-    if let Some(i) = counts.iter().position(|&n| n == 0) {
-        return Err(ctx.error(
+    let mut failure = None;
+    let mut i = 0;
+    scene.fill(|p| {
+        if failure.is_none() {
+            failure = body_problem(scene, i, p).map(|m| (i, m));
+        }
+        i += 1;
+    });
+    match failure {
+        Some((i, message)) => Err(ctx.error(
             &KeyPath::root().key("body").index(i).key("shape"),
             None,
-            format!(
-                "body[{i}] samples no particles: inside the domain it is thinner than the particle spacing {} m",
-                dx / s as f32
-            ),
+            message,
+        )),
+        None => Ok(()),
+    }
+}
+
+/// What is wrong with body `i`, sampled as `p`: no particles, or all inside solids.
+fn body_problem(scene: &Scene, i: usize, p: &Particles) -> Option<String> {
+    let dx = scene.params.domain.cell_size;
+    let s = scene.params.material.samples_per_axis();
+    if p.is_empty() {
+        return Some(format!(
+            "body[{i}] samples no particles: inside the domain it is thinner than the particle spacing {} m",
+            dx / s as f32
         ));
+    }
+    let solid = |x: &Vec3| scene.colliders.iter().position(|c| c.sdf(*x, 0.0) < 0.0);
+    let first = solid(&p.x[0])?;
+    if p.x.iter().all(|x| solid(x).is_some()) {
+        return Some(format!(
+            "body[{i}] lies inside the colliders (its first particle is inside collider[{first}]): every particle would start inside a solid"
+        ));
+    }
+    None
+}
+
+/// The grains emitters add over the run must fit the memory limit with everything else.
+fn check_emitters(ctx: &Ctx, scene: &Scene) -> Result<()> {
+    let p = &scene.params;
+    if p.emitters.is_empty() {
+        return Ok(());
+    }
+    let start = scene.body_counts().iter().sum::<usize>();
+    let base = scene.estimate(start);
+    let m = p.material.grain_mass(p.domain.cell_size) as f64;
+    let end = scene.frames as f64 / p.time.fps as f64;
+    let mut emitted = 0.0;
+    for (i, e) in p.emitters.iter().enumerate() {
+        emitted += emitter_grains(e, end, m);
+        let total = memory_bytes(
+            base.cells as f64,
+            scene.makes_smog(),
+            base.particles as f64 + emitted,
+            base.mesh_samples as f64,
+        );
+        if total > MAX_MEMORY_BYTES as f64 {
+            return Err(ctx.error(
+                &KeyPath::root().key("emitter").index(i).key("rate"),
+                Some(e.rate.to_string()),
+                format!(
+                    "the emitters up to here add about {emitted:.3e} grains of {m:.3e} kg in the run's {end} s, about {} with the rest; the limit is {}",
+                    bytes(total),
+                    bytes(MAX_MEMORY_BYTES as f64)
+                ),
+            ));
+        }
     }
     Ok(())
 }

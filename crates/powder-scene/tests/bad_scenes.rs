@@ -591,7 +591,7 @@ const CASES: &[(&str, &str, usize, &str, &str)] = &[
     ),
     (
         "bodies beyond memory",
-        "[domain]\nresolution = [512, 512, 512]\n[[body]]\nshape = { type = \"box\", min = [0, 0, 0], max = [5.12, 5.12, 5.12] }\n",
+        "[domain]\nresolution = [256, 256, 256]\n[[body]]\nshape = { type = \"box\", min = [0, 0, 0], max = [2.56, 2.56, 2.56] }\n",
         4,
         "body[0].shape",
         "GiB",

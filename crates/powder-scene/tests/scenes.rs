@@ -650,6 +650,43 @@ fn the_estimate_counts_cells_particles_and_bytes() {
     assert!(e.frame_bytes > 37 * n as u64);
 }
 
+/// Peak RSS of `powder run` measured on two threads: 64^3 cells and 240k grains with
+/// smog made, 170 MiB; 128^3 cells and 512 grains, transitions off, 450 MiB.
+#[test]
+fn the_estimate_is_within_fifteen_percent_of_measured_memory() {
+    let mib = |b: u64| b as f64 / (1 << 20) as f64;
+    let text = "[domain]\nresolution = [64, 64, 64]\n[[body]]\nshape = { type = \"box\", min = [0.01, 0.01, 0.01], max = [0.31, 0.26, 0.41] }\n";
+    let s = Scene::from_str(text, "b.toml").unwrap();
+    let e = s.estimate(s.particles().len());
+    assert_eq!(e.particles, 240_000);
+    assert!(
+        (mib(e.memory_bytes) / 170.0 - 1.0).abs() < 0.15,
+        "{}",
+        mib(e.memory_bytes)
+    );
+    let text = "[domain]\nresolution = [128, 128, 128]\n[transition]\nenabled = false\n";
+    let s = Scene::from_str(text, "e.toml").unwrap();
+    let e = s.estimate(512);
+    assert!(
+        (mib(e.memory_bytes) / 450.0 - 1.0).abs() < 0.15,
+        "{}",
+        mib(e.memory_bytes)
+    );
+}
+
+#[test]
+fn emitters_count_in_the_estimate() {
+    let text = "[time]\nfps = 10\nframes = 20\n[[emitter]]\nshape = { type = \"sphere\", center = [0.3, 0.5, 0.3], radius = 0.05 }\nrate = 0.2\nstart = 1\n";
+    let s = Scene::from_str(text, "em.toml").unwrap();
+    let e = s.estimate(0);
+    // 0.2 kg/s from 1 s to 2 s, grains of 2e-4 kg.
+    assert!((e.emitted as f64 - 1000.0).abs() <= 1.0, "{}", e.emitted);
+    let mut none = s.clone();
+    none.params.emitters.clear();
+    let added = e.memory_bytes - none.estimate(0).memory_bytes;
+    assert_eq!(added, e.emitted * powder_scene::BYTES_PER_PARTICLE);
+}
+
 #[test]
 fn the_readme_scene_example_is_a_valid_scene() {
     let readme = include_str!("../../../README.md");

@@ -290,29 +290,8 @@ impl MeshSdf {
             }
             tris.push(p);
         }
-        let (lo, hi) = mesh.bounds();
-        let margin = options.margin.max(1) as f32 * spacing;
-        let origin = lo - Vec3::splat(margin);
-        let extent = (hi + Vec3::splat(margin) - origin) / spacing;
-        let mut dims = [0usize; 3];
-        for a in 0..3 {
-            let n = extent[a].ceil() + 1.0;
-            if !(n.is_finite() && n < MAX_SAMPLES as f32) {
-                return Err(MeshError::Sdf(format!(
-                    "spacing {spacing} gives too many samples"
-                )));
-            }
-            dims[a] = (n as usize).max(2);
-        }
-        let total = dims
-            .iter()
-            .try_fold(1usize, |acc, &n| acc.checked_mul(n))
-            .filter(|&t| t <= MAX_SAMPLES)
-            .ok_or_else(|| {
-                MeshError::Sdf(format!(
-                    "{dims:?} samples at spacing {spacing}: more than {MAX_SAMPLES}"
-                ))
-            })?;
+        let (origin, dims) = Self::layout(mesh, spacing, options)?;
+        let total = dims.iter().product();
 
         let bvh = Bvh::build(&tris);
         let beta = options.winding_beta;
@@ -345,6 +324,50 @@ impl MeshSdf {
             dims,
             values,
         })
+    }
+
+    /// Where the samples of `mesh` at `spacing` would lie, without sampling: the grid's
+    /// origin and samples per axis. Errors as `try_new` for a spacing that is not
+    /// positive or more than `MAX_SAMPLES` samples, so that a caller can weigh the cost
+    /// (4 bytes a sample) before paying it.
+    pub fn layout(
+        mesh: &TriangleMesh,
+        spacing: f32,
+        options: SdfOptions,
+    ) -> Result<(Vec3, [usize; 3]), MeshError> {
+        if !(spacing.is_finite() && spacing > 0.0) {
+            return Err(MeshError::Sdf(format!(
+                "spacing {spacing} must be positive and finite"
+            )));
+        }
+        let (lo, hi) = mesh.bounds();
+        if !(lo.is_finite() && hi.is_finite()) {
+            return Err(MeshError::Sdf(
+                "the mesh has no finite vertices in use".into(),
+            ));
+        }
+        let margin = options.margin.max(1) as f32 * spacing;
+        let origin = lo - Vec3::splat(margin);
+        let extent = (hi + Vec3::splat(margin) - origin) / spacing;
+        let mut dims = [0usize; 3];
+        for a in 0..3 {
+            let n = extent[a].ceil() + 1.0;
+            if !(n.is_finite() && n < MAX_SAMPLES as f32) {
+                return Err(MeshError::Sdf(format!(
+                    "spacing {spacing} gives too many samples"
+                )));
+            }
+            dims[a] = (n as usize).max(2);
+        }
+        dims.iter()
+            .try_fold(1usize, |acc, &n| acc.checked_mul(n))
+            .filter(|&t| t <= MAX_SAMPLES)
+            .ok_or_else(|| {
+                MeshError::Sdf(format!(
+                    "{dims:?} samples at spacing {spacing}: more than {MAX_SAMPLES}"
+                ))
+            })?;
+        Ok((origin, dims))
     }
 
     /// Signed distance at `p`, m: trilinear inside the grid; outside it, the value at the
