@@ -159,6 +159,13 @@ impl Scene {
     /// scene's name unless the text sets `name`.
     #[allow(clippy::should_implement_trait)] // needs the file name, so not `FromStr`
     pub fn from_str(src: &str, file: &str) -> Result<Scene, SceneError> {
+        Self::from_str_within(src, file, MAX_MEMORY_BYTES)
+    }
+
+    /// `from_str` with another memory limit than `MAX_MEMORY_BYTES`: a scene whose
+    /// estimate (grid, mesh fields, particles, emitted grains) exceeds `max_memory` bytes
+    /// is refused before those are allocated.
+    pub fn from_str_within(src: &str, file: &str, max_memory: u64) -> Result<Scene, SceneError> {
         let doc = ImDocument::parse(src.to_owned()).map_err(|e| {
             let (line, column) = e.span().map_or((1, 1), |s| line_col(src, s.start));
             let message = e
@@ -182,6 +189,7 @@ impl Scene {
             file,
             src,
             root: root as &dyn toml_edit::TableLike,
+            max_memory,
         };
         let parsed: SceneFile = toml_edit::de::from_document(doc.clone()).map_err(|e| {
             let span = e.span();

@@ -11,7 +11,7 @@ use crate::schema::{
 };
 use crate::{
     emitter_grains, memory_bytes, Camera, Scene, BYTES_PER_CELL, BYTES_PER_MESH_SAMPLE,
-    BYTES_PER_SMOG_CELL, MAX_MEMORY_BYTES,
+    BYTES_PER_SMOG_CELL,
 };
 use powder::forces::{Emitter, Explosion, Wind, WindField};
 use powder::mesh::{MeshError, MeshSdf, SdfOptions, TriangleMesh};
@@ -33,11 +33,6 @@ const MIN_GRAIN_MASS: f64 = 1e-30;
 const MAX_GRAIN_MASS: f64 = 1e30;
 /// Largest OBJ file read, bytes.
 const MAX_OBJ_BYTES: u64 = 1 << 30;
-/// A mesh's distance field may have at most this many samples per grid cell (a mesh
-/// inside the domain has about 8), plus the slack below for small grids: beyond that the
-/// mesh reaches far outside the domain, and sampling it takes minutes.
-const MAX_MESH_SAMPLES_PER_CELL: f64 = 64.0;
-const MESH_SAMPLES_SLACK: f64 = (1u64 << 22) as f64;
 /// Smallest `transition.dust_mass`, as many dust per grain as `split_max` allows.
 const MIN_DUST_MASS: f64 = 1.0 / 64.0;
 
@@ -46,6 +41,8 @@ pub(crate) struct Ctx<'a> {
     pub file: &'a str,
     pub src: &'a str,
     pub root: &'a dyn TableLike,
+    /// Scenes whose memory estimate exceeds this are refused, bytes.
+    pub max_memory: u64,
 }
 
 impl Ctx<'_> {
@@ -228,7 +225,7 @@ pub(crate) fn build(ctx: &Ctx, file: &SceneFile, default_name: &str) -> Result<S
     // the tables that do write them.
     let mut written = Shapes {
         dx: params.domain.cell_size,
-        cells: params.domain.resolution.iter().map(|&n| n as f64).product(),
+        size: params.domain.size(),
         grid_bytes: memory_bytes(
             params.domain.resolution.iter().map(|&n| n as f64).product(),
             params.smog.enabled && params.transition.enabled && params.transition.smog,
@@ -318,7 +315,7 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
     let cells: f64 = res.iter().map(|&n| n as f64).product();
     let smog_on = f.smog.enabled && f.transition.enabled && f.transition.smog;
     let grid_bytes = memory_bytes(cells, smog_on, 0.0, 0.0);
-    if grid_bytes > MAX_MEMORY_BYTES as f64 {
+    if grid_bytes > ctx.max_memory as f64 {
         let per_cell = BYTES_PER_CELL + if smog_on { BYTES_PER_SMOG_CELL } else { 0 };
         return Err(ctx.error(
             &d.key("resolution"),
@@ -327,8 +324,8 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
                 "{cells:.3e} cells need about {} for the grid alone ({per_cell} B a cell{}); the limit is {} (about {:.3e} cells)",
                 bytes(grid_bytes),
                 if smog_on { " with smog" } else { "" },
-                bytes(MAX_MEMORY_BYTES as f64),
-                (MAX_MEMORY_BYTES / per_cell) as f64
+                bytes(ctx.max_memory as f64),
+                (ctx.max_memory.saturating_sub(crate::BASE_BYTES) / per_cell) as f64
             ),
         ));
     }
@@ -1117,7 +1114,7 @@ struct Shapes {
     dx: f32,
     /// Memory of the grid, bytes, and the mesh samples so far: meshes are weighed before
     /// they are sampled.
-    cells: f64,
+    size: Vec3,
     grid_bytes: f64,
     mesh_samples: f64,
     written: Vec<(Shape, ShapeTable)>,
@@ -1192,32 +1189,27 @@ fn mesh(
     let placed = obj.transformed(scale, translate);
     let spacing = shapes.dx * 0.5;
     let options = SdfOptions::default();
-    // Weigh the distance field before sampling it: a mesh scaled by mistake (an OBJ in
-    // millimetres read as metres) can ask for billions of samples. In f64, as
-    // `MeshSdf::layout` counts them (bounds plus a margin each side), without its limit.
-    let (lo, hi) = placed.bounds();
-    let pad = 2.0 * options.margin.max(1) as f64 + 2.0;
-    let samples = (0..3)
-        .map(|a| ((hi[a] as f64 - lo[a] as f64) / spacing as f64).ceil() + pad)
-        .product::<f64>();
+    // Sampled over the domain only: a mesh far larger than it (an OBJ in millimetres
+    // read as metres) costs no more than the domain. Weighed before it is sampled.
+    let region = Some((Vec3::ZERO, shapes.size));
+    let (_, dims) =
+        MeshSdf::layout_within(&placed, spacing, options, region).map_err(|e| bad(&e))?;
+    let samples = dims.iter().map(|&n| n as f64).product::<f64>();
     let total = shapes.grid_bytes + (shapes.mesh_samples + samples) * BYTES_PER_MESH_SAMPLE as f64;
-    let allowed = MAX_MESH_SAMPLES_PER_CELL * shapes.cells + MESH_SAMPLES_SLACK;
-    // NaN (no finite bounds) falls through to `layout`, which names the problem.
-    if total > MAX_MEMORY_BYTES as f64 || samples > allowed {
+    if total > ctx.max_memory as f64 {
         return Err(ctx.error(
             path,
             None,
             format!(
-                "the mesh spans [{}, {}] x [{}, {}] x [{}, {}] m: its distance field at dx/2 would need {samples:.3e} samples ({}), more than {MAX_MESH_SAMPLES_PER_CELL} per grid cell or the memory limit {}; check `scale` (OBJ units to metres)",
-                lo.x, hi.x, lo.y, hi.y, lo.z, hi.z,
+                "the mesh's distance field at dx/2 needs {samples:.3e} samples ({}), about {} with the grid and the meshes before it; the limit is {}",
                 bytes(samples * BYTES_PER_MESH_SAMPLE as f64),
-                bytes(MAX_MEMORY_BYTES as f64)
+                bytes(total),
+                bytes(ctx.max_memory as f64)
             ),
         ));
     }
-    let (_, dims) = MeshSdf::layout(&placed, spacing, options).map_err(|e| bad(&e))?;
-    let sdf = MeshSdf::try_new(&placed, spacing, options).map_err(|e| bad(&e))?;
-    shapes.mesh_samples += dims.iter().map(|&n| n as f64).product::<f64>();
+    let sdf = MeshSdf::try_new_within(&placed, spacing, options, region).map_err(|e| bad(&e))?;
+    shapes.mesh_samples += samples;
     let absolute = std::path::absolute(&file).unwrap_or(file);
     Ok((
         Shape::Mesh(Arc::new(sdf)),
@@ -1501,14 +1493,14 @@ fn check_bodies(ctx: &Ctx, scene: &Scene) -> Result<()> {
         let boxed = (chi - clo) / dx * s as f32 + Vec3::splat(1.0);
         estimate += boxed.x as f64 * boxed.y as f64 * boxed.z as f64;
         let total = memory_bytes(cells, smog, estimate, mesh_samples);
-        if total > MAX_MEMORY_BYTES as f64 {
+        if total > ctx.max_memory as f64 {
             return Err(ctx.error(
                 &path,
                 None,
                 format!(
                     "the bodies up to here may sample about {estimate:.3e} particles, about {} with the grid; the limit is {}",
                     bytes(total),
-                    bytes(MAX_MEMORY_BYTES as f64)
+                    bytes(ctx.max_memory as f64)
                 ),
             ));
         }
@@ -1570,14 +1562,14 @@ fn check_emitters(ctx: &Ctx, scene: &Scene) -> Result<()> {
             base.particles as f64 + emitted,
             base.mesh_samples as f64,
         );
-        if total > MAX_MEMORY_BYTES as f64 {
+        if total > ctx.max_memory as f64 {
             return Err(ctx.error(
                 &KeyPath::root().key("emitter").index(i).key("rate"),
                 Some(e.rate.to_string()),
                 format!(
                     "the emitters up to here add about {emitted:.3e} grains of {m:.3e} kg in the run's {end} s, about {} with the rest; the limit is {}",
                     bytes(total),
-                    bytes(MAX_MEMORY_BYTES as f64)
+                    bytes(ctx.max_memory as f64)
                 ),
             ));
         }

@@ -707,3 +707,44 @@ fn mutated_scenes_never_panic() {
         }
     }
 }
+
+/// Under a lower memory limit (the fuzzer reads scenes under 256 MiB), every part of the
+/// estimate refuses before it is allocated: the grid, a mesh's distance field, bodies,
+/// emitters.
+#[test]
+fn a_lower_memory_limit_refuses_each_part_of_the_estimate() {
+    let cube = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/cube.obj");
+    let mesh = format!(
+        "[domain]\nresolution = [64, 64, 64]\n[transition]\nenabled = false\n[[collider]]\nshape = {{ type = \"mesh\", path = \"{cube}\", scale = 0.6, translate = [0.02, 0.02, 0.02] }}\n"
+    );
+    let limit = 76 << 20;
+    let cases = [
+        ("[domain]\nresolution = [64, 64, 64]\n", "body", 2, "for the grid alone"),
+        (&mesh[..], "mesh", 6, "the mesh's distance field at dx/2 needs"),
+        (
+            "[domain]\nresolution = [32, 32, 32]\n[[body]]\nshape = { type = \"box\", min = [0, 0, 0], max = [0.32, 0.32, 0.32] }\n",
+            "bodies",
+            4,
+            "the bodies up to here may sample",
+        ),
+        (
+            "[domain]\nresolution = [32, 32, 32]\n[[emitter]]\nshape = { type = \"sphere\", center = [0.16, 0.16, 0.16], radius = 0.05 }\nrate = 100\n",
+            "emitter",
+            5,
+            "the emitters up to here add about",
+        ),
+    ];
+    for (text, what, line, phrase) in cases {
+        assert!(
+            Scene::from_str(text, "s.toml").is_ok(),
+            "{what}: refused at 16 GiB"
+        );
+        let err = Scene::from_str_within(text, "s.toml", limit).unwrap_err();
+        let msg = err.to_string();
+        assert_eq!(err.line(), Some(line), "{what}: {msg}");
+        assert!(
+            msg.contains(phrase) && msg.contains("76.0 MiB"),
+            "{what}: {msg}"
+        );
+    }
+}

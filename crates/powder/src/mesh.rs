@@ -269,6 +269,19 @@ impl MeshSdf {
         spacing: f32,
         options: SdfOptions,
     ) -> Result<Self, MeshError> {
+        Self::try_new_within(mesh, spacing, options, None)
+    }
+
+    /// `try_new` sampling only where the mesh bounds meet `region` (plus the margin): a
+    /// mesh much larger than the simulation domain costs no more than the domain. Values
+    /// inside the region are the same as without it; outside the sampled box `sdf` only
+    /// grows with the distance to it, whatever the mesh is there.
+    pub fn try_new_within(
+        mesh: &TriangleMesh,
+        spacing: f32,
+        options: SdfOptions,
+        region: Option<(Vec3, Vec3)>,
+    ) -> Result<Self, MeshError> {
         if !(spacing.is_finite() && spacing > 0.0) {
             return Err(MeshError::Sdf(format!(
                 "spacing {spacing} must be positive and finite"
@@ -290,12 +303,13 @@ impl MeshSdf {
             }
             tris.push(p);
         }
-        let (origin, dims) = Self::layout(mesh, spacing, options)?;
+        let (origin, dims) = Self::layout_within(mesh, spacing, options, region)?;
         let total = dims.iter().product();
+        let (mesh_lo, mesh_hi) = mesh.bounds();
 
         let bvh = Bvh::build(&tris);
         let beta = options.winding_beta;
-        let [nx, ny, nz] = dims;
+        let [nx, ny, _] = dims;
         // One x-row per task, in order: each sample starts its nearest-triangle search from
         // the previous sample's triangle, which prunes well and keeps the result independent
         // of the thread count.
@@ -310,10 +324,10 @@ impl MeshSdf {
                     let (d2, t) = bvh.nearest2(p, hint, stack);
                     hint = t;
                     let d = d2.sqrt();
-                    // The outer shell lies outside the mesh bounds: outside by definition.
-                    let shell = i == 0 || j == 0 || k == 0;
-                    let shell = shell || i + 1 == nx || j + 1 == ny || k + 1 == nz;
-                    let inside = !shell && bvh.winding(p, beta, stack).abs() > 0.5;
+                    // Outside the mesh bounds is outside by definition (the outer shell
+                    // always is, unless a region cuts the mesh).
+                    let beyond = p.cmplt(mesh_lo).any() || p.cmpgt(mesh_hi).any();
+                    let inside = !beyond && bvh.winding(p, beta, stack).abs() > 0.5;
                     *v = if inside { -d } else { d };
                 }
             },
@@ -335,16 +349,34 @@ impl MeshSdf {
         spacing: f32,
         options: SdfOptions,
     ) -> Result<(Vec3, [usize; 3]), MeshError> {
+        Self::layout_within(mesh, spacing, options, None)
+    }
+
+    /// `layout` of `try_new_within`.
+    pub fn layout_within(
+        mesh: &TriangleMesh,
+        spacing: f32,
+        options: SdfOptions,
+        region: Option<(Vec3, Vec3)>,
+    ) -> Result<(Vec3, [usize; 3]), MeshError> {
         if !(spacing.is_finite() && spacing > 0.0) {
             return Err(MeshError::Sdf(format!(
                 "spacing {spacing} must be positive and finite"
             )));
         }
-        let (lo, hi) = mesh.bounds();
+        let (mut lo, mut hi) = mesh.bounds();
         if !(lo.is_finite() && hi.is_finite()) {
             return Err(MeshError::Sdf(
                 "the mesh has no finite vertices in use".into(),
             ));
+        }
+        if let Some((rlo, rhi)) = region {
+            // Where the mesh misses the region on an axis, a flat slab at its nearest side.
+            // The start stays on the unclipped lattice, so that the samples are the same.
+            let start = lo.clamp(rlo, rhi.max(rlo));
+            let skip = ((start - lo) / spacing).floor().max(Vec3::ZERO);
+            lo += skip * spacing;
+            hi = hi.clamp(lo, rhi.max(lo));
         }
         let margin = options.margin.max(1) as f32 * spacing;
         let origin = lo - Vec3::splat(margin);

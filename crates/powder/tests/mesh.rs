@@ -602,3 +602,39 @@ fn timing_10k_triangles_64_cubed() {
         .iter()
         .all(|s| s.values() == a.values() || s.values() == b.values()));
 }
+
+/// A mesh far larger than the domain is sampled only over the domain (fuzzing found a
+/// torus scaled by mistake that took minutes): inside the region the values are those of
+/// the whole field, and the cost is that of the region.
+#[test]
+fn a_region_clips_the_samples_but_not_the_values_inside_it() {
+    let mesh = torus(48, 24, 1.0, 0.3).transformed(1.0, Vec3::new(0.5, 0.4, 0.6));
+    let h = 0.05;
+    let whole = MeshSdf::new(&mesh, h);
+    let region = (Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.8, 1.0));
+    let part = MeshSdf::try_new_within(&mesh, h, SdfOptions::default(), Some(region)).unwrap();
+    let count = |s: &MeshSdf| s.dims().iter().product::<usize>();
+    assert!(
+        count(&part) * 3 < count(&whole),
+        "{:?} {:?}",
+        part.dims(),
+        whole.dims()
+    );
+    // The sampled box holds where the mesh meets the region.
+    let (lo, hi) = part.bounds();
+    let (mlo, mhi) = mesh.bounds();
+    assert!(lo.cmple(mlo.max(region.0)).all(), "{lo}");
+    assert!(hi.cmpge(mhi.min(region.1)).all(), "{hi}");
+    let mut rng = powder::Rng::new(3);
+    for _ in 0..2000 {
+        let f = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
+        let p = region.0 + (region.1 - region.0) * f;
+        let (a, b) = (whole.sdf(p), part.sdf(p));
+        assert!((a - b).abs() < 1e-5, "at {p}: {a} whole, {b} clipped");
+    }
+    // A mesh that misses the region costs a slab, and is outside there.
+    let away = mesh.transformed(1.0, Vec3::new(10.0, 0.0, 0.0));
+    let slab = MeshSdf::try_new_within(&away, h, SdfOptions::default(), Some(region)).unwrap();
+    assert!(count(&slab) < count(&whole));
+    assert!(slab.sdf(Vec3::splat(0.5)) > 0.0);
+}
