@@ -177,7 +177,8 @@ fn check(s: &Simulation, first_new: u32, tol_cells: f32) -> Result<(), String> {
         return Err("NaN or inf in the particles or the smog".into());
     }
     let err = s.ledger.relative_error();
-    if !(err < 1e-9) {
+    // NaN fails too.
+    if err.is_nan() || err >= 1e-9 {
         return Err(format!("ledger error {err:e}: {:?}", s.ledger));
     }
     let dx = s.params.domain.cell_size;
@@ -237,7 +238,7 @@ fn config() -> Config {
         cases: 64,
         failure_persistence: None,
         rng_algorithm: RngAlgorithm::ChaCha,
-        rng_seed: RngSeed::Fixed(0x5eed_0f_9a1d),
+        rng_seed: RngSeed::Fixed(0x005e_ed0f_9a1d),
         // A failing case is shrunk a little, within a minute: whole runs are slow.
         max_shrink_iters: 64,
         max_shrink_time: 60_000,
