@@ -63,7 +63,8 @@ fn two_thousand_busy_frames_keep_mass_memory_and_particles() {
             min: Vec3::new(0.04, 0.02, 0.04),
             max: Vec3::new(0.36, 0.14, 0.36),
         },
-        Vec3::new(4.0, 0.0, 1.0),
+        // Below u_max: the grains split where the paddle and the explosions hit them.
+        Vec3::new(2.0, 0.0, 0.5),
         Vec3::ZERO,
         7,
     );
