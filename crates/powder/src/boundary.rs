@@ -32,18 +32,7 @@ pub fn advect_particles(
         .zip(particles.v.par_iter_mut())
         .map(|(x, v)| {
             *x += *v * dt;
-            for col in colliders {
-                let d = col.sdf(*x, time);
-                if d < 0.0 {
-                    let n = col.normal(*x, time, h);
-                    *x -= n * (d - margin);
-                    // The solid takes the approaching part of the velocity.
-                    let vn = (*v - col.velocity_at(*x, time)).dot(n);
-                    if vn < 0.0 {
-                        *v -= n * vn;
-                    }
-                }
-            }
+            push_out(x, v, colliders, time, margin, h);
             for a in 0..3 {
                 if x[a] < margin {
                     if open[2 * a] && x[a] < 0.0 {
@@ -79,6 +68,42 @@ pub fn advect_particles(
         .sum();
     particles.retain_mask(&keep);
     removed
+}
+
+/// Moves a point inside a collider to its surface (plus `margin`) along the SDF gradient
+/// (central differences of step `h`); the solid takes the approaching part of `v`.
+#[inline]
+fn push_out(x: &mut Vec3, v: &mut Vec3, colliders: &[Collider], time: f32, margin: f32, h: f32) {
+    for col in colliders {
+        let d = col.sdf(*x, time);
+        if d < 0.0 {
+            let n = col.normal(*x, time, h);
+            *x -= n * (d - margin);
+            let vn = (*v - col.velocity_at(*x, time)).dot(n);
+            if vn < 0.0 {
+                *v -= n * vn;
+            }
+        }
+    }
+}
+
+/// Pushes new particles (the transitions' dust, placed with jitter) out of the colliders
+/// as the advection does for all particles.
+pub fn push_out_of_solids(
+    particles: &mut Particles,
+    grid: &MacGrid,
+    colliders: &[Collider],
+    time: f32,
+) {
+    if colliders.is_empty() {
+        return;
+    }
+    let (margin, h) = (WALL_MARGIN * grid.dx, 0.25 * grid.dx);
+    particles
+        .x
+        .par_iter_mut()
+        .zip(particles.v.par_iter_mut())
+        .for_each(|(x, v)| push_out(x, v, colliders, time, margin, h));
 }
 
 /// Sets every face with a Solid side to the solid's velocity (zero for the walls and static

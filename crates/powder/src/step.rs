@@ -267,6 +267,8 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
                 .collect::<Vec<_>>(),
         );
     }
+    // New dust is jittered around its source: keep it out of the solids.
+    boundary::push_out_of_solids(&mut scratch.pending.spawn, grid, colliders, time + dt);
     particles.append(&mut scratch.pending.spawn);
     ledger.recount(particles);
     ledger.smog = smog.mass();

@@ -408,7 +408,6 @@ fn a_particle_where_two_colliders_overlap_gets_out() {
 /// cells deep, and stays there to the end of the substep and so of the frame: new
 /// particles are appended after `advect_particles` has pushed the others out.
 #[test]
-#[ignore = "bug in transition.rs: dust is spawned inside solids"]
 fn dust_made_by_transitions_is_not_placed_inside_solids() {
     let case = Case {
         cells: [12, 11, 9],
