@@ -41,6 +41,11 @@ impl Scratch {
     }
 }
 
+/// Loosest relative residual of the smog's projection. Its density moves by exact fluxes
+/// whatever divergence is left, so it needs less than the grains' volume does; 1e-4 is
+/// usual for smoke.
+const SMOG_TOLERANCE: f64 = 1e-4;
+
 /// What one substep did.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct SubstepReport {
@@ -227,7 +232,7 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
             let stats = smog.project(
                 grid,
                 &mut scratch.smog_solver,
-                s.pressure_tolerance,
+                s.pressure_tolerance.max(SMOG_TOLERANCE),
                 s.pressure_max_iterations,
             );
             // Smog density (Eq. 14): advection with settling, diffusion, dissipation.
