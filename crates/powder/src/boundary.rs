@@ -26,13 +26,14 @@ pub fn advect_particles(
     let margin = WALL_MARGIN * grid.dx;
     let open = grid.open;
     let h = 0.25 * grid.dx;
+    let (lo, hi) = free_box(grid);
     let keep: Vec<bool> = particles
         .x
         .par_iter_mut()
         .zip(particles.v.par_iter_mut())
         .map(|(x, v)| {
             *x += *v * dt;
-            push_out(x, v, colliders, time, margin, h);
+            let mut moved = push_out(x, v, colliders, time, margin, h);
             for a in 0..3 {
                 if x[a] < margin {
                     if open[2 * a] && x[a] < 0.0 {
@@ -41,6 +42,7 @@ pub fn advect_particles(
                     if !open[2 * a] {
                         x[a] = margin;
                         v[a] = v[a].max(0.0);
+                        moved = true;
                     }
                 } else if x[a] > size[a] - margin {
                     if open[2 * a + 1] && x[a] > size[a] {
@@ -49,8 +51,14 @@ pub fn advect_particles(
                     if !open[2 * a + 1] {
                         x[a] = size[a] - margin;
                         v[a] = v[a].min(0.0);
+                        moved = true;
                     }
                 }
+            }
+            // Pushed out through a wall, or from one collider into another: find the
+            // nearest free point instead.
+            if moved && !colliders.is_empty() {
+                escape(x, v, colliders, time, lo, hi, grid.dx);
             }
             // A non-finite particle stays, for the step's safety check to catch.
             true
@@ -72,16 +80,97 @@ pub fn advect_particles(
 
 /// Moves a point inside a collider to its surface (plus `margin`) along the SDF gradient
 /// (central differences of step `h`); the solid takes the approaching part of `v`.
+/// Returns whether it was inside one.
 #[inline]
-fn push_out(x: &mut Vec3, v: &mut Vec3, colliders: &[Collider], time: f32, margin: f32, h: f32) {
+fn push_out(
+    x: &mut Vec3,
+    v: &mut Vec3,
+    colliders: &[Collider],
+    time: f32,
+    margin: f32,
+    h: f32,
+) -> bool {
+    let mut pushed = false;
     for col in colliders {
         let d = col.sdf(*x, time);
         if d < 0.0 {
+            pushed = true;
             let n = col.normal(*x, time, h);
             *x -= n * (d - margin);
             let vn = (*v - col.velocity_at(*x, time)).dot(n);
             if vn < 0.0 {
                 *v -= n * vn;
+            }
+        }
+    }
+    pushed
+}
+
+/// The box particles may occupy: within `WALL_MARGIN` cells of closed walls, up to the
+/// open sides.
+fn free_box(grid: &MacGrid) -> (Vec3, Vec3) {
+    let (size, margin) = (grid.size(), WALL_MARGIN * grid.dx);
+    let mut lo = Vec3::ZERO;
+    let mut hi = size;
+    for a in 0..3 {
+        if !grid.open[2 * a] {
+            lo[a] = margin;
+        }
+        if !grid.open[2 * a + 1] {
+            hi[a] = size[a] - margin;
+        }
+    }
+    (lo, hi)
+}
+
+/// Whether `x` is inside any collider.
+#[inline]
+fn in_solid(x: Vec3, colliders: &[Collider], time: f32) -> bool {
+    colliders.iter().any(|c| c.sdf(x, time) < 0.0)
+}
+
+/// Cells searched by `escape` before it gives up: quarter-cell steps up to 4, then whole
+/// cells up to this.
+const ESCAPE_CELLS: usize = 16;
+
+/// For a particle still inside a collider after the push-out (whose normal led through a
+/// closed wall, or into another collider): moves it to the nearest free point of the box
+/// `lo..hi` found along the 26 axis and diagonal directions, and takes away the part of its
+/// velocity going back in.
+fn escape(
+    x: &mut Vec3,
+    v: &mut Vec3,
+    colliders: &[Collider],
+    time: f32,
+    lo: Vec3,
+    hi: Vec3,
+    dx: f32,
+) {
+    if !x.is_finite() || !in_solid(*x, colliders, time) {
+        return;
+    }
+    let distances = (1..=16)
+        .map(|q| q as f32 * 0.25 * dx)
+        .chain((5..=ESCAPE_CELLS).map(|c| c as f32 * dx));
+    for dist in distances {
+        for dk in -1i32..=1 {
+            for dj in -1i32..=1 {
+                for di in -1i32..=1 {
+                    let d = Vec3::new(di as f32, dj as f32, dk as f32);
+                    if d == Vec3::ZERO {
+                        continue;
+                    }
+                    let dir = d.normalize();
+                    let y = (*x + dir * dist).clamp(lo, hi);
+                    if !in_solid(y, colliders, time) {
+                        *x = y;
+                        let vn = v.dot(dir);
+                        if vn < 0.0 {
+                            *v -= dir * vn;
+                        }
+                        return;
+                    }
+                }
             }
         }
     }
@@ -99,11 +188,17 @@ pub fn push_out_of_solids(
         return;
     }
     let (margin, h) = (WALL_MARGIN * grid.dx, 0.25 * grid.dx);
+    let (lo, hi) = free_box(grid);
     particles
         .x
         .par_iter_mut()
         .zip(particles.v.par_iter_mut())
-        .for_each(|(x, v)| push_out(x, v, colliders, time, margin, h));
+        .for_each(|(x, v)| {
+            if push_out(x, v, colliders, time, margin, h) {
+                *x = x.clamp(lo, hi);
+                escape(x, v, colliders, time, lo, hi, grid.dx);
+            }
+        });
 }
 
 /// Sets every face with a Solid side to the solid's velocity (zero for the walls and static

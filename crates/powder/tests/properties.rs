@@ -364,7 +364,6 @@ fn lone_particle(x: Vec3, colliders: Vec<Collider>, steps: usize) -> Vec<f32> {
 /// clamps it back to y = 1e-3 dx: inside again, every substep, at rest for ever. The
 /// survey (300 random scenes) found two such particles, stuck 0.19 and 0.49 cells deep.
 #[test]
-#[ignore = "bug in boundary::advect_particles: a particle inside a collider that crosses a closed wall never gets out"]
 fn a_particle_inside_a_collider_that_crosses_a_wall_gets_out() {
     let floor = Shape::Box {
         min: Vec3::new(-0.1, -0.02, -0.1),
@@ -385,7 +384,6 @@ fn a_particle_inside_a_collider_that_crosses_a_wall_gets_out() {
 /// out along its own normal, into the other; after both it is where it was. The survey
 /// found one, stuck 0.47 cells deep.
 #[test]
-#[ignore = "bug in boundary::advect_particles: a particle where two colliders overlap never gets out"]
 fn a_particle_where_two_colliders_overlap_gets_out() {
     let a = Shape::Box {
         min: Vec3::new(0.02, 0.02, 0.02),
