@@ -84,6 +84,18 @@ impl Particles {
         gather(&mut self.id, order);
     }
 
+    /// A copy made in parallel (the retry snapshot takes one every substep).
+    pub fn par_clone(&self) -> Particles {
+        Particles {
+            x: par_copy(&self.x),
+            v: par_copy(&self.v),
+            c: par_copy(&self.c),
+            m: par_copy(&self.m),
+            kind: par_copy(&self.kind),
+            id: par_copy(&self.id),
+        }
+    }
+
     /// Total mass, kg, summed in f64.
     pub fn total_mass(&self) -> f64 {
         self.m.iter().map(|&m| m as f64).sum()
@@ -113,4 +125,12 @@ impl Particles {
     pub fn count_of(&self, kind: Kind) -> usize {
         self.kind.iter().filter(|k| **k == kind).count()
     }
+}
+
+/// `v.clone()`, copied in parallel.
+pub fn par_copy<T: Copy + Send + Sync>(v: &[T]) -> Vec<T> {
+    use rayon::prelude::*;
+    let mut out = Vec::with_capacity(v.len());
+    out.par_extend(v.par_iter().copied());
+    out
 }

@@ -4,7 +4,7 @@ use crate::error::Error;
 use crate::grid::{Label, MacGrid, Region};
 use crate::ledger::Ledger;
 use crate::params::Params;
-use crate::particles::Particles;
+use crate::particles::{par_copy, Particles};
 use crate::smog::SmogField;
 use crate::solids::Collider;
 use crate::step::{self, Scratch, SubstepReport};
@@ -202,10 +202,10 @@ struct Snapshot {
 impl Snapshot {
     fn take(s: &Simulation) -> Self {
         Self {
-            particles: s.particles.clone(),
-            rho: s.smog.rho.clone(),
-            smog_vel: [0, 1, 2].map(|a| s.smog.vel[a].data.clone()),
-            smog_p: s.smog.p.clone(),
+            particles: s.particles.par_clone(),
+            rho: par_copy(&s.smog.rho),
+            smog_vel: [0, 1, 2].map(|a| par_copy(&s.smog.vel[a].data)),
+            smog_p: par_copy(&s.smog.p),
             smog_band: (s.smog.band.clone(), s.smog.region, s.smog.rested),
             pressure: s.grid.pressure.clone(),
             label: s.grid.label.clone(),
