@@ -86,52 +86,20 @@ fn load_average() -> Option<f64> {
     s.split_whitespace().next()?.parse().ok()
 }
 
-/// ms per stage, named as in the tables.
-#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
-pub struct Stages {
-    pub advect: f64,
-    pub forces: f64,
-    pub sort: f64,
-    pub p2g: f64,
-    pub label: f64,
-    pub pressure: f64,
-    pub granular: f64,
-    pub g2p: f64,
-    pub transition: f64,
-    pub smog: f64,
-}
-
-impl Stages {
-    fn from_times(t: &StageTimes) -> Self {
-        Self {
-            advect: t.advect,
-            forces: t.forces,
-            sort: t.sort,
-            p2g: t.p2g,
-            label: t.label,
-            pressure: t.pressure,
-            granular: t.granular,
-            g2p: t.g2p,
-            transition: t.transition,
-            smog: t.smog,
-        }
-    }
-
-    /// In `STAGE_NAMES` order.
-    fn array(&self) -> [f64; 10] {
-        [
-            self.advect,
-            self.forces,
-            self.sort,
-            self.p2g,
-            self.label,
-            self.pressure,
-            self.granular,
-            self.g2p,
-            self.transition,
-            self.smog,
-        ]
-    }
+/// ms per stage in `STAGE_NAMES` order.
+fn stage_array(t: &StageTimes) -> [f64; 10] {
+    [
+        t.advect,
+        t.forces,
+        t.sort,
+        t.p2g,
+        t.label,
+        t.pressure,
+        t.granular,
+        t.g2p,
+        t.transition,
+        t.smog,
+    ]
 }
 
 /// One frame as measured.
@@ -150,7 +118,7 @@ pub struct FrameRow {
     /// After the frame.
     pub particles: usize,
     /// Summed over the substeps.
-    pub stage_ms: Stages,
+    pub stage_ms: StageTimes,
 }
 
 /// One scene's run: what `bench --one` prints as one JSON line.
@@ -228,7 +196,7 @@ fn measure(
             retries: r.retries,
             cfl_violations: r.cfl_violations,
             particles: sim.particles.len(),
-            stage_ms: Stages::from_times(&r.stage_ms),
+            stage_ms: r.stage_ms,
         };
         each(&row);
         rec.frames.push(row);
@@ -291,7 +259,7 @@ pub fn summarise(rec: &Record, from: u32, to: u32) -> Option<Summary> {
     let sub: f64 = w.iter().map(|f| f.substeps as f64).sum::<f64>().max(1.0);
     let mut stages = [0.0; 10];
     for f in w {
-        for (s, v) in stages.iter_mut().zip(f.stage_ms.array()) {
+        for (s, v) in stages.iter_mut().zip(stage_array(&f.stage_ms)) {
             *s += v;
         }
     }
@@ -1066,7 +1034,7 @@ fn builtin(args: &BenchArgs) -> Result<(), Failure> {
             f.substeps as f64,
             f.ms,
             f.ms / sub,
-            f.stage_ms.array().map(|t| t / sub),
+            stage_array(&f.stage_ms).map(|t| t / sub),
             f.pressure_iterations as f64 / sub,
             f.particles as f64,
         );

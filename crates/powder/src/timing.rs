@@ -1,10 +1,10 @@
 //! Per-stage wall-clock counters (rapier's `counters.stages`), reported in `stats.jsonl`.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
 /// Milliseconds spent in each stage of the step, summed over the substeps of a frame.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StageTimes {
     pub advect: f64,
     pub forces: f64,
