@@ -1,10 +1,11 @@
 //! `powder bench`: the columns and JSON keys it promises, and its one-line errors.
 //! Timings are not checked: the machine may be loaded.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::PathBuf;
 
-const BIN: &str = env!("CARGO_BIN_EXE_powder");
+mod common;
+
+use common::{powder, text};
 
 /// 16^3 cells of 1 cm, a cylinder of about 2k grains.
 const TINY: &str = r#"
@@ -19,24 +20,9 @@ shape = { type = "cylinder", base = [0.08, 0.0, 0.08], radius = 0.04, height = 0
 
 /// A folder holding tiny.toml.
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("powder-bench-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("bench", name);
     std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
     dir
-}
-
-fn powder(args: &[&str], cwd: &Path) -> Output {
-    Command::new(BIN)
-        .args(args)
-        .current_dir(cwd)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .unwrap()
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
 }
 
 fn has_all(s: &str, words: &[&str]) {

@@ -1,9 +1,10 @@
 //! The `powder` command end to end: files written, exit codes, one-line errors.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-const BIN: &str = env!("CARGO_BIN_EXE_powder");
+mod common;
+
+use common::{powder, text};
 
 /// 16^3 cells of 1 cm, a cylinder of about 2k grains, 3 frames.
 const TINY: &str = r#"
@@ -19,23 +20,7 @@ shape = { type = "cylinder", base = [0.08, 0.0, 0.08], radius = 0.04, height = 0
 "#;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("powder-cli-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn powder(args: &[&str], cwd: &Path) -> Output {
-    Command::new(BIN)
-        .args(args)
-        .current_dir(cwd)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .unwrap()
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
+    common::scratch("cli", name)
 }
 
 fn frames_in(dir: &Path) -> Vec<String> {

@@ -5,7 +5,9 @@ use powder_render::Image;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-const BIN: &str = env!("CARGO_BIN_EXE_powder");
+mod common;
+
+use common::{powder, BIN};
 
 /// 16^3 cells of 1 cm, a small cylinder of grains; `{name}` and `{transfer}` filled in.
 /// No smog: these tests bring their own smog frames, so they test the renderer only.
@@ -26,19 +28,7 @@ shape = { type = "cylinder", base = [0.08, 0.0, 0.08], radius = 0.04, height = 0
 "#;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("powder-render-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn powder(args: &[&str], cwd: &Path) -> Output {
-    Command::new(BIN)
-        .args(args)
-        .current_dir(cwd)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .unwrap()
+    common::scratch("render", name)
 }
 
 fn ok(o: &Output) {

@@ -3,16 +3,15 @@
 
 use powder::Simulation;
 use powder_scene::Scene;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
-const BIN: &str = env!("CARGO_BIN_EXE_powder");
+mod common;
+
+use common::BIN;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("powder-validate-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("validate", name)
 }
 
 /// Writes `text` as `name.toml` in a fresh folder and validates it: (stdout, the scene).
