@@ -63,8 +63,8 @@ pub struct SubstepReport {
 ///
 /// The smog's speed does not count (DESIGN §2 says it should): its advection is stable at
 /// any step (semi-Lagrangian velocity, density in as many flux passes as its Courant
-/// number needs), and in Throwing a 15-80 m/s jet of air along a wall, where the heap
-/// forces the air it displaces through gaps, took the step to 59 substeps a frame.
+/// number needs). In Throwing the smog's fastest faces run at about 6 m/s, twice the
+/// grains, and counting them would double the substeps for no gain in stability.
 pub fn cfl_dt(sim: &Simulation) -> f32 {
     let vmax = sim
         .particles
@@ -202,8 +202,9 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
     }
     if smog_present {
         let sp = &params.smog;
-        smog_stats = timed(&mut t.smog, || {
-            // Lines 10-13: smog velocity (Eq. 13): advection, forces, drag, projection.
+        let smog_start = std::time::Instant::now();
+        // Lines 10-13: smog velocity (Eq. 13): advection, forces, drag, projection.
+        timed(&mut t.smog_velocity, || {
             smog.update_band();
             smog.rest_outside_band();
             smog.advect_velocity(dt);
@@ -228,19 +229,23 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
                 sp.particle_drag,
                 dt,
             );
+        });
+        smog_stats = timed(&mut t.smog_project, || {
             let s = &params.solver;
-            let stats = smog.project(
+            smog.project(
                 grid,
                 &mut scratch.smog_solver,
                 s.pressure_tolerance.max(SMOG_TOLERANCE),
                 s.pressure_max_iterations,
-            );
-            // Smog density (Eq. 14): advection with settling, diffusion, dissipation.
+            )
+        });
+        // Smog density (Eq. 14): advection with settling, diffusion, dissipation.
+        timed(&mut t.smog_density, || {
             ledger.outflow += smog.advect_density(grid, sp.settling_speed, dt);
             smog.diffuse(grid, sp.diffusion, dt);
             ledger.dissipated += smog.dissipate(sp.dissipation, dt);
-            stats
         });
+        t.smog += smog_start.elapsed().as_secs_f64() * 1e3;
         // Lines 14-15: smog to dust (Eq. 17).
         if rules.enabled {
             let r = timed(&mut t.transition, || {

@@ -16,8 +16,17 @@ pub struct StageTimes {
     pub g2p: f64,
     /// Particles to smog and dust, and smog to dust (Sec. 5).
     pub transition: f64,
-    /// Smog velocity and density (Eq. 13-14).
+    /// Smog velocity and density (Eq. 13-14), the sum of the three below.
     pub smog: f64,
+    /// Of `smog`: advection of `u_d`, drag, kicks and the particles' drag (Eq. 13).
+    #[serde(default)]
+    pub smog_velocity: f64,
+    /// Of `smog`: the projection of `u_d` (Eq. 13).
+    #[serde(default)]
+    pub smog_project: f64,
+    /// Of `smog`: density advection, diffusion and dissipation (Eq. 14).
+    #[serde(default)]
+    pub smog_density: f64,
     pub total: f64,
 }
 
@@ -33,6 +42,9 @@ impl StageTimes {
         self.g2p += o.g2p;
         self.transition += o.transition;
         self.smog += o.smog;
+        self.smog_velocity += o.smog_velocity;
+        self.smog_project += o.smog_project;
+        self.smog_density += o.smog_density;
         self.total += o.total;
     }
 
@@ -48,6 +60,9 @@ impl StageTimes {
             g2p: self.g2p * s,
             transition: self.transition * s,
             smog: self.smog * s,
+            smog_velocity: self.smog_velocity * s,
+            smog_project: self.smog_project * s,
+            smog_density: self.smog_density * s,
             total: self.total * s,
         }
     }
