@@ -408,10 +408,12 @@ impl SmogField {
         self.update_faces(|a, x, u| *u += kick(x)[a]);
     }
 
-    /// Makes `u_d` divergence-free in the band: colliders and walls are still solids,
-    /// Material cells are solids moving with the grains (their faces take the grain grid's
-    /// velocity), open sides are free, and so is the still air beyond the band (`p = 0`
-    /// there, as at an open side). Returns the solve's statistics.
+    /// Makes `u_d` divergence-free in the band: colliders and walls are still solids, open
+    /// sides are free, and so is the still air beyond the band (`p = 0` there, as at an
+    /// open side). Material cells are porous: their faces start from the grains' velocity,
+    /// so moving sand pushes the air, but the air may pass through the sand. Sand is about
+    /// 40% air; as impermeable moving solids (DESIGN §2 step 11) a heap had to force the air
+    /// it displaced through one-cell gaps at 10-80 m/s. Returns the solve's statistics.
     pub fn project(
         &mut self,
         grid: &MacGrid,
@@ -426,11 +428,11 @@ impl SmogField {
         for_each_in(&mut self.cells, n, region, |c, _, cell| {
             *cell = match (band[c], grid.label[c]) {
                 (false, _) => Cell::Air,
-                (true, Label::Air) => Cell::Fluid,
-                (true, _) => Cell::Solid,
+                (true, Label::Solid) => Cell::Solid,
+                (true, _) => Cell::Fluid,
             };
         });
-        // Faces touching a solid take its velocity: the grains' where Material, else zero.
+        // Faces touching a solid are at rest; faces touching sand take the grains' velocity.
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (cells, open) = (&self.cells, self.open);
@@ -456,14 +458,8 @@ impl SmogField {
                 for (lo, s) in [(true, side(true)), (false, side(false))] {
                     match s {
                         None => touches_solid |= !open[2 * a + usize::from(!lo)],
-                        Some(c) if cells[c] == Cell::Solid => {
-                            if grid.label[c] == Label::Fluid {
-                                touches_material = true;
-                            } else {
-                                touches_solid = true;
-                            }
-                        }
-                        Some(_) => {}
+                        Some(c) if cells[c] == Cell::Solid => touches_solid = true,
+                        Some(c) => touches_material |= grid.label[c] == Label::Fluid,
                     }
                 }
                 if touches_solid {

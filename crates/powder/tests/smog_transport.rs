@@ -121,3 +121,52 @@ fn still_smog_falls_at_the_settling_speed_and_ends_as_dust_on_the_floor() {
         s.ledger.relative_error()
     );
 }
+
+/// Eq. 13 with sand porous to the air: a slab of grains falling at 1 m/s over all of a
+/// closed box but a one-cell gap at one wall. Were the grains impermeable, the air under
+/// them would have to leave through the gap at about 20 m/s; air that passes through the
+/// sand moves at about the sand's speed.
+#[test]
+fn sand_falling_through_smog_does_not_jet_the_air_through_gaps() {
+    use powder::grid::Label;
+    let n = 20;
+    let p = params([n, n, n], 0.01);
+    let mut s = sim(p, vec![], Particles::default());
+    s.smog.rho.iter_mut().for_each(|r| *r = 1e-3);
+    let (grid, smog) = (&mut s.grid, &mut s.smog);
+    for k in 0..n {
+        for j in 8..12 {
+            for i in 1..n {
+                let c = grid.cell(i, j, k);
+                grid.label[c] = Label::Fluid;
+            }
+        }
+    }
+    // The grains' velocity on every face of the slab, -1 m/s down.
+    let v = &mut grid.vel[1];
+    for k in 0..n {
+        for j in 8..=12 {
+            for i in 1..n {
+                let idx = v.idx(i, j, k);
+                v.data[idx] = -1.0;
+            }
+        }
+    }
+    smog.update_band();
+    let mut solver = powder_pressure::PoissonSolver::new(grid.n, grid.pressure_boundary());
+    let stats = smog.project(grid, &mut solver, 1e-6, 500);
+    assert!(stats.relative_residual <= 1e-5, "{stats:?}");
+    let fastest = (0..3)
+        .flat_map(|a| smog.vel[a].data.iter())
+        .fold(0.0f32, |m, u| m.max(u.abs()));
+    println!("fastest smog face {fastest:.2} m/s");
+    assert!(fastest < 2.0, "the air jets at {fastest} m/s");
+    // Still divergence-free in every cell.
+    for c in 0..smog.rho.len() {
+        assert!(
+            smog.divergence(c).abs() < 1e-2,
+            "div {} in {c}",
+            smog.divergence(c)
+        );
+    }
+}
