@@ -283,6 +283,7 @@ impl Simulation {
         self.smog.p = smog_p;
         self.smog.band = band;
         [self.smog.region, self.smog.rested] = regions;
+        self.smog.refresh_spans();
         self.frame_failed = false;
         Ok(header)
     }

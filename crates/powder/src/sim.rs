@@ -224,6 +224,7 @@ impl Snapshot {
         }
         s.smog.p = self.smog_p;
         (s.smog.band, s.smog.region, s.smog.rested) = self.smog_band;
+        s.smog.refresh_spans();
         s.grid.pressure = self.pressure;
         s.grid.label = self.label;
         s.ledger = self.ledger;

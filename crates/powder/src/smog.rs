@@ -9,7 +9,7 @@
 //! transitions rely on.
 
 use crate::grid::kernel::Stencil;
-use crate::grid::region::{for_each_in, nodes_of, Region};
+use crate::grid::region::{for_each_in, Region, RowSpans};
 use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
 use glam::Vec3;
 use powder_pressure::{Cell, PoissonSolver, SolveStats};
@@ -24,8 +24,10 @@ const MAX_COURANT: f32 = 0.9;
 const DIFFUSION_SWEEPS: usize = 8;
 /// Density below which smog is quiet, kg/m^3: it keeps its mass but is not moved, so the
 /// tails that diffusion spreads over the whole domain (down to 1e-300) cost nothing.
-/// Visible dust is around 1e-3 kg/m^3; one dust particle in a cell is about 0.1.
-pub const QUIET_DENSITY: f64 = 1e-9;
+/// Visible dust is around 1e-3 kg/m^3 (`rho_dis`); one dust particle in a cell is about
+/// 0.1. In Throwing at frame 12 the smog between 1e-9 and 1e-6 is 1e-5 of its mass but
+/// a quarter of its cells.
+pub const QUIET_DENSITY: f64 = 1e-6;
 
 /// The smog state and its reused buffers.
 #[derive(Clone)]
@@ -48,6 +50,8 @@ pub struct SmogField {
     pub region: Region,
     /// The region whose faces `rest_outside_band` last cleared.
     pub(crate) rested: Region,
+    /// The band's cells and their neighbours, row by row: what the passes visit.
+    spans: RowSpans,
     /// Per-pass fluxes, in density units of the upwind cell, one lattice per axis.
     flux: [Vec<f64>; 3],
     cells: Vec<Cell>,
@@ -75,6 +79,7 @@ impl SmogField {
             band: vec![false; cells],
             region: Region::default(),
             rested: Region::default(),
+            spans: RowSpans::new(n),
             cells: vec![Cell::Air; cells],
             rhs: vec![0.0; cells],
             p: vec![0.0; cells],
@@ -277,6 +282,7 @@ impl SmogField {
         for_each_in(&mut self.band, n, old, |_, _, b| *b = false);
         let Some(active) = active else {
             self.region = Region::default();
+            self.spans.dilated(&self.band, self.region);
             return;
         };
         let grown = active.grown(BAND, n);
@@ -298,6 +304,12 @@ impl SmogField {
             });
         }
         self.region = grown.grown(1, n);
+        self.spans.dilated(&self.band, grown);
+    }
+
+    /// Recomputes the runs the passes visit from `band` and `region` (after a restore).
+    pub(crate) fn refresh_spans(&mut self) {
+        self.spans.dilated(&self.band, self.region);
     }
 
     /// Largest `|u_a|` on the faces of lattice `a` next to smog denser than
@@ -306,7 +318,8 @@ impl SmogField {
     fn max_face_speed(&self, a: usize) -> f32 {
         let (rho, n, f) = (&self.rho, self.n, &self.vel[a]);
         let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
-        nodes_of(self.region.faces(a))
+        self.spans
+            .nodes(Some(a), self.region.faces(a))
             .filter(|&q| {
                 let mut lo = q;
                 (q[a] < n[a] && rho[lin(q)] > QUIET_DENSITY)
@@ -337,14 +350,15 @@ impl SmogField {
     /// Eq. 13, advection of `u_d` by itself: semi-Lagrangian MacCormack, clamped to the
     /// values around the departure point so it cannot overshoot (Selle et al. 2008).
     pub fn advect_velocity(&mut self, dt: f32) {
-        let dx = self.dx;
+        let (dx, inv_dx) = (self.dx, 1.0 / self.dx);
         let src = self.vel.clone();
-        let (band, n) = (&self.band, self.n);
+        let (band, n, spans) = (&self.band, self.n, &self.spans);
         for a in 0..3 {
             let dims = src[a].dims;
             let off = face_offset(a);
-            for_each_in(
+            spans.for_each(
                 &mut self.vel[a].data,
+                Some(a),
                 dims,
                 self.region.faces(a),
                 |idx, f, o| {
@@ -356,11 +370,18 @@ impl SmogField {
                         return;
                     }
                     let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
-                    let back = x - u * dt;
-                    let (u_back, lo, hi) = interpolate_with_bounds(&src, back, dx, a);
+                    let back = Point::locate(x - u * dt, inv_dx, n);
+                    let (forward, lo, hi) = back.sample_with_bounds(&src[a], a);
+                    let mut u_back = Vec3::ZERO;
+                    for b in 0..3 {
+                        u_back[b] = if b == a {
+                            forward
+                        } else {
+                            back.sample(&src[b], b)
+                        };
+                    }
                     // Trace forward from the departure point and correct by half the error.
-                    let again = sample_with_bounds(&src[a], back + u_back * dt, dx, a).0;
-                    let forward = u_back[a];
+                    let again = Point::locate(back.x + u_back * dt, inv_dx, n).sample(&src[a], a);
                     let corrected = forward + 0.5 * (src[a].data[idx] - again);
                     // `lo > hi` only when the samples are NaN: leave that to the step's check.
                     *o = if lo <= hi {
@@ -376,12 +397,13 @@ impl SmogField {
     /// Calls `f(axis, face position, velocity)` on every face of the band, in parallel.
     fn update_faces(&mut self, f: impl Fn(usize, Vec3, &mut f32) + Sync) {
         let dx = self.dx;
-        let (band, n) = (&self.band, self.n);
+        let (band, n, spans) = (&self.band, self.n, &self.spans);
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let off = face_offset(a);
-            for_each_in(
+            spans.for_each(
                 &mut self.vel[a].data,
+                Some(a),
                 dims,
                 self.region.faces(a),
                 |_, c, u| {
@@ -423,9 +445,9 @@ impl SmogField {
     ) -> SolveStats {
         debug_assert_eq!(self.solver_dims, grid.n);
         let (n, dx, region) = (self.n, self.dx, self.region);
-        let band = &self.band;
+        let (band, spans) = (&self.band, &self.spans);
         self.cells.par_iter_mut().for_each(|c| *c = Cell::Air);
-        for_each_in(&mut self.cells, n, region, |c, _, cell| {
+        spans.for_each(&mut self.cells, None, n, region, |c, _, cell| {
             *cell = match (band[c], grid.label[c]) {
                 (false, _) => Cell::Air,
                 (true, Label::Solid) => Cell::Solid,
@@ -437,42 +459,48 @@ impl SmogField {
             let dims = self.vel[a].dims;
             let (cells, open) = (&self.cells, self.open);
             let grain = &grid.vel[a].data;
-            for_each_in(&mut self.vel[a].data, dims, region.faces(a), |idx, f, u| {
-                if !face_in_band(band, n, a, f) {
-                    return;
-                }
-                let side = |lo: bool| -> Option<usize> {
-                    let mut c = f;
-                    if lo {
-                        if f[a] == 0 {
+            spans.for_each(
+                &mut self.vel[a].data,
+                Some(a),
+                dims,
+                region.faces(a),
+                |idx, f, u| {
+                    if !face_in_band(band, n, a, f) {
+                        return;
+                    }
+                    let side = |lo: bool| -> Option<usize> {
+                        let mut c = f;
+                        if lo {
+                            if f[a] == 0 {
+                                return None;
+                            }
+                            c[a] -= 1;
+                        } else if f[a] == n[a] {
                             return None;
                         }
-                        c[a] -= 1;
-                    } else if f[a] == n[a] {
-                        return None;
+                        Some(c[0] + n[0] * (c[1] + n[1] * c[2]))
+                    };
+                    let mut touches_material = false;
+                    let mut touches_solid = false;
+                    for (lo, s) in [(true, side(true)), (false, side(false))] {
+                        match s {
+                            None => touches_solid |= !open[2 * a + usize::from(!lo)],
+                            Some(c) if cells[c] == Cell::Solid => touches_solid = true,
+                            Some(c) => touches_material |= grid.label[c] == Label::Fluid,
+                        }
                     }
-                    Some(c[0] + n[0] * (c[1] + n[1] * c[2]))
-                };
-                let mut touches_material = false;
-                let mut touches_solid = false;
-                for (lo, s) in [(true, side(true)), (false, side(false))] {
-                    match s {
-                        None => touches_solid |= !open[2 * a + usize::from(!lo)],
-                        Some(c) if cells[c] == Cell::Solid => touches_solid = true,
-                        Some(c) => touches_material |= grid.label[c] == Label::Fluid,
+                    if touches_solid {
+                        *u = 0.0;
+                    } else if touches_material {
+                        *u = grain[idx];
                     }
-                }
-                if touches_solid {
-                    *u = 0.0;
-                } else if touches_material {
-                    *u = grain[idx];
-                }
-            });
+                },
+            );
         }
         {
             let (cells, vel) = (&self.cells, &self.vel);
             self.rhs.par_iter_mut().for_each(|r| *r = 0.0);
-            for_each_in(&mut self.rhs, n, region, |c, ijk, r| {
+            spans.for_each(&mut self.rhs, None, n, region, |c, ijk, r| {
                 if cells[c] == Cell::Fluid {
                     *r = -(divergence(vel, ijk, dx) * dx * dx) as f64;
                 }
@@ -489,37 +517,43 @@ impl SmogField {
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (cells, p, open) = (&self.cells, &self.p, self.open);
-            for_each_in(&mut self.vel[a].data, dims, region.faces(a), |_, f, u| {
-                let cell_at = |lo: bool| -> (Cell, f64) {
-                    let mut c = f;
-                    if lo {
-                        if f[a] == 0 {
-                            return (if open[2 * a] { Cell::Air } else { Cell::Solid }, 0.0);
+            spans.for_each(
+                &mut self.vel[a].data,
+                Some(a),
+                dims,
+                region.faces(a),
+                |_, f, u| {
+                    let cell_at = |lo: bool| -> (Cell, f64) {
+                        let mut c = f;
+                        if lo {
+                            if f[a] == 0 {
+                                return (if open[2 * a] { Cell::Air } else { Cell::Solid }, 0.0);
+                            }
+                            c[a] -= 1;
+                        } else if f[a] == n[a] {
+                            return (
+                                if open[2 * a + 1] {
+                                    Cell::Air
+                                } else {
+                                    Cell::Solid
+                                },
+                                0.0,
+                            );
                         }
-                        c[a] -= 1;
-                    } else if f[a] == n[a] {
-                        return (
-                            if open[2 * a + 1] {
-                                Cell::Air
-                            } else {
-                                Cell::Solid
-                            },
-                            0.0,
-                        );
+                        let i = c[0] + n[0] * (c[1] + n[1] * c[2]);
+                        (cells[i], p[i])
+                    };
+                    let (lo, p_lo) = cell_at(true);
+                    let (hi, p_hi) = cell_at(false);
+                    if lo == Cell::Solid
+                        || hi == Cell::Solid
+                        || (lo != Cell::Fluid && hi != Cell::Fluid)
+                    {
+                        return;
                     }
-                    let i = c[0] + n[0] * (c[1] + n[1] * c[2]);
-                    (cells[i], p[i])
-                };
-                let (lo, p_lo) = cell_at(true);
-                let (hi, p_hi) = cell_at(false);
-                if lo == Cell::Solid
-                    || hi == Cell::Solid
-                    || (lo != Cell::Fluid && hi != Cell::Fluid)
-                {
-                    return;
-                }
-                *u -= ((p_hi - p_lo) / dx as f64) as f32;
-            });
+                    *u -= ((p_hi - p_lo) / dx as f64) as f32;
+                },
+            );
         }
         stats
     }
@@ -569,6 +603,7 @@ impl SmogField {
     /// left through open sides, kg.
     fn sweep(&mut self, grid: &MacGrid, settling: f32, dt: f32, a: usize) -> f64 {
         let (n, dx, open, region) = (self.n, self.dx, self.open, self.region);
+        let spans = &self.spans;
         let blocked = |c: usize| grid.label[c] == Label::Solid;
         let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
         let dims = self.vel[a].dims;
@@ -577,7 +612,7 @@ impl SmogField {
         // Fluxes through each face, in density units (kg/m^3 moved into the high side).
         {
             let (vel, rho, band) = (&self.vel[a].data, &self.rho, &self.band);
-            for_each_in(&mut self.flux[a], dims, faces, |idx, f, fl| {
+            spans.for_each(&mut self.flux[a], Some(a), dims, faces, |idx, f, fl| {
                 *fl = 0.0;
                 if !face_in_band(band, n, a, f) {
                     return;
@@ -624,7 +659,7 @@ impl SmogField {
         // Scale each cell's outgoing fluxes so it never gives more than it holds.
         {
             let (flux, rho) = (&self.flux[a], &self.rho);
-            for_each_in(&mut self.sweep[0], n, region, |c, ijk, s| {
+            spans.for_each(&mut self.sweep[0], None, n, region, |c, ijk, s| {
                 let mut hi = ijk;
                 hi[a] += 1;
                 let outgoing = flux[fidx(hi)].max(0.0) + (-flux[fidx(ijk)]).max(0.0);
@@ -636,7 +671,7 @@ impl SmogField {
             });
         }
         let scale = &self.sweep[0];
-        for_each_in(&mut self.flux[a], dims, faces, |_, f, fl| {
+        spans.for_each(&mut self.flux[a], Some(a), dims, faces, |_, f, fl| {
             let donor = if *fl > 0.0 {
                 (f[a] > 0).then(|| {
                     let mut c = f;
@@ -652,7 +687,7 @@ impl SmogField {
         });
         // Apply (antisymmetric, so the sum is kept) and count what left.
         let flux = &self.flux[a];
-        for_each_in(&mut self.rho, n, region, |_, ijk, r| {
+        spans.for_each(&mut self.rho, None, n, region, |_, ijk, r| {
             let mut hi = ijk;
             hi[a] += 1;
             *r = (*r + flux[fidx(ijk)] - flux[fidx(hi)]).max(0.0);
@@ -671,6 +706,10 @@ impl SmogField {
                 for p in plane.lo[b]..plane.hi[b] {
                     let mut f = [0; 3];
                     (f[a], f[b], f[c]) = (fa, p, q);
+                    // Faces beyond the runs were not written this sweep.
+                    if !face_in_band(&self.band, n, a, f) {
+                        continue;
+                    }
                     let fl = flux[fidx(f)];
                     left += if side == 0 {
                         (-fl).max(0.0)
@@ -720,11 +759,11 @@ impl SmogField {
         } else {
             ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
         };
-        let (band, rho0) = (&self.band, &self.rho);
+        let (band, rho0, spans) = (&self.band, &self.rho, &self.spans);
         let [mut r, mut prev] = std::mem::take(&mut self.sweep);
-        for_each_in(&mut prev, n, region, |c, _, x| *x = rho0[c]);
+        spans.for_each(&mut prev, None, n, region, |c, _, x| *x = rho0[c]);
         for _ in 0..sweeps {
-            for_each_in(&mut r, n, region, |c, _, out| {
+            spans.for_each(&mut r, None, n, region, |c, _, out| {
                 // Beyond the band `r` stays `rho`: quiet smog is not moved.
                 if !open_cell(c) || !band[c] {
                     *out = rho0[c];
@@ -739,7 +778,7 @@ impl SmogField {
         }
         let (r, mut new) = (prev, r);
         // Conservative update from the fluxes of `r` across faces of the band.
-        for_each_in(&mut new, n, region, |c, _, out| {
+        spans.for_each(&mut new, None, n, region, |c, _, out| {
             *out = rho0[c];
             if !open_cell(c) {
                 return;
@@ -751,10 +790,12 @@ impl SmogField {
             }
         });
         // Only a wildly unconverged solve could take a cell below zero: keep the old field.
-        let ok = nodes_of(region).all(|q| new[q[0] + n[0] * (q[1] + n[1] * q[2])] >= 0.0);
+        let ok = spans
+            .nodes(None, region)
+            .all(|q| new[q[0] + n[0] * (q[1] + n[1] * q[2])] >= 0.0);
         if ok {
             let new = &new;
-            for_each_in(&mut self.rho, n, region, |c, _, x| *x = new[c]);
+            spans.for_each(&mut self.rho, None, n, region, |c, _, x| *x = new[c]);
         }
         self.sweep = [new, r];
     }
@@ -845,21 +886,6 @@ fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
     out
 }
 
-/// All three components at `x`, with the smallest and largest nodes of component `a`.
-#[inline]
-fn interpolate_with_bounds(vel: &[FaceField; 3], x: Vec3, dx: f32, a: usize) -> (Vec3, f32, f32) {
-    let mut out = Vec3::ZERO;
-    let (mut lo, mut hi) = (0.0, 0.0);
-    for b in 0..3 {
-        let (v, l, h) = sample_with_bounds(&vel[b], x, dx, b);
-        out[b] = v;
-        if b == a {
-            (lo, hi) = (l, h);
-        }
-    }
-    (out, lo, hi)
-}
-
 /// Trilinear interpolation of the three face lattices at `x`, m/s.
 pub fn interpolate(vel: &[FaceField; 3], x: Vec3, dx: f32) -> Vec3 {
     let mut out = Vec3::ZERO;
@@ -889,4 +915,88 @@ fn sample_with_bounds(f: &FaceField, x: Vec3, dx: f32, a: usize) -> (f32, f32, f
         }
     }
     (s, lo, hi)
+}
+
+/// A point located on the three face lattices at once: per axis, the base node and
+/// fraction for nodes at whole cells (a lattice's own axis) and at half cells (the other
+/// two), clamped as `Stencil` clamps them. Samples equal `sample_with_bounds`'s bit for bit.
+#[derive(Clone, Copy)]
+struct Point {
+    x: Vec3,
+    base: [[usize; 2]; 3],
+    frac: [[f32; 2]; 3],
+}
+
+impl Point {
+    #[inline(always)]
+    fn locate(x: Vec3, inv_dx: f32, n: [usize; 3]) -> Self {
+        let mut p = Point {
+            x,
+            base: [[0; 2]; 3],
+            frac: [[0.0; 2]; 3],
+        };
+        for d in 0..3 {
+            // Whole cells: `n + 1` nodes along `d`; half cells: `n` nodes.
+            for (o, offset, nodes) in [(0, 0.0f32, n[d] + 1), (1, 0.5, n[d])] {
+                let s = x[d] * inv_dx - offset;
+                let hi = nodes.saturating_sub(2) as f32;
+                let b = (s.max(0.0).min(hi) as usize) as f32;
+                p.base[d][o] = b as usize;
+                p.frac[d][o] = (s - b).clamp(0.0, 1.0);
+            }
+        }
+        p
+    }
+
+    /// Base index in lattice `a`'s data and the per-axis weights.
+    #[inline(always)]
+    fn stencil(&self, f: &FaceField, a: usize) -> (usize, [[f32; 2]; 3]) {
+        let o = |d: usize| usize::from(d != a);
+        let b = [0, 1, 2].map(|d| self.base[d][o(d)]);
+        let w = [0, 1, 2].map(|d| {
+            let t = self.frac[d][o(d)];
+            [1.0 - t, t]
+        });
+        (f.idx(b[0], b[1], b[2]), w)
+    }
+
+    /// Component `a` here, interpolated on lattice `f`.
+    #[inline(always)]
+    fn sample(&self, f: &FaceField, a: usize) -> f32 {
+        let (base, w) = self.stencil(f, a);
+        let d = f.dims;
+        let mut s = 0.0;
+        for dk in 0..2 {
+            for dj in 0..2 {
+                let at = base + d[0] * (dj + d[1] * dk);
+                let wjk = w[1][dj] * w[2][dk];
+                let row = &f.data[at..at + 2];
+                s += w[0][0] * wjk * row[0];
+                s += w[0][1] * wjk * row[1];
+            }
+        }
+        s
+    }
+
+    /// As `sample`, with the smallest and largest of the 8 nodes.
+    #[inline(always)]
+    fn sample_with_bounds(&self, f: &FaceField, a: usize) -> (f32, f32, f32) {
+        let (base, w) = self.stencil(f, a);
+        let d = f.dims;
+        let (mut s, mut lo, mut hi) = (0.0, f32::INFINITY, f32::NEG_INFINITY);
+        for dk in 0..2 {
+            for dj in 0..2 {
+                let at = base + d[0] * (dj + d[1] * dk);
+                let wjk = w[1][dj] * w[2][dk];
+                let row = &f.data[at..at + 2];
+                for di in 0..2 {
+                    let v = row[di];
+                    s += w[0][di] * wjk * v;
+                    lo = lo.min(v);
+                    hi = hi.max(v);
+                }
+            }
+        }
+        (s, lo, hi)
+    }
 }

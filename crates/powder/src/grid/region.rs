@@ -97,3 +97,196 @@ impl Region {
         }
     }
 }
+
+/// Per row of cells (fixed `j, k`), the run of `i` that some work covers: a sparse set
+/// tighter than a box, for loops that skip everything else.
+#[derive(Clone, Debug, Default)]
+pub struct RowSpans {
+    n: [usize; 3],
+    /// `[lo, hi)` per row `j + n_y k`; `lo == hi` for none.
+    rows: Vec<[u32; 2]>,
+}
+
+impl RowSpans {
+    pub fn new(n: [usize; 3]) -> Self {
+        Self {
+            n,
+            rows: vec![[0, 0]; n[1] * n[2]],
+        }
+    }
+
+    /// Spans of the cells within one cell (26 neighbours) of a `true` cell of `mask`,
+    /// looking only inside `r` (which must hold every `true` cell).
+    pub fn dilated(&mut self, mask: &[bool], r: Region) {
+        let n = self.n;
+        let (nx, ny) = (n[0], n[1]);
+        // Exact runs of each row first (rows outside `r` have none).
+        let mut exact = vec![[0u32; 2]; ny * n[2]];
+        if !r.is_empty() {
+            exact[r.lo[2] * ny..r.hi[2] * ny]
+                .par_chunks_mut(ny)
+                .enumerate()
+                .for_each(|(dk, rows)| {
+                    let k = r.lo[2] + dk;
+                    for j in r.lo[1]..r.hi[1] {
+                        let row = &mask[nx * (j + ny * k)..][..nx];
+                        let lo = (r.lo[0]..r.hi[0]).find(|&i| row[i]);
+                        if let Some(lo) = lo {
+                            let hi = (lo..r.hi[0]).rev().find(|&i| row[i]).unwrap() + 1;
+                            rows[j] = [lo as u32, hi as u32];
+                        }
+                    }
+                });
+        }
+        let exact = &exact;
+        self.rows
+            .par_chunks_mut(ny)
+            .enumerate()
+            .for_each(|(k, rows)| {
+                for (j, out) in rows.iter_mut().enumerate() {
+                    let (mut lo, mut hi) = (u32::MAX, 0u32);
+                    for kk in k.saturating_sub(1)..(k + 2).min(n[2]) {
+                        for jj in j.saturating_sub(1)..(j + 2).min(ny) {
+                            let [l, h] = exact[jj + ny * kk];
+                            if l < h {
+                                lo = lo.min(l);
+                                hi = hi.max(h);
+                            }
+                        }
+                    }
+                    *out = if lo < hi {
+                        [lo.saturating_sub(1), (hi + 1).min(nx as u32)]
+                    } else {
+                        [0, 0]
+                    };
+                }
+            });
+    }
+
+    /// The run of row `(j, k)` of lattice `a` (`None`: cells): on a face lattice, the
+    /// faces of the runs of the cells either side, so that every face a covered cell
+    /// reads is covered too.
+    #[inline]
+    pub fn row(&self, lattice: Option<usize>, j: usize, k: usize) -> (usize, usize) {
+        let n = self.n;
+        let get = |j: usize, k: usize| -> [u32; 2] {
+            if j < n[1] && k < n[2] {
+                self.rows[j + n[1] * k]
+            } else {
+                [0, 0]
+            }
+        };
+        let union = |a: [u32; 2], b: [u32; 2]| -> [u32; 2] {
+            match (a[0] < a[1], b[0] < b[1]) {
+                (true, true) => [a[0].min(b[0]), a[1].max(b[1])],
+                (true, false) => a,
+                (false, _) => b,
+            }
+        };
+        let s = match lattice {
+            None => get(j, k),
+            Some(0) => {
+                let s = get(j, k);
+                if s[0] < s[1] {
+                    [s[0], s[1] + 1]
+                } else {
+                    s
+                }
+            }
+            Some(1) => union(get(j, k), if j > 0 { get(j - 1, k) } else { [0, 0] }),
+            Some(_) => union(get(j, k), if k > 0 { get(j, k - 1) } else { [0, 0] }),
+        };
+        (s[0] as usize, s[1] as usize)
+    }
+
+    /// As `for_each_in` on lattice `lattice` (`None`: cells) of dims `dims`, but within
+    /// `r` only the runs of each row.
+    pub fn for_each<T: Send>(
+        &self,
+        data: &mut [T],
+        lattice: Option<usize>,
+        dims: [usize; 3],
+        r: Region,
+        f: impl Fn(usize, [usize; 3], &mut T) + Sync,
+    ) {
+        if r.is_empty() {
+            return;
+        }
+        let slab = dims[0] * dims[1];
+        data[r.lo[2] * slab..r.hi[2] * slab]
+            .par_chunks_mut(slab)
+            .enumerate()
+            .for_each(|(dk, plane)| {
+                let k = r.lo[2] + dk;
+                for j in r.lo[1]..r.hi[1] {
+                    let (lo, hi) = self.row(lattice, j, k);
+                    for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
+                        let l = i + dims[0] * j;
+                        f(l + k * slab, [i, j, k], &mut plane[l]);
+                    }
+                }
+            });
+    }
+
+    /// The nodes of `r` on lattice `lattice` within the runs, in parallel.
+    pub fn nodes(
+        &self,
+        lattice: Option<usize>,
+        r: Region,
+    ) -> impl ParallelIterator<Item = [usize; 3]> + '_ {
+        let (lo, hi) = (r.lo, r.hi);
+        let ks = if r.is_empty() { 0..0 } else { lo[2]..hi[2] };
+        ks.into_par_iter().flat_map_iter(move |k| {
+            (lo[1]..hi[1]).flat_map(move |j| {
+                let (a, b) = self.row(lattice, j, k);
+                (a.max(lo[0])..b.min(hi[0])).map(move |i| [i, j, k])
+            })
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every cell next to a marked one is in its row's run, and every face of a covered
+    /// cell is in the run of its face row.
+    #[test]
+    fn dilated_runs_cover_the_neighbours_and_their_faces() {
+        let n = [9, 7, 6];
+        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+        let mut mask = vec![false; n[0] * n[1] * n[2]];
+        for c in [[0, 0, 0], [4, 3, 2], [8, 6, 5], [2, 6, 0]] {
+            mask[lin(c)] = true;
+        }
+        let mut spans = RowSpans::new(n);
+        spans.dilated(&mask, Region::all(n));
+        let inside = |l: Option<usize>, c: [usize; 3]| {
+            let (lo, hi) = spans.row(l, c[1], c[2]);
+            (lo..hi).contains(&c[0])
+        };
+        let mut covered = 0;
+        for c in nodes_of(Region::all(n)).collect::<Vec<_>>() {
+            let near = (0..mask.len()).any(|q| {
+                let m = [q % n[0], (q / n[0]) % n[1], q / (n[0] * n[1])];
+                mask[q] && (0..3).all(|d| m[d].abs_diff(c[d]) <= 1)
+            });
+            if near {
+                assert!(
+                    inside(None, c),
+                    "cell {c:?} next to a marked cell is not covered"
+                );
+            }
+            if inside(None, c) {
+                covered += 1;
+                for a in 0..3 {
+                    let mut hi = c;
+                    hi[a] += 1;
+                    assert!(inside(Some(a), c) && inside(Some(a), hi), "faces of {c:?}");
+                }
+            }
+        }
+        // Tighter than the box: four marks cover far fewer than all 378 cells.
+        assert!(covered < 200, "{covered}");
+    }
+}
