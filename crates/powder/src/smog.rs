@@ -52,6 +52,8 @@ pub struct SmogField {
     pub(crate) rested: Region,
     /// The band's cells and their neighbours, row by row: what the passes visit.
     spans: RowSpans,
+    /// The velocity before advection (scratch of `advect_velocity`).
+    vel_src: [FaceField; 3],
     /// Per-pass fluxes, in density units of the upwind cell, one lattice per axis.
     flux: [Vec<f64>; 3],
     cells: Vec<Cell>,
@@ -74,6 +76,7 @@ impl SmogField {
             dx: grid.dx,
             rho: vec![0.0; cells],
             vel: [lattice(0), lattice(1), lattice(2)],
+            vel_src: [lattice(0), lattice(1), lattice(2)],
             open: grid.open,
             flux: [0, 1, 2].map(|a| vec![0.0; lattice(a).data.len()]),
             band: vec![false; cells],
@@ -351,7 +354,18 @@ impl SmogField {
     /// values around the departure point so it cannot overshoot (Selle et al. 2008).
     pub fn advect_velocity(&mut self, dt: f32) {
         let (dx, inv_dx) = (self.dx, 1.0 / self.dx);
-        let src = self.vel.clone();
+        // Into a buffer kept for the run: a fresh copy each substep page-faulted 3 MB.
+        let mut src = std::mem::take(&mut self.vel_src);
+        for (s, v) in src.iter_mut().zip(&self.vel) {
+            if s.dims != v.dims {
+                *s = v.clone();
+            } else {
+                s.data
+                    .par_iter_mut()
+                    .zip(&v.data)
+                    .for_each(|(s, v)| *s = *v);
+            }
+        }
         let (band, n, spans) = (&self.band, self.n, &self.spans);
         for a in 0..3 {
             let dims = src[a].dims;
@@ -392,6 +406,7 @@ impl SmogField {
                 },
             );
         }
+        self.vel_src = src;
     }
 
     /// Calls `f(axis, face position, velocity)` on every face of the band, in parallel.
@@ -570,6 +585,12 @@ impl SmogField {
     /// beyond the band stays where it is.
     pub fn advect_density(&mut self, grid: &MacGrid, settling: f32, dt: f32) -> f64 {
         self.update_band();
+        self.advect_density_in_band(grid, settling, dt)
+    }
+
+    /// `advect_density` with the band already up to date: nothing has changed `rho` since
+    /// the last `update_band` (the step updates it before the smog's velocity).
+    pub(crate) fn advect_density_in_band(&mut self, grid: &MacGrid, settling: f32, dt: f32) -> f64 {
         if self.region.is_empty() {
             return 0.0;
         }
@@ -940,9 +961,11 @@ impl Point {
             for (o, offset, nodes) in [(0, 0.0f32, n[d] + 1), (1, 0.5, n[d])] {
                 let s = x[d] * inv_dx - offset;
                 let hi = nodes.saturating_sub(2) as f32;
-                let b = (s.max(0.0).min(hi) as usize) as f32;
+                // Through i32, not usize: the saturating f32-to-usize cast cost a fifth of
+                // the advection. The clamp keeps the value in range (NaN goes to 0).
+                let b = s.max(0.0).min(hi) as i32;
                 p.base[d][o] = b as usize;
-                p.frac[d][o] = (s - b).clamp(0.0, 1.0);
+                p.frac[d][o] = (s - b as f32).clamp(0.0, 1.0);
             }
         }
         p

@@ -241,7 +241,8 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         });
         // Smog density (Eq. 14): advection with settling, diffusion, dissipation.
         timed(&mut t.smog_density, || {
-            ledger.outflow += smog.advect_density(grid, sp.settling_speed, dt);
+            // The band is as `update_band` left it above: only the velocity has changed since.
+            ledger.outflow += smog.advect_density_in_band(grid, sp.settling_speed, dt);
             smog.diffuse(grid, sp.diffusion, dt);
             ledger.dissipated += smog.dissipate(sp.dissipation, dt);
         });

@@ -17,7 +17,7 @@ use glam::Vec3;
 pub use powder_pressure::Cell as Label;
 
 /// One velocity component on its face lattice.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct FaceField {
     /// Nodes along x, y, z.
     pub dims: [usize; 3],
