@@ -4,7 +4,7 @@ use crate::error::Error;
 use crate::grid::{Label, MacGrid, Region};
 use crate::ledger::Ledger;
 use crate::params::Params;
-use crate::particles::{par_copy, Particles};
+use crate::particles::Particles;
 use crate::smog::SmogField;
 use crate::solids::Collider;
 use crate::step::{self, Scratch, SubstepReport};
@@ -67,6 +67,8 @@ pub struct Simulation {
     /// A frame failed (see `FrameReport::failure`); the run should stop.
     pub frame_failed: bool,
     pub(crate) scratch: Scratch,
+    /// The retry's copy of the state (see `step_frame`).
+    snapshot: Snapshot,
 }
 
 impl Simulation {
@@ -95,6 +97,7 @@ impl Simulation {
             emitter_credit: Vec::new(),
             frame_failed: false,
             scratch,
+            snapshot: Snapshot::default(),
         })
     }
 
@@ -130,29 +133,30 @@ impl Simulation {
             // and retried at half the step, a few times; then the frame stops where it
             // was last good and says why.
             let mut retry = 0;
+            // The start of the substep, restored after every failed try (the last too, so
+            // that a failed frame leaves the last good state).
+            let mut saved = std::mem::take(&mut self.snapshot);
+            saved.take(self);
             let sub: SubstepReport = loop {
-                let saved = (retry < MAX_RETRIES).then(|| Snapshot::take(self));
                 let sub = step::substep(self, dt as f32);
                 if self.is_finite() {
                     break sub;
                 }
-                match saved {
-                    Some(saved) => {
-                        saved.restore(self);
-                        retry += 1;
-                        report.retries += 1;
-                        dt *= 0.5;
-                    }
-                    None => {
-                        report.failure = Some(format!(
-                            "the state became NaN or infinite at t = {:.6} s even with the step halved {MAX_RETRIES} times (dt = {dt:.3e} s)",
-                            self.time
-                        ));
-                        self.frame_failed = true;
-                        return report;
-                    }
+                saved.restore(self);
+                if retry == MAX_RETRIES {
+                    self.snapshot = saved;
+                    report.failure = Some(format!(
+                        "the state became NaN or infinite at t = {:.6} s even with the step halved {MAX_RETRIES} times (dt = {dt:.3e} s)",
+                        self.time
+                    ));
+                    self.frame_failed = true;
+                    return report;
                 }
+                retry += 1;
+                report.retries += 1;
+                dt *= 0.5;
             };
+            self.snapshot = saved;
             self.time += dt;
             report.substeps += 1;
             report.pressure_iterations += sub.pressure.iterations;
@@ -182,8 +186,10 @@ impl Simulation {
 /// Retries of a substep at half the step before a frame gives up.
 const MAX_RETRIES: u32 = 4;
 
-/// What a substep changes, kept to roll it back.
-struct Snapshot {
+/// What a substep changes, kept to roll it back. Its buffers live as long as the run:
+/// taking a fresh copy each substep page-faulted some 25 MB at Throwing's size.
+#[derive(Default)]
+pub(crate) struct Snapshot {
     particles: Particles,
     rho: Vec<f64>,
     smog_vel: [Vec<f32>; 3],
@@ -199,38 +205,58 @@ struct Snapshot {
     emitter_credit: Vec<f64>,
 }
 
+/// `dst = src`, reusing `dst`'s allocation, in parallel.
+fn copy_into<T: Copy + Send + Sync>(dst: &mut Vec<T>, src: &[T]) {
+    use rayon::prelude::*;
+    dst.truncate(src.len());
+    let have = dst.len();
+    dst.extend_from_slice(&src[have..]);
+    dst.par_iter_mut().zip(src).for_each(|(d, s)| *d = *s);
+}
+
+fn copy_particles(dst: &mut Particles, src: &Particles) {
+    copy_into(&mut dst.x, &src.x);
+    copy_into(&mut dst.v, &src.v);
+    copy_into(&mut dst.c, &src.c);
+    copy_into(&mut dst.m, &src.m);
+    copy_into(&mut dst.kind, &src.kind);
+    copy_into(&mut dst.id, &src.id);
+}
+
 impl Snapshot {
-    fn take(s: &Simulation) -> Self {
-        Self {
-            particles: s.particles.par_clone(),
-            rho: par_copy(&s.smog.rho),
-            smog_vel: [0, 1, 2].map(|a| par_copy(&s.smog.vel[a].data)),
-            smog_p: par_copy(&s.smog.p),
-            smog_band: (s.smog.band.clone(), s.smog.region, s.smog.rested),
-            pressure: s.grid.pressure.clone(),
-            label: s.grid.label.clone(),
-            ledger: s.ledger,
-            next_id: s.next_id,
-            steps: s.steps,
-            emitter_credit: s.emitter_credit.clone(),
+    fn take(&mut self, s: &Simulation) {
+        copy_particles(&mut self.particles, &s.particles);
+        copy_into(&mut self.rho, &s.smog.rho);
+        for a in 0..3 {
+            copy_into(&mut self.smog_vel[a], &s.smog.vel[a].data);
         }
+        copy_into(&mut self.smog_p, &s.smog.p);
+        copy_into(&mut self.smog_band.0, &s.smog.band);
+        (self.smog_band.1, self.smog_band.2) = (s.smog.region, s.smog.rested);
+        copy_into(&mut self.pressure, &s.grid.pressure);
+        copy_into(&mut self.label, &s.grid.label);
+        self.ledger = s.ledger;
+        self.next_id = s.next_id;
+        self.steps = s.steps;
+        self.emitter_credit.clone_from(&s.emitter_credit);
     }
 
-    fn restore(self, s: &mut Simulation) {
-        s.particles = self.particles;
-        s.smog.rho = self.rho;
-        for (a, v) in self.smog_vel.into_iter().enumerate() {
-            s.smog.vel[a].data = v;
+    fn restore(&self, s: &mut Simulation) {
+        copy_particles(&mut s.particles, &self.particles);
+        copy_into(&mut s.smog.rho, &self.rho);
+        for a in 0..3 {
+            copy_into(&mut s.smog.vel[a].data, &self.smog_vel[a]);
         }
-        s.smog.p = self.smog_p;
-        (s.smog.band, s.smog.region, s.smog.rested) = self.smog_band;
+        copy_into(&mut s.smog.p, &self.smog_p);
+        copy_into(&mut s.smog.band, &self.smog_band.0);
+        (s.smog.region, s.smog.rested) = (self.smog_band.1, self.smog_band.2);
         s.smog.refresh_spans();
-        s.grid.pressure = self.pressure;
-        s.grid.label = self.label;
+        copy_into(&mut s.grid.pressure, &self.pressure);
+        copy_into(&mut s.grid.label, &self.label);
         s.ledger = self.ledger;
         s.next_id = self.next_id;
         s.steps = self.steps;
-        s.emitter_credit = self.emitter_credit;
+        s.emitter_credit.clone_from(&self.emitter_credit);
     }
 }
 
