@@ -225,36 +225,31 @@ pub fn smog_to_dust(
     // Eq. 17 with N = 8 trilinear cells and rho_bar = m_dust / (8 dx^3).
     let rho_thres = t.alpha as f64 * m_dust as f64 / vol;
     enum Action {
-        None,
         Condense(u32),
         Dissipate,
     }
-    let actions: Vec<Action> = (0..smog.rho.len())
+    // Only the cells that act, in cell order.
+    let actions: Vec<(usize, Action)> = (0..smog.rho.len())
         .into_par_iter()
-        .map(|c| {
+        .filter_map(|c| {
             let rho = smog.rho[c];
             if rho <= 0.0 || grid.label[c] == Label::Solid {
-                return Action::None;
+                return None;
             }
             let speed = smog.cell_velocity(c).length();
             let whole = (rho * vol / m_dust as f64).floor() as u32;
             if (rho > rho_thres && speed < t.u_min) || (speed < t.u_stop && rho > t.rho_dis as f64)
             {
-                if whole > 0 {
-                    Action::Condense(whole)
-                } else {
-                    Action::None
-                }
+                (whole > 0).then_some((c, Action::Condense(whole)))
             } else if speed < t.u_stop {
-                Action::Dissipate
+                Some((c, Action::Dissipate))
             } else {
-                Action::None
+                None
             }
         })
         .collect();
-    for (c, action) in actions.into_iter().enumerate() {
+    for (c, action) in actions {
         match action {
-            Action::None => {}
             Action::Dissipate => {
                 report.dissipated += smog.rho[c] * vol;
                 smog.rho[c] = 0.0;
@@ -299,27 +294,21 @@ pub fn drag_particles(
     }
     let decay = 1.0 - (-k * dt).exp();
     let vol = (smog.dx as f64).powi(3);
-    // Per cell: the smog velocity and each particle's share of the smog mass.
-    let cells: Vec<(Vec3, f64)> = (0..smog.rho.len())
-        .into_par_iter()
-        .map(|c| {
-            let count = (cell_start[c + 1] - cell_start[c]) as f64;
-            // Quiet smog beyond the band does not move, and so takes no impulse.
-            if count == 0.0 || smog.rho[c] <= 0.0 || !smog.band[c] {
-                (Vec3::ZERO, 0.0)
-            } else {
-                (smog.cell_velocity(c), smog.rho[c] * vol / count)
-            }
-        })
-        .collect();
     let impulse = |p: usize, x: Vec3, v: Vec3, m: f32| -> (usize, Vec3) {
         let c = grid.cell_of(x);
-        let (u, share) = cells[c];
-        if share == 0.0 || removed.get(p).copied().unwrap_or(false) {
+        let count = (cell_start[c + 1] - cell_start[c]) as f64;
+        // Quiet smog beyond the band does not move, and so takes no impulse.
+        if count == 0.0
+            || smog.rho[c] <= 0.0
+            || !smog.band[c]
+            || removed.get(p).copied().unwrap_or(false)
+        {
             return (c, Vec3::ZERO);
         }
+        // The particle's share of the cell's smog, and the pair's reduced mass.
+        let share = smog.rho[c] * vol / count;
         let mu = (m as f64 * share / (m as f64 + share)) as f32;
-        (c, (v - u) * decay * mu)
+        (c, (v - smog.cell_velocity(c)) * decay * mu)
     };
     let given: Vec<(usize, Vec3)> = (0..particles.len())
         .into_par_iter()
