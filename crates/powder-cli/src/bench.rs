@@ -34,8 +34,11 @@ const BAR_SPEEDUP: f64 = 1.8;
 /// Frames a scene file runs without `--frames`: enough for the window 10-40.
 const SCENE_FRAMES: u32 = 40;
 
-const STAGE_NAMES: [&str; 10] = [
+/// The step's stages, then the three parts of `smog` (velocity, projection, density).
+const STAGES: usize = 13;
+const STAGE_NAMES: [&str; STAGES] = [
     "advect", "forces", "sort", "p2g", "label", "pressure", "granular", "g2p", "trans", "smog",
+    "smog-vel", "smog-prj", "smog-den",
 ];
 
 pub fn paper_ms(scene: &str) -> Option<f64> {
@@ -87,7 +90,7 @@ fn load_average() -> Option<f64> {
 }
 
 /// ms per stage in `STAGE_NAMES` order.
-fn stage_array(t: &StageTimes) -> [f64; 10] {
+fn stage_array(t: &StageTimes) -> [f64; STAGES] {
     [
         t.advect,
         t.forces,
@@ -99,6 +102,9 @@ fn stage_array(t: &StageTimes) -> [f64; 10] {
         t.g2p,
         t.transition,
         t.smog,
+        t.smog_velocity,
+        t.smog_project,
+        t.smog_density,
     ]
 }
 
@@ -217,8 +223,8 @@ pub struct Summary {
     pub substeps_mean: f64,
     pub ms_substep: f64,
     /// Mean ms per substep and per frame, `STAGE_NAMES` order.
-    pub stage_ms_substep: [f64; 10],
-    pub stage_ms_frame: [f64; 10],
+    pub stage_ms_substep: [f64; STAGES],
+    pub stage_ms_frame: [f64; STAGES],
     pub pressure_it_mean: f64,
     pub pressure_it_max: u32,
     pub smog_it_mean: f64,
@@ -257,7 +263,7 @@ pub fn summarise(rec: &Record, from: u32, to: u32) -> Option<Summary> {
     let (first, last) = (w.first()?, w.last()?);
     let n = w.len() as f64;
     let sub: f64 = w.iter().map(|f| f.substeps as f64).sum::<f64>().max(1.0);
-    let mut stages = [0.0; 10];
+    let mut stages = [0.0; STAGES];
     for f in w {
         for (s, v) in stages.iter_mut().zip(stage_array(&f.stage_ms)) {
             *s += v;
@@ -982,21 +988,21 @@ fn grid_of(s: &Scene) -> String {
     format!("{}x{}x{}", n[0], n[1], n[2])
 }
 
-const HEADER: &str = "frame substeps ms/frame ms/substep | advect forces   sort    p2g  label pressure granular    g2p  trans   smog | p-iter/sub particles";
+const HEADER: &str = "frame substeps ms/frame ms/substep | advect forces   sort    p2g  label pressure granular    g2p  trans   smog (vel  proj  dens) | p-iter/sub particles";
 
 fn print_row(
     label: &str,
     substeps: f64,
     ms_frame: f64,
     ms_substep: f64,
-    stages: [f64; 10],
+    stages: [f64; STAGES],
     it: f64,
     particles: f64,
 ) {
     let s = stages;
     println!(
-        "{label:>5} {substeps:>8.1} {ms_frame:>8.1} {ms_substep:>10.2} | {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>8.2} {:>8.2} {:>6.2} {:>6.2} {:>6.2} | {it:>10.1} {particles:>9.0}",
-        s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9]
+        "{label:>5} {substeps:>8.1} {ms_frame:>8.1} {ms_substep:>10.2} | {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>6.2} {:>8.2} {:>8.2} {:>6.2} {:>6.2} {:>6.2} ({:>5.1} {:>5.1} {:>5.1}) | {it:>10.1} {particles:>9.0}",
+        s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12]
     );
 }
 
