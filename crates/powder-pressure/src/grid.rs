@@ -324,20 +324,28 @@ pub(crate) fn coarse_labels(
                 k,
                 &mut plane[s0 * j..s0 * (j + 1)],
                 |row| {
-                    for (i, out) in (1..).zip(row.iter_mut()) {
-                        let (mut any_air, mut any_fluid) = (false, false);
-                        for kk in kids(k, fine.n[2]) {
-                            for jj in kids(j, fine.n[1]) {
-                                let r = fine.sy() * jj + fine.sz() * kk;
-                                for c in &fine_labels[r + 2 * i - 1..=r + (2 * i).min(fine.n[0])] {
-                                    any_air |= *c == Cell::Air;
-                                    any_fluid |= *c == Cell::Fluid;
-                                }
-                            }
+                    // Starts of the (up to 4) fine rows of the children.
+                    let mut rows = [0usize; 4];
+                    let mut nr = 0;
+                    for kk in kids(k, fine.n[2]) {
+                        for jj in kids(j, fine.n[1]) {
+                            rows[nr] = fine.sy() * jj + fine.sz() * kk;
+                            nr += 1;
                         }
-                        *out = if any_air {
+                    }
+                    let rows = &rows[..nr];
+                    let n0 = fine.n[0];
+                    // One bit per label (`1 << Cell`), or-ed over the children.
+                    let bit = |c: Cell| 1u8 << (c as u8);
+                    for (i, out) in (1..).zip(row.iter_mut()) {
+                        let (lo, hi) = (2 * i - 1, (2 * i).min(n0));
+                        let mut m = 0u8;
+                        for &r in rows {
+                            m |= bit(fine_labels[r + lo]) | bit(fine_labels[r + hi]);
+                        }
+                        *out = if m & bit(Cell::Air) != 0 {
                             Cell::Air
-                        } else if any_fluid {
+                        } else if m & bit(Cell::Fluid) != 0 {
                             Cell::Fluid
                         } else {
                             Cell::Solid

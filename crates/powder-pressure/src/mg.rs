@@ -28,7 +28,7 @@
 //! only inside `wb`, from the outermost storage layer (never written, so 0), or discards
 //! what it read by a select on the Fluid mask.
 
-use crate::grid::{self, for_planes, Box3, Layout, SyncPtr, COUNT_MASK, FLUID_BIT};
+use crate::grid::{self, for_planes, Box3, Layout, SyncPtr, COUNT_MASK};
 use crate::Cell;
 use rayon::prelude::*;
 
@@ -142,24 +142,26 @@ impl<T: Real> Level<T> {
         self.lay.par(self.wb.cells())
     }
 
-    /// `diag` and `inv` over `wb` from a count per cell (`None` when not Fluid).
-    fn set_diag(&mut self, count: impl Fn(usize) -> Option<u8> + Sync) {
+    /// `diag` and `inv` over `wb` from the number of non-Solid neighbours of each cell (0 when
+    /// not Fluid, which gives the same `diag = inv = 0` as a Fluid cell with none).
+    fn set_diag(&mut self, count: impl Fn(usize) -> u8 + Sync) {
         let (sy, sz) = (self.lay.sy(), self.lay.sz());
         let wb = self.wb;
         let (k0, k1) = (wb.lo[2], wb.hi[2]);
+        let n = wb.hi[0] + 1 - wb.lo[0];
         let par = self.par();
+        // `(diag, inv)` by count (at most 6): a table instead of a division per cell.
+        let table: [(T, T); 8] = std::array::from_fn(|c| match c {
+            0 => (T::ZERO, T::ZERO),
+            c => (T::from_f64(c as f64), T::from_f64(1.0 / c as f64)),
+        });
         let f = |(d, (dg, iv)): (usize, (&mut [T], &mut [T]))| {
             let k = k0 + d;
             for j in wb.lo[1]..=wb.hi[1] {
-                for i in wb.lo[0]..=wb.hi[0] {
-                    let l = i + sy * j;
-                    let (a, b) = match count(l + sz * k) {
-                        Some(c) if c > 0 => (T::from_f64(c as f64), T::from_f64(1.0 / c as f64)),
-                        Some(c) => (T::from_f64(c as f64), T::ZERO),
-                        None => (T::ZERO, T::ZERO),
-                    };
-                    dg[l] = a;
-                    iv[l] = b;
+                let l = wb.lo[0] + sy * j;
+                let c = l + sz * k;
+                for (t, (dg, iv)) in dg[l..l + n].iter_mut().zip(&mut iv[l..l + n]).enumerate() {
+                    (*dg, *iv) = table[count(c + t) as usize & 7];
                 }
             }
         };
@@ -463,6 +465,9 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
     }
 }
 
+/// Coarse cells per chunk of a row in the last pass of [`prolong_add`] (its stack buffer).
+const PAIRS: usize = 128;
+
 /// `f.x += P c.x` on the Fluid cells of `f.bx`: the transpose of [`restrict`] (without the 1/2).
 fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
     let (fl, cl) = (f.lay, c.lay);
@@ -532,21 +537,37 @@ fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
     {
         let (t1, inv) = (&f.t1, &f.inv);
         let (i_lo, i_hi) = (fb.lo[0], fb.hi[0]);
+        let (q_lo, q_hi) = (parents(i_lo).0, parents(i_hi).0);
         let g = |(d, x): (usize, &mut [T])| {
             let k = fb.lo[2] + d;
             let kp = parents(k).0;
+            let mut tmp = [T::ZERO; 2 * PAIRS];
             for j in fb.lo[1]..=fb.hi[1] {
                 let w = csy * parents(j).0 + csz * kp;
                 let (wpr, wqr) = (&wp[w..w + cs0], &wq[w..w + cs0]);
                 let tr = &t1[cs0 * j + t1_plane * k..][..cs0];
                 let row = fsy * j;
                 let (xr, ir) = (&mut x[row..row + fl.s[0]], &inv[row + fsz * k..][..fl.s[0]]);
-                for fi in i_lo..=i_hi {
-                    let (ip, iq) = parents(fi);
-                    let v = wpr[iq] * tr[ip] + wqr[iq] * tr[iq];
-                    if ir[fi] > T::ZERO {
-                        xr[fi] = xr[fi] + v;
+                // By coarse cell `q`: fine `2q - 1` reads `q` and `q - 1`, fine `2q` reads `q`
+                // and `q + 1` (see `parents`); contiguous slices, so it vectorises.
+                let mut q0 = q_lo;
+                while q0 <= q_hi {
+                    let m = (q_hi + 1 - q0).min(PAIRS);
+                    let (tc, tm, tp) = (&tr[q0..][..m], &tr[q0 - 1..][..m], &tr[q0 + 1..][..m]);
+                    let (pm, qm) = (&wpr[q0 - 1..][..m], &wqr[q0 - 1..][..m]);
+                    let (pp, qp) = (&wpr[q0 + 1..][..m], &wqr[q0 + 1..][..m]);
+                    for t in 0..m {
+                        tmp[2 * t] = pm[t] * tc[t] + qm[t] * tm[t];
+                        tmp[2 * t + 1] = pp[t] * tc[t] + qp[t] * tp[t];
                     }
+                    // Fine cells `2 q0 - 1 ..= 2 (q0 + m) - 2`, clipped to the box.
+                    let base = 2 * q0 - 1;
+                    let (f0, f1) = (base.max(i_lo), (base + 2 * m - 1).min(i_hi));
+                    let v = &tmp[f0 - base..=f1 - base];
+                    for ((x, iv), v) in xr[f0..=f1].iter_mut().zip(&ir[f0..=f1]).zip(v) {
+                        *x = if *iv > T::ZERO { *x + *v } else { *x };
+                    }
+                    q0 += m;
                 }
             }
         };
@@ -597,10 +618,8 @@ impl<T: Real> Multigrid<T> {
         let l0 = &mut self.levels[0];
         l0.bx = bx0;
         l0.wb = bx0.grow(2, &l0.lay);
-        l0.set_diag(|c| {
-            let code = diag0[c];
-            (code & FLUID_BIT != 0).then_some(code & COUNT_MASK)
-        });
+        // The code of a cell that is not Fluid is 0.
+        l0.set_diag(|c| diag0[c] & COUNT_MASK);
         for l in 1..self.levels.len() {
             let (head, tail) = self.levels.split_at_mut(l);
             let (f, c) = (&head[l - 1], &mut tail[0]);
@@ -611,12 +630,13 @@ impl<T: Real> Multigrid<T> {
             let (sy, sz) = (c.lay.sy(), c.lay.sz());
             let labels = std::mem::take(&mut c.labels);
             c.set_diag(|i| {
-                (labels[i] == Cell::Fluid).then(|| {
-                    [i - 1, i + 1, i - sy, i + sy, i - sz, i + sz]
-                        .into_iter()
-                        .filter(|&n| labels[n] != Cell::Solid)
-                        .count() as u8
-                })
+                if labels[i] != Cell::Fluid {
+                    return 0;
+                }
+                [i - 1, i + 1, i - sy, i + sy, i - sz, i + sz]
+                    .into_iter()
+                    .filter(|&n| labels[n] != Cell::Solid)
+                    .count() as u8
             });
             let w = self.w;
             let weights = |(wp, (wq, l)): (&mut T, (&mut T, &Cell))| {
