@@ -204,6 +204,12 @@ fn flood_fill(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
 #[inline]
 pub fn face_group(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3]) -> u32 {
     let (lo, hi) = g.face_sides(a, f);
+    face_group_of(g, group, a, f, lo, hi)
+}
+
+/// [`face_group`] for a face whose sides `g.face_sides` gave as `lo`, `hi`.
+#[inline]
+fn face_group_of(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3], lo: Label, hi: Label) -> u32 {
     if lo == Label::Solid || hi == Label::Solid {
         return NO_GROUP;
     }
@@ -310,8 +316,17 @@ fn sum_faces(
                 let pos = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx;
                 let idx = grid.vel[a].idx(i, j, k);
                 let m = grid.mass[a].data[idx] as f64;
-                let id = face_group(grid, group, a, f);
+                let (lo, hi) = grid.face_sides(a, f);
+                let id = face_group_of(grid, group, a, f, lo, hi);
                 if id == NO_GROUP {
+                    // Only a face between Material and a solid can be a contact.
+                    let touches = matches!(
+                        (lo, hi),
+                        (Label::Fluid, Label::Solid) | (Label::Solid, Label::Fluid)
+                    );
+                    if !touches {
+                        continue;
+                    }
                     if let Some(c) = contact(grid, group, a, f, pos, refs) {
                         let approach = (grid.vel_old[a].data[idx] - c.solid_u) * c.sign;
                         out.contacts.push(Contact {
@@ -328,9 +343,12 @@ fn sum_faces(
                 let u = grid.vel[a].data[idx] as f64;
                 out.old_momentum[id as usize][a] += m * grid.vel_old[a].data[idx] as f64;
                 let (gm, rh) = (&mut out.gram[id as usize], &mut out.rhs[id as usize]);
-                for p in 0..6 {
+                // `phi` is 0 but for `phi[a] = 1` and the two components of `r x e_a`
+                // across `a`: the other terms add zeros, skipping them changes no bit.
+                let nz = [a, 3 + (a + 1) % 3, 3 + (a + 2) % 3];
+                for p in nz {
                     rh[p] += m * u * phi[p];
-                    for q in 0..6 {
+                    for q in nz {
                         gm[p * 6 + q] += m * phi[p] * phi[q];
                     }
                 }
@@ -599,15 +617,18 @@ pub fn solve_psd6(g: &[f64; 36], r: &[f64; 6]) -> [f64; 6] {
 fn apply_frictional_stress(grid: &mut MacGrid, sigma: &[Sym], group: &[u32], k: f32) {
     let n = grid.n;
     let inv_dx = 1.0 / grid.dx;
+    // Cell strides; a stress outside the grid reads as 0.
+    let st = [1, n[0], n[0] * n[1]];
     for a in 0..3 {
         let dims = grid.vel[a].dims;
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
-        let s_at = |c: [isize; 3], comp: usize| -> f32 {
-            if (0..3).any(|d| c[d] < 0 || c[d] >= n[d] as isize) {
-                return 0.0;
+        let s_at = |inside: bool, c: usize, comp: usize| -> f32 {
+            if inside {
+                sigma[c][comp]
+            } else {
+                0.0
             }
-            sigma[g.cell(c[0] as usize, c[1] as usize, c[2] as usize)][comp]
         };
         for_each_in(&mut vel, dims, g.active_faces(a), |_, f, u| {
             let (lo, hi) = g.face_sides(a, f);
@@ -617,28 +638,28 @@ fn apply_frictional_stress(grid: &mut MacGrid, sigma: &[Sym], group: &[u32], k: 
             {
                 return;
             }
-            if face_group(g, group, a, f) != NO_GROUP {
+            if face_group_of(g, group, a, f, lo, hi) != NO_GROUP {
                 return;
             }
-            let h = [f[0] as isize, f[1] as isize, f[2] as isize];
-            let mut l = h;
-            l[a] -= 1;
+            // The cells above (`h`, at `f`) and below (`l`) the face; on lattice `a` the
+            // other coordinates are always inside the grid. `h` and `l` wrap when outside
+            // and are then never read.
+            let (h_in, l_in) = (f[a] < n[a], f[a] > 0);
+            let h = g.cell(f[0], f[1], f[2]);
+            let l = h.wrapping_sub(st[a]);
             let aa = sym_index(a, a);
-            let mut div = (s_at(h, aa) - s_at(l, aa)) * inv_dx;
+            let mut div = (s_at(h_in, h, aa) - s_at(l_in, l, aa)) * inv_dx;
             for b in (0..3).filter(|&b| b != a) {
                 let ab = sym_index(a, b);
-                let shift = |c: [isize; 3], d: isize| {
-                    let mut q = c;
-                    q[b] += d;
-                    q
+                let edge = |inside: bool, shift: usize| {
+                    0.25 * (s_at(l_in, l, ab)
+                        + s_at(h_in, h, ab)
+                        + s_at(l_in && inside, l.wrapping_add(shift), ab)
+                        + s_at(h_in && inside, h.wrapping_add(shift), ab))
                 };
-                let edge = |d: isize| {
-                    0.25 * (s_at(l, ab)
-                        + s_at(h, ab)
-                        + s_at(shift(l, d), ab)
-                        + s_at(shift(h, d), ab))
-                };
-                div += (edge(1) - edge(-1)) * inv_dx;
+                let up = edge(f[b] + 1 < n[b], st[b]);
+                let down = edge(f[b] > 0, st[b].wrapping_neg());
+                div += (up - down) * inv_dx;
             }
             *u += k * div;
         });
