@@ -84,6 +84,10 @@ pub struct PoissonSolver {
     precond: Preconditioner,
     /// Padded labels of the last `solve`.
     labels: Vec<Cell>,
+    /// The caller's cells `prepare` last ran on, and whether they had a Fluid cell (`None`:
+    /// nothing prepared): a solve on the same cells reuses the hierarchy.
+    prepared_cells: Vec<Cell>,
+    prepared: Option<bool>,
     /// Per-cell codes (see `grid::diag_codes`), valid on `wb`.
     codes: Vec<u8>,
     plane_boxes: Vec<Option<Box3>>,
@@ -120,6 +124,8 @@ impl PoissonSolver {
             lay,
             precond: Preconditioner::Jacobi,
             labels: vec![Cell::Air; n],
+            prepared_cells: vec![Cell::Air; dims.iter().product()],
+            prepared: None,
             codes: vec![0; n],
             plane_boxes: vec![None; lay.s[2]],
             bx: unit,
@@ -141,6 +147,7 @@ impl PoissonSolver {
     /// Chooses the preconditioner (allocating its buffers now, not in `solve`).
     pub fn with_preconditioner(mut self, precond: Preconditioner) -> Self {
         self.precond = precond;
+        self.prepared = None;
         self.mg32 = None;
         self.mg64 = None;
         match precond {
@@ -292,8 +299,21 @@ impl PoissonSolver {
     }
 
     /// Labels, codes, sealed components and the multigrid hierarchy for `cells`; false when
-    /// there is no Fluid cell.
+    /// there is no Fluid cell. Nothing is rebuilt when `cells` are those of the last call (a
+    /// solve polishing an earlier one on the same cells).
     fn prepare(&mut self, cells: &[Cell]) -> bool {
+        if let Some(fluid) = self.prepared {
+            if as_bytes(cells) == as_bytes(&self.prepared_cells) {
+                return fluid;
+            }
+        }
+        self.prepared_cells.copy_from_slice(cells);
+        let fluid = self.rebuild(cells);
+        self.prepared = Some(fluid);
+        fluid
+    }
+
+    fn rebuild(&mut self, cells: &[Cell]) -> bool {
         let lay = self.lay;
         let Some(bx) = grid::fine_labels(
             &lay,
@@ -360,6 +380,12 @@ impl PoissonSolver {
         self.comps.project(&mut self.z);
         dot(&lay, &wb, &self.r, &self.z, &mut self.partial)
     }
+}
+
+/// The cells as bytes (a fast comparison).
+fn as_bytes(cells: &[Cell]) -> &[u8] {
+    // SAFETY: `Cell` is `repr(u8)`, so its slice is a valid `u8` slice of the same length.
+    unsafe { std::slice::from_raw_parts(cells.as_ptr().cast::<u8>(), cells.len()) }
 }
 
 // CG kernels on padded f64 vectors over `wb`. Every vector is 0 on the non-Fluid cells of

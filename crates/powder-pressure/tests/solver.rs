@@ -439,6 +439,30 @@ fn results_do_not_depend_on_the_thread_count() {
 }
 
 #[test]
+fn repeat_solve_on_the_same_cells_matches_a_fresh_solver() {
+    // The second solve on unchanged cells reuses the hierarchy; from the first's result it
+    // must match a fresh solver started there, bit for bit.
+    let d = [40, 32, 28];
+    let cells = irregular(d);
+    let b = random_rhs(&cells, 5);
+    for pc in ALL {
+        let mut s = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+        let mut x = vec![0.0; len(d)];
+        s.solve(&cells, &b, &mut x, 1e-3, 2000);
+        let mut y = x.clone();
+        let st = s.solve(&cells, &b, &mut x, 1e-9, 2000);
+        let mut fresh = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+        let st_fresh = fresh.solve(&cells, &b, &mut y, 1e-9, 2000);
+        assert!(st.converged, "{pc:?} {st:?}");
+        assert_eq!(st, st_fresh, "{pc:?}");
+        assert!(
+            x.iter().zip(&y).all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{pc:?}: reused hierarchy differs"
+        );
+    }
+}
+
+#[test]
 fn preconditioner_is_symmetric_and_positive() {
     for (d, boundary) in [
         ([32, 24, 20], WALLS_OPEN_TOP),
