@@ -219,8 +219,11 @@ impl PoissonSolver {
         let mut res = rr.sqrt() / bnorm;
         let mut it = 0;
         if res > tolerance && max_iterations > 0 {
-            let mut rz = self.precondition();
-            p_update(&lay, &wb, &self.z, &mut self.p, None, &mut self.partial);
+            // Without sealed regions `z` is the cycle's output itself: the CG update narrows
+            // `r` into the cycle's input and `p` reads the output, with no `z` in between.
+            let fused = self.comps.sealed() == 0 && self.precond != Preconditioner::Jacobi;
+            let mut rz = self.precondition(fused, false);
+            self.update_p(fused, None);
             while rz > 0.0 {
                 let pq = laplacian(
                     &lay,
@@ -236,32 +239,16 @@ impl PoissonSolver {
                     break;
                 }
                 let alpha = rz / pq;
-                let rr = cg_update(
-                    &lay,
-                    &wb,
-                    &mut self.x,
-                    &mut self.r,
-                    &self.p,
-                    &self.q,
-                    alpha,
-                    &mut self.partial,
-                );
+                let rr = self.cg_step(fused, alpha);
                 it += 1;
                 res = rr.sqrt() / bnorm;
                 if res.is_nan() || res <= tolerance || it >= max_iterations {
                     break;
                 }
-                let rz_new = self.precondition();
+                let rz_new = self.precondition(fused, fused);
                 let beta = rz_new / rz;
                 rz = rz_new;
-                p_update(
-                    &lay,
-                    &wb,
-                    &self.z,
-                    &mut self.p,
-                    Some(beta),
-                    &mut self.partial,
-                );
+                self.update_p(fused, Some(beta));
             }
         }
         // Report the true residual, not the recurrence's.
@@ -294,7 +281,7 @@ impl PoissonSolver {
         let (lay, wb) = (self.lay, self.wb);
         copy_in(&lay, &wb, &self.codes, r, &mut self.r, &mut self.partial);
         self.comps.project(&mut self.r);
-        self.precondition();
+        self.precondition(false, false);
         copy_out(&lay, &wb, &self.z, z);
     }
 
@@ -337,8 +324,38 @@ impl PoissonSolver {
         true
     }
 
-    /// `z = M r` (projected), returns `r . z`.
-    fn precondition(&mut self) -> f64 {
+    /// `x += alpha p`, `r -= alpha q`, returns `r . r`; when `fused`, also narrows `r` into
+    /// the cycle's input.
+    fn cg_step(&mut self, fused: bool, alpha: f64) -> f64 {
+        let (lay, wb) = (self.lay, self.wb);
+        let (x, r, p, q, part) = (
+            &mut self.x,
+            &mut self.r,
+            &self.p,
+            &self.q,
+            &mut self.partial,
+        );
+        match (fused, &mut self.mg32, &mut self.mg64) {
+            (true, Some(mg), _) => cg_update(&lay, &wb, x, r, p, q, alpha, mg.rhs0_mut(), part),
+            (true, _, Some(mg)) => cg_update(&lay, &wb, x, r, p, q, alpha, mg.rhs0_mut(), part),
+            _ => cg_update::<f64>(&lay, &wb, x, r, p, q, alpha, &mut [], part),
+        }
+    }
+
+    /// `p = z + beta p` (`p = z` for `None`), `z` from the cycle's output when `fused`.
+    fn update_p(&mut self, fused: bool, beta: Option<f64>) {
+        let (lay, wb) = (self.lay, self.wb);
+        let (p, part) = (&mut self.p, &mut self.partial);
+        match (fused, &self.mg32, &self.mg64) {
+            (true, Some(mg), _) => p_update(&lay, &wb, &mg.levels[0].x, p, beta, part),
+            (true, _, Some(mg)) => p_update(&lay, &wb, &mg.levels[0].x, p, beta, part),
+            _ => p_update(&lay, &wb, &self.z, p, beta, part),
+        }
+    }
+
+    /// `z = M r` (projected), returns `r . z`. When `fused` (no sealed regions) `z` is left
+    /// in the cycle's output only, and with `loaded` the cycle's input is already `r`.
+    fn precondition(&mut self, fused: bool, loaded: bool) -> f64 {
         let (lay, wb) = (self.lay, self.wb);
         let rz = match self.precond {
             Preconditioner::Jacobi => jacobi(
@@ -351,27 +368,23 @@ impl PoissonSolver {
             ),
             Preconditioner::Multigrid => {
                 let mg = self.mg32.as_mut().expect("multigrid allocated");
-                mg.vcycle(&self.r);
-                from_cycle(
-                    &lay,
-                    &wb,
-                    &mg.levels[0].x,
-                    &self.r,
-                    &mut self.z,
-                    &mut self.partial,
-                )
+                if loaded {
+                    mg.vcycle_loaded();
+                } else {
+                    mg.vcycle(&self.r);
+                }
+                let z = (!fused).then_some(&mut self.z[..]);
+                from_cycle(&lay, &wb, &mg.levels[0].x, &self.r, z, &mut self.partial)
             }
             Preconditioner::MultigridF64 => {
                 let mg = self.mg64.as_mut().expect("multigrid allocated");
-                mg.vcycle(&self.r);
-                from_cycle(
-                    &lay,
-                    &wb,
-                    &mg.levels[0].x,
-                    &self.r,
-                    &mut self.z,
-                    &mut self.partial,
-                )
+                if loaded {
+                    mg.vcycle_loaded();
+                } else {
+                    mg.vcycle(&self.r);
+                }
+                let z = (!fused).then_some(&mut self.z[..]);
+                from_cycle(&lay, &wb, &mg.levels[0].x, &self.r, z, &mut self.partial)
             }
         };
         if self.comps.sealed() == 0 {
@@ -564,9 +577,10 @@ fn residual(
     })
 }
 
-/// `x += alpha p`, `r -= alpha q`, returns `r . r`.
+/// `x += alpha p`, `r -= alpha q`, returns `r . r`; also `narrow = r` (as `T`) unless
+/// `narrow` is empty (the multigrid's input, saving it a pass over `r`).
 #[allow(clippy::too_many_arguments)]
-fn cg_update(
+fn cg_update<T: Real>(
     lay: &Layout,
     wb: &Box3,
     x: &mut [f64],
@@ -574,30 +588,70 @@ fn cg_update(
     p: &[f64],
     q: &[f64],
     alpha: f64,
+    narrow: &mut [T],
     partial: &mut [f64],
 ) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
-    grid::reduce_planes2(lay, wb, x, r, partial, |k, x, r| {
+    let (k0, k1) = (wb.lo[2], wb.hi[2]);
+    let f = |k: usize, x: &mut [f64], r: &mut [f64], mut nr: Option<&mut [T]>| {
         let mut acc = 0.0;
         for j in wb.lo[1]..=wb.hi[1] {
             let row = sy * j;
             let (lo, hi) = (row + wb.lo[0], row + wb.hi[0]);
             let (p, q) = (&p[lo + sz * k..=hi + sz * k], &q[lo + sz * k..=hi + sz * k]);
-            for (((x, r), p), q) in x[lo..=hi].iter_mut().zip(&mut r[lo..=hi]).zip(p).zip(q) {
-                *x += alpha * p;
-                *r -= alpha * q;
-                acc += *r * *r;
+            let (x, r) = (&mut x[lo..=hi], &mut r[lo..=hi]);
+            match nr.as_deref_mut() {
+                Some(nr) => {
+                    let nr = &mut nr[lo..=hi];
+                    for ((((x, r), p), q), nr) in x.iter_mut().zip(r).zip(p).zip(q).zip(nr) {
+                        *x += alpha * p;
+                        *r -= alpha * q;
+                        *nr = T::from_f64(*r);
+                        acc += *r * *r;
+                    }
+                }
+                None => {
+                    for (((x, r), p), q) in x.iter_mut().zip(r).zip(p).zip(q) {
+                        *x += alpha * p;
+                        *r -= alpha * q;
+                        acc += *r * *r;
+                    }
+                }
             }
         }
         acc
-    })
+    };
+    if narrow.is_empty() {
+        return grid::reduce_planes2(lay, wb, x, r, partial, |k, x, r| f(k, x, r, None));
+    }
+    let pl = sz;
+    let x = &mut x[k0 * pl..(k1 + 1) * pl];
+    let r = &mut r[k0 * pl..(k1 + 1) * pl];
+    let narrow = &mut narrow[k0 * pl..(k1 + 1) * pl];
+    let partial = &mut partial[k0..=k1];
+    if lay.par(wb.cells()) {
+        x.par_chunks_mut(pl)
+            .zip(r.par_chunks_mut(pl))
+            .zip(narrow.par_chunks_mut(pl))
+            .zip(partial.par_iter_mut())
+            .enumerate()
+            .for_each(|(d, (((x, r), nr), s))| *s = f(k0 + d, x, r, Some(nr)));
+    } else {
+        x.chunks_mut(pl)
+            .zip(r.chunks_mut(pl))
+            .zip(narrow.chunks_mut(pl))
+            .zip(partial.iter_mut())
+            .enumerate()
+            .for_each(|(d, (((x, r), nr), s))| *s = f(k0 + d, x, r, Some(nr)));
+    }
+    partial.iter().sum()
 }
 
-/// `p = z + beta p` (`p = z` when `beta` is `None`).
-fn p_update(
+/// `p = z + beta p` (`p = z` when `beta` is `None`), `z` widened from `T`.
+fn p_update<T: Real>(
     lay: &Layout,
     wb: &Box3,
-    z: &[f64],
+    z: &[T],
     p: &mut [f64],
     beta: Option<f64>,
     partial: &mut [f64],
@@ -612,8 +666,11 @@ fn p_update(
                 Some(beta) => p[lo..=hi]
                     .iter_mut()
                     .zip(z)
-                    .for_each(|(p, z)| *p = z + beta * *p),
-                None => p[lo..=hi].copy_from_slice(z),
+                    .for_each(|(p, z)| *p = z.to_f64() + beta * *p),
+                None => p[lo..=hi]
+                    .iter_mut()
+                    .zip(z)
+                    .for_each(|(p, z)| *p = z.to_f64()),
             }
         }
         0.0
@@ -652,16 +709,38 @@ fn jacobi(
     })
 }
 
-/// `z = x` (the cycle's output, widened), returns `r . z`.
+/// `z = x` (the cycle's output, widened; not stored when `z` is `None`), returns `r . z`.
 fn from_cycle<T: Real>(
     lay: &Layout,
     wb: &Box3,
     x: &[T],
     r: &[f64],
-    z: &mut [f64],
+    z: Option<&mut [f64]>,
     partial: &mut [f64],
 ) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
+    let Some(z) = z else {
+        // The same sums in the same order as below.
+        let (k0, k1) = (wb.lo[2], wb.hi[2]);
+        let f = |(d, s): (usize, &mut f64)| {
+            let k = k0 + d;
+            let mut acc = 0.0;
+            for j in wb.lo[1]..=wb.hi[1] {
+                let (lo, hi) = (sy * j + sz * k + wb.lo[0], sy * j + sz * k + wb.hi[0]);
+                for (x, r) in x[lo..=hi].iter().zip(&r[lo..=hi]) {
+                    acc += r * x.to_f64();
+                }
+            }
+            *s = acc;
+        };
+        let partial = &mut partial[k0..=k1];
+        if lay.par(wb.cells()) {
+            partial.par_iter_mut().enumerate().for_each(f);
+        } else {
+            partial.iter_mut().enumerate().for_each(f);
+        }
+        return partial.iter().sum();
+    };
     grid::reduce_planes(lay, wb, z, partial, |k, z| {
         let mut acc = 0.0;
         for j in wb.lo[1]..=wb.hi[1] {

@@ -659,6 +659,16 @@ impl<T: Real> Multigrid<T> {
     /// Leaves `M r` in `levels[0].x` (valid on `levels[0].wb`).
     pub fn vcycle(&mut self, r: &[f64]) {
         to_level(r, &mut self.levels[0]);
+        self.vcycle_loaded();
+    }
+
+    /// Level 0's right-hand side, which [`Multigrid::vcycle_loaded`] reads (on its `wb`).
+    pub fn rhs0_mut(&mut self) -> &mut [T] {
+        &mut self.levels[0].b
+    }
+
+    /// [`Multigrid::vcycle`] of the `r` already narrowed into [`Multigrid::rhs0_mut`].
+    pub fn vcycle_loaded(&mut self) {
         let nl = self.levels.len();
         for l in 0..nl - 1 {
             let (head, tail) = self.levels.split_at_mut(l + 1);
