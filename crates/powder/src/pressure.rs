@@ -69,19 +69,26 @@ pub fn project(
     // (p < 0), those cells are freed (p = 0, like Air) and the rest solved again, a few
     // rounds of an active set for the unilateral constraint (Narain et al. 2010 solve it
     // exactly as an LCP). Without it a blast inside a heap is projected away.
+    //
+    // The first round only sorts the cells, so it stops at `SORTING_TOLERANCE`; every
+    // round after it, and a polish of the first when that frees nothing, meets `tolerance`.
     proj.cells.copy_from_slice(&grid.label);
     let mut stats = SolveStats::default();
-    for round in 0..=SEPARATION_ROUNDS {
-        let s = proj.solver.solve(
-            &proj.cells,
-            &proj.rhs,
-            &mut proj.p,
-            tolerance,
-            max_iterations,
-        );
+    let mut solve = |proj: &mut Projection, tol: f64| {
+        let s = proj
+            .solver
+            .solve(&proj.cells, &proj.rhs, &mut proj.p, tol, max_iterations);
         stats.iterations += s.iterations;
         stats.relative_residual = s.relative_residual;
         stats.converged = s.converged;
+    };
+    for round in 0..=SEPARATION_ROUNDS {
+        let tol = if round == 0 {
+            tolerance.max(SORTING_TOLERANCE)
+        } else {
+            tolerance
+        };
+        solve(proj, tol);
         if round == SEPARATION_ROUNDS {
             break;
         }
@@ -102,6 +109,10 @@ pub fn project(
             })
             .sum();
         if freed == 0 {
+            if tol > tolerance {
+                // Same cells: the solver keeps its hierarchy and goes on from this `p`.
+                solve(proj, tolerance);
+            }
             break;
         }
     }
@@ -125,6 +136,10 @@ pub fn project(
 const SEPARATION_ROUNDS: usize = 3;
 /// Tension below this share of the largest pressure is rounding, not separation.
 const TENSION_TOLERANCE: f64 = 1e-4;
+/// Relative residual of the first round, which only finds the cells under tension: at
+/// `TENSION_TOLERANCE` the cells it frees differ from those of a `1e-6` solve only at the
+/// threshold (a cell or two in a few steps of Throwing), and it saves ~3 of ~11 iterations.
+const SORTING_TOLERANCE: f64 = TENSION_TOLERANCE;
 
 /// Share of an over-full cell's excess removed per step by the volume correction.
 const OVERFILL_RELAXATION: f32 = 0.5;
