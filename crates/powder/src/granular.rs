@@ -203,28 +203,43 @@ fn flood_fill(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
 /// solid (whose velocity it keeps).
 #[inline]
 pub fn face_group(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3]) -> u32 {
-    let (lo, hi) = g.face_sides(a, f);
-    face_group_of(g, group, a, f, lo, hi)
-}
-
-/// [`face_group`] for a face whose sides `g.face_sides` gave as `lo`, `hi`.
-#[inline]
-fn face_group_of(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3], lo: Label, hi: Label) -> u32 {
-    if lo == Label::Solid || hi == Label::Solid {
+    let ids = side_groups(g, group, a, f);
+    // Most faces have no rigid side: no need for their labels.
+    if ids == [NO_GROUP; 2] {
         return NO_GROUP;
     }
-    if f[a] < g.n[a] {
-        let id = group[g.cell(f[0], f[1], f[2])];
-        if id != NO_GROUP {
-            return id;
-        }
-    }
-    if f[a] > 0 {
+    let (lo, hi) = g.face_sides(a, f);
+    face_group_of(ids, lo, hi)
+}
+
+/// Groups of the cells above and below face `f` of lattice `a` (`NO_GROUP` beyond the grid).
+#[inline]
+fn side_groups(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3]) -> [u32; 2] {
+    let above = if f[a] < g.n[a] {
+        group[g.cell(f[0], f[1], f[2])]
+    } else {
+        NO_GROUP
+    };
+    let below = if f[a] > 0 {
         let mut c = f;
         c[a] -= 1;
-        return group[g.cell(c[0], c[1], c[2])];
+        group[g.cell(c[0], c[1], c[2])]
+    } else {
+        NO_GROUP
+    };
+    [above, below]
+}
+
+/// [`face_group`] from the face's [`side_groups`] and its sides `lo`, `hi`.
+#[inline]
+fn face_group_of([above, below]: [u32; 2], lo: Label, hi: Label) -> u32 {
+    if lo == Label::Solid || hi == Label::Solid {
+        NO_GROUP
+    } else if above != NO_GROUP {
+        above
+    } else {
+        below
     }
-    NO_GROUP
 }
 
 /// Rigid-motion basis of component `a` at offset `r`: `u_a = phi . [u_bar; omega]`,
@@ -316,8 +331,13 @@ fn sum_faces(
                 let pos = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx;
                 let idx = grid.vel[a].idx(i, j, k);
                 let m = grid.mass[a].data[idx] as f64;
+                // A face with no rigid side is neither in a group nor a contact.
+                let ids = side_groups(grid, group, a, f);
+                if ids == [NO_GROUP; 2] {
+                    continue;
+                }
                 let (lo, hi) = grid.face_sides(a, f);
-                let id = face_group_of(grid, group, a, f, lo, hi);
+                let id = face_group_of(ids, lo, hi);
                 if id == NO_GROUP {
                     // Only a face between Material and a solid can be a contact.
                     let touches = matches!(
@@ -638,7 +658,7 @@ fn apply_frictional_stress(grid: &mut MacGrid, sigma: &[Sym], group: &[u32], k: 
             {
                 return;
             }
-            if face_group_of(g, group, a, f, lo, hi) != NO_GROUP {
+            if face_group_of(side_groups(g, group, a, f), lo, hi) != NO_GROUP {
                 return;
             }
             // The cells above (`h`, at `f`) and below (`l`) the face; on lattice `a` the
