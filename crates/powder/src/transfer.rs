@@ -6,8 +6,8 @@
 //! and each block scatters into its own small buffer; the buffers are then summed slab by
 //! slab in block order. The result does not depend on the thread count.
 
-use crate::grid::kernel::Stencil;
-use crate::grid::{FaceField, MacGrid};
+use crate::grid::kernel::{gather8, trilinear, MacKernel};
+use crate::grid::{face_offset, MacGrid};
 use crate::params::{Solver, TransferKind};
 use crate::particles::Particles;
 use glam::{Mat3, Vec3};
@@ -104,6 +104,7 @@ pub fn particles_to_grid(
     let dims = [grid.vel[0].dims, grid.vel[1].dims, grid.vel[2].dims];
     let affine = transfer == TransferKind::Apic;
     let faces = [0, 1, 2].map(|a| grid.active_faces(a));
+    let kernel = MacKernel::new(inv_dx, dims);
 
     scratch
         .blocks
@@ -137,26 +138,27 @@ pub fn particles_to_grid(
                 let v = particles.v[p];
                 let m = particles.m[p];
                 let c = particles.c[p];
+                let st = kernel.stencil(x);
                 for a in 0..3 {
-                    let st = Stencil::new(x, inv_dx, a, dims[a]);
+                    let (b, w) = st.lattice(a);
                     let row = if affine { c.row(a) } else { Vec3::ZERO };
                     let d = dims[a];
-                    let w = st.axis_weights();
                     // The affine velocity at node (di, dj, dk) is `u0 + step . (di, dj, dk)`.
-                    let x0 = st.node_pos(0, 0, 0, dx, a);
+                    let x0 =
+                        (Vec3::new(b[0] as f32, b[1] as f32, b[2] as f32) + face_offset(a)) * dx;
                     let u0 = v[a] + row.dot(x0 - x);
                     let step = row * dx;
-                    let base =
-                        st.base[0] + d[0] * (st.base[1] + d[1] * (st.base[2] - buf.first_slab[a]));
+                    let base = b[0] + d[0] * (b[1] + d[1] * (b[2] - buf.first_slab[a]));
                     let mm = &mut buf.mm[a];
                     for dk in 0..2 {
                         for dj in 0..2 {
                             let wjk = m * w[1][dj] * w[2][dk];
                             let ujk = u0 + step.y * dj as f32 + step.z * dk as f32;
                             let at = base + d[0] * (dj + d[1] * dk);
+                            let nodes = &mut mm[at..at + 2];
                             for di in 0..2 {
                                 let mw = wjk * w[0][di];
-                                let node = &mut mm[at + di];
+                                let node = &mut nodes[di];
                                 node[0] += mw;
                                 node[1] += mw * (ujk + step.x * di as f32);
                             }
@@ -210,76 +212,77 @@ pub fn particles_to_grid(
 /// Eq. 5-6: particle velocities (and for APIC the affine `C`) from the grid. FLIP adds the
 /// grid's change since the transfer to the particle's own velocity and blends with PIC.
 pub fn grid_to_particles(particles: &mut Particles, grid: &MacGrid, solver: &Solver) {
-    let dx = grid.dx;
-    let inv_dx = 1.0 / dx;
-    let transfer = solver.transfer;
+    let inv_dx = 1.0 / grid.dx;
     let ratio = solver.flip_ratio;
-    let vel = &grid.vel;
-    let old = &grid.vel_old;
-    particles
+    let (vel, old) = (&grid.vel, &grid.vel_old);
+    let dims = [vel[0].dims, vel[1].dims, vel[2].dims];
+    let kernel = MacKernel::new(inv_dx, dims);
+    let it = particles
         .x
         .par_iter()
         .zip(particles.v.par_iter_mut())
-        .zip(particles.c.par_iter_mut())
-        .for_each(|((&x, v), c)| {
+        .zip(particles.c.par_iter_mut());
+    // One loop per transfer, each with its lattices unrolled.
+    match solver.transfer {
+        TransferKind::Apic => it.for_each(|((&x, v), c)| {
+            let st = kernel.stencil(x);
             let mut rows = [Vec3::ZERO; 3];
+            for a in 0..3 {
+                let (base, w) = st.lattice(a);
+                let (u, grad) = apic_sample(&gather8(&vel[a].data, dims[a], base), &w);
+                v[a] = u;
+                rows[a] = grad * inv_dx;
+            }
+            *c = Mat3::from_cols(rows[0], rows[1], rows[2]).transpose();
+        }),
+        TransferKind::Flip => it.for_each(|((&x, v), c)| {
+            let st = kernel.stencil(x);
             let mut new_v = Vec3::ZERO;
             let mut change = Vec3::ZERO;
             for a in 0..3 {
-                let field: &FaceField = &vel[a];
-                let st = Stencil::new(x, inv_dx, a, field.dims);
-                let w = st.axis_weights();
-                let d = field.dims;
-                let base = field.idx(st.base[0], st.base[1], st.base[2]);
-                let mut u = 0.0;
-                let mut du = 0.0;
-                let mut grad = Vec3::ZERO;
-                const SIGN: [f32; 2] = [-1.0, 1.0];
-                for dk in 0..2 {
-                    for dj in 0..2 {
-                        let at = base + d[0] * (dj + d[1] * dk);
-                        let wjk = w[1][dj] * w[2][dk];
-                        for di in 0..2 {
-                            let idx = at + di;
-                            let ui = field.data[idx];
-                            u += w[0][di] * wjk * ui;
-                            match transfer {
-                                // Eq. 6: the gradient of the trilinear weights.
-                                TransferKind::Apic => {
-                                    grad += Vec3::new(
-                                        SIGN[di] * wjk,
-                                        w[0][di] * SIGN[dj] * w[2][dk],
-                                        w[0][di] * w[1][dj] * SIGN[dk],
-                                    ) * ui
-                                }
-                                TransferKind::Flip => {
-                                    du += w[0][di] * wjk * (ui - old[a].data[idx])
-                                }
-                                TransferKind::Pic => {}
-                            }
-                        }
-                    }
-                }
-                let grad = grad * inv_dx;
-                new_v[a] = u;
-                change[a] = du;
-                rows[a] = grad;
+                let (base, w) = st.lattice(a);
+                let now = gather8(&vel[a].data, dims[a], base);
+                let before = gather8(&old[a].data, dims[a], base);
+                let diff = std::array::from_fn(|q| now[q] - before[q]);
+                new_v[a] = trilinear(&now, &w);
+                change[a] = trilinear(&diff, &w);
             }
-            match transfer {
-                TransferKind::Apic => {
-                    *v = new_v;
-                    *c = Mat3::from_cols(rows[0], rows[1], rows[2]).transpose();
-                }
-                TransferKind::Flip => {
-                    *v = (*v + change) * ratio + new_v * (1.0 - ratio);
-                    *c = Mat3::ZERO;
-                }
-                TransferKind::Pic => {
-                    *v = new_v;
-                    *c = Mat3::ZERO;
-                }
+            *v = (*v + change) * ratio + new_v * (1.0 - ratio);
+            *c = Mat3::ZERO;
+        }),
+        TransferKind::Pic => it.for_each(|((&x, v), c)| {
+            let st = kernel.stencil(x);
+            for a in 0..3 {
+                let (base, w) = st.lattice(a);
+                v[a] = trilinear(&gather8(&vel[a].data, dims[a], base), &w);
             }
-        });
+            *c = Mat3::ZERO;
+        }),
+    }
+}
+
+/// Trilinear value and, for Eq. 6, the gradient of the weights times the values (per
+/// cell, not yet divided by `dx`), summed in loop order `dk, dj, di`.
+#[inline(always)]
+fn apic_sample(val: &[f32; 8], w: &[[f32; 2]; 3]) -> (f32, Vec3) {
+    const SIGN: [f32; 2] = [-1.0, 1.0];
+    let mut u = 0.0;
+    let mut grad = Vec3::ZERO;
+    for dk in 0..2 {
+        for dj in 0..2 {
+            let wjk = w[1][dj] * w[2][dk];
+            for di in 0..2 {
+                let ui = val[di + 2 * dj + 4 * dk];
+                u += w[0][di] * wjk * ui;
+                grad += Vec3::new(
+                    SIGN[di] * wjk,
+                    w[0][di] * SIGN[dj] * w[2][dk],
+                    w[0][di] * w[1][dj] * SIGN[dk],
+                ) * ui;
+            }
+        }
+    }
+    (u, grad)
 }
 
 /// Angular momentum about `origin` carried by the grid, `sum m_f (x_f - origin) x u_f e_a`,

@@ -1,6 +1,6 @@
 //! The trilinear kernel `N(x)` of Eq. 3-6 on a face lattice, and its gradient.
 
-use super::face_offset;
+use super::{face_offset, FaceField};
 use glam::Vec3;
 
 /// The 8 nodes around a point on one lattice: base node, and per-axis fraction in [0, 1].
@@ -31,13 +31,10 @@ impl Stencil {
         let mut base = [0usize; 3];
         let mut frac = Vec3::ZERO;
         for d in 0..3 {
-            let hi = dims[d].saturating_sub(2) as f32;
             // floor(clamp(s)) = clamp(floor(s)) for an integer `hi`, and on values >= 0
             // truncation is floor: no libm `floorf` call in the hottest loops. (NaN goes
             // to 0 as before.)
-            let b = (s[d].max(0.0).min(hi) as usize) as f32;
-            base[d] = b as usize;
-            frac[d] = (s[d] - b).clamp(0.0, 1.0);
+            (base[d], frac[d]) = axis_stencil(s[d], dims[d].saturating_sub(2) as f32);
         }
         Self { base, frac }
     }
@@ -70,4 +67,109 @@ impl Stencil {
         ) + face_offset(axis))
             * dx
     }
+}
+
+/// Base node and fraction along one axis: `Stencil::with_offset` for one component `s`
+/// (already `x * inv_dx - offset`) with `hi = dim - 2` of its lattice.
+#[inline(always)]
+fn axis_stencil(s: f32, hi: f32) -> (usize, f32) {
+    // `s.max(0.0)` is never NaN and the clamp keeps it below 2^31: the i32 conversion is
+    // one instruction where usize's saturating one is a dozen.
+    let b = (s.max(0.0).min(hi) as i32) as f32;
+    (b as usize, (s - b).clamp(0.0, 1.0))
+}
+
+/// What `MacStencil::new` needs of the grid, computed once per pass.
+#[derive(Clone, Copy, Debug)]
+pub struct MacKernel {
+    inv_dx: f32,
+    /// Per axis, `dims - 2` (as `Stencil`) of the lattice on nodes and of those on centres.
+    hi: [[f32; 2]; 3],
+}
+
+impl MacKernel {
+    /// `dims` are the three lattices' node dims (`FaceField::dims`).
+    pub fn new(inv_dx: f32, dims: [[usize; 3]; 3]) -> Self {
+        let hi = |n: usize| n.saturating_sub(2) as f32;
+        Self {
+            inv_dx,
+            hi: [0, 1, 2].map(|d| [hi(dims[d][d]), hi(dims[(d + 1) % 3][d])]),
+        }
+    }
+
+    /// The stencils of `x` on the three lattices.
+    #[inline(always)]
+    pub fn stencil(&self, x: Vec3) -> MacStencil {
+        let mut base = [[0; 2]; 3];
+        let mut w = [[[0.0; 2]; 2]; 3];
+        for d in 0..3 {
+            let s = x[d] * self.inv_dx;
+            let (b0, f0) = axis_stencil(s - 0.0, self.hi[d][0]);
+            let (b1, f1) = axis_stencil(s - 0.5, self.hi[d][1]);
+            base[d] = [b0, b1];
+            w[d] = [[1.0 - f0, f0], [1.0 - f1, f1]];
+        }
+        MacStencil { base, w }
+    }
+
+    /// The trilinear interpolation of the three lattices at `x` (as `smog::interpolate`).
+    #[inline(always)]
+    pub fn interpolate(&self, vel: &[FaceField; 3], x: Vec3) -> Vec3 {
+        let st = self.stencil(x);
+        let mut out = Vec3::ZERO;
+        for a in 0..3 {
+            let (base, w) = st.lattice(a);
+            out[a] = trilinear(&gather8(&vel[a].data, vel[a].dims, base), &w);
+        }
+        out
+    }
+}
+
+/// The stencils of one point on all three face lattices of a MAC grid. Lattice `a` sits on
+/// the nodes along axis `a` and on the cell centres along the others, so two per-axis
+/// stencils serve all three: 6 computations instead of 9. Same arithmetic as `Stencil`.
+#[derive(Clone, Copy, Debug)]
+pub struct MacStencil {
+    /// Per axis: `[on nodes, on centres]`.
+    base: [[usize; 2]; 3],
+    w: [[[f32; 2]; 2]; 3],
+}
+
+impl MacStencil {
+    /// Base node and per-axis weights (as `Stencil::axis_weights`) on lattice `a`.
+    #[inline(always)]
+    pub fn lattice(&self, a: usize) -> ([usize; 3], [[f32; 2]; 3]) {
+        let v = |d: usize| usize::from(d != a);
+        (
+            [self.base[0][v(0)], self.base[1][v(1)], self.base[2][v(2)]],
+            [self.w[0][v(0)], self.w[1][v(1)], self.w[2][v(2)]],
+        )
+    }
+}
+
+/// The 8 values around `base` in an x-fastest array of `dims`, in the order
+/// `(di, dj, dk)` with `di` fastest.
+#[inline(always)]
+pub fn gather8(data: &[f32], dims: [usize; 3], base: [usize; 3]) -> [f32; 8] {
+    let at = base[0] + dims[0] * (base[1] + dims[1] * base[2]);
+    let (sy, sz) = (dims[0], dims[0] * dims[1]);
+    let r = |o: usize| -> [f32; 2] { [data[at + o], data[at + o + 1]] };
+    let (a, b, c, d) = (r(0), r(sy), r(sz), r(sy + sz));
+    [a[0], a[1], b[0], b[1], c[0], c[1], d[0], d[1]]
+}
+
+/// Trilinear interpolation of `v` (from `gather8`) with weights `w`, summed in the order of
+/// the loops `dk, dj, di` as everywhere else (results are bit-identical to those loops).
+#[inline(always)]
+pub fn trilinear(v: &[f32; 8], w: &[[f32; 2]; 3]) -> f32 {
+    let mut u = 0.0;
+    for dk in 0..2 {
+        for dj in 0..2 {
+            let wjk = w[1][dj] * w[2][dk];
+            for di in 0..2 {
+                u += w[0][di] * wjk * v[di + 2 * dj + 4 * dk];
+            }
+        }
+    }
+    u
 }
