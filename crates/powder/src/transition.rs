@@ -5,11 +5,12 @@
 //! Decisions are made in parallel from a snapshot; the changes to the particle store are
 //! applied afterwards in particle order, so the result does not depend on thread count.
 
+use crate::grid::kernel::MacKernel;
 use crate::grid::{Label, MacGrid};
 use crate::params::{Material, Transition};
 use crate::particles::{Kind, Particles};
 use crate::sampling::Rng;
-use crate::smog::{interpolate, SmogField};
+use crate::smog::SmogField;
 use glam::Vec3;
 use rayon::prelude::*;
 
@@ -98,6 +99,8 @@ pub fn at_surface(grid: &MacGrid, x: Vec3) -> bool {
 /// mean velocity is the grid's velocity before projection at the particle (`vel_old`,
 /// the mass-weighted average the transfer made).
 pub fn decide(particles: &Particles, grid: &MacGrid, t: &Transition, grain_mass: f32) -> Vec<Fate> {
+    let vel = &grid.vel_old;
+    let kernel = MacKernel::new(1.0 / grid.dx, [vel[0].dims, vel[1].dims, vel[2].dims]);
     particles
         .x
         .par_iter()
@@ -105,7 +108,7 @@ pub fn decide(particles: &Particles, grid: &MacGrid, t: &Transition, grain_mass:
         .zip(particles.m.par_iter().zip(particles.kind.par_iter()))
         .map(|((&x, &v), (&m, &kind))| {
             let scale = size_scale(t, m, grain_mass);
-            let mean = interpolate(&grid.vel_old, x, grid.dx);
+            let mean = kernel.interpolate(vel, x);
             let u_rel = (v - mean).length();
             let speed = v.length();
             if u_rel < t.u_rel * scale && speed < t.u_max * scale {
