@@ -232,15 +232,28 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
     let g = &*grid;
     // Per cell: the factor on each tangential component, and the velocity of the solid
     // it slides on (friction acts on the velocity relative to the solid).
-    let factors: Vec<([f32; 3], Vec3)> = (0..g.cell_count())
+    // Material cells hold particles, so they all lie in the active region: only its cells
+    // are computed, indexed within it.
+    let r = g.active;
+    let rn = [0, 1, 2].map(|a| r.hi[a].saturating_sub(r.lo[a]));
+    let factors: Vec<([f32; 3], Vec3)> = (0..if r.is_empty() {
+        0
+    } else {
+        rn[0] * rn[1] * rn[2]
+    })
         .into_par_iter()
-        .map(|c| {
+        .map(|l| {
             let mut fac = [1.0f32; 3];
             let mut solid_v = Vec3::ZERO;
+            let ijk = [
+                r.lo[0] + l % rn[0],
+                r.lo[1] + (l / rn[0]) % rn[1],
+                r.lo[2] + l / (rn[0] * rn[1]),
+            ];
+            let c = g.cell(ijk[0], ijk[1], ijk[2]);
             if g.label[c] != Label::Fluid {
                 return (fac, solid_v);
             }
-            let ijk = g.cell_coords(c);
             for a in 0..3 {
                 for forward in [false, true] {
                     if g.label_beyond(ijk, a, forward) != Label::Solid {
@@ -282,10 +295,14 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         })
         .collect();
     // Per face: the smaller factor of the two cells it separates, with that cell's solid.
-    let face_factor = |g: &MacGrid, a: usize, f: [usize; 3]| {
+    let face_factor = |a: usize, f: [usize; 3]| {
         let mut best = (1.0f32, 0.0f32);
-        let mut consider = |c: usize| {
-            let (fac, us) = factors[c];
+        let mut consider = |c: [usize; 3]| {
+            if (0..3).any(|d| c[d] < r.lo[d] || c[d] >= r.hi[d]) {
+                return;
+            }
+            let l = (c[0] - r.lo[0]) + rn[0] * ((c[1] - r.lo[1]) + rn[1] * (c[2] - r.lo[2]));
+            let (fac, us) = factors[l];
             if fac[a] < best.0 {
                 best = (fac[a], us[a]);
             }
@@ -293,10 +310,10 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         if f[a] > 0 {
             let mut lo = f;
             lo[a] -= 1;
-            consider(g.cell(lo[0], lo[1], lo[2]));
+            consider(lo);
         }
         if f[a] < n[a] {
-            consider(g.cell(f[0], f[1], f[2]));
+            consider(f);
         }
         best
     };
@@ -305,11 +322,9 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
         for_each_in(&mut vel, g.vel[a].dims, g.active_faces(a), |_, f, u| {
-            if face_group(g, group, a, f) != NO_GROUP {
-                return;
-            }
-            let (s, us) = face_factor(g, a, f);
-            if s < 1.0 {
+            // The group lookup only where friction acts.
+            let (s, us) = face_factor(a, f);
+            if s < 1.0 && face_group(g, group, a, f) == NO_GROUP {
                 *u = us + (*u - us) * s;
             }
         });
