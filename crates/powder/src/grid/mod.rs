@@ -185,9 +185,10 @@ impl MacGrid {
         // The same arithmetic as `kernel::Stencil` (`x * (1 / dx)`): `x / dx` can round the
         // other way on a cell boundary and put a particle in a block its stencil leaves.
         let s = x * (1.0 / self.dx);
-        let i = (s.x.max(0.0) as usize).min(self.n[0] - 1);
-        let j = (s.y.max(0.0) as usize).min(self.n[1] - 1);
-        let k = (s.z.max(0.0) as usize).min(self.n[2] - 1);
+        // Through i32 (saturating, like usize above 2^31): one instruction, not a dozen.
+        let i = (s.x.max(0.0) as i32 as usize).min(self.n[0] - 1);
+        let j = (s.y.max(0.0) as i32 as usize).min(self.n[1] - 1);
+        let k = (s.z.max(0.0) as i32 as usize).min(self.n[2] - 1);
         self.cell(i, j, k)
     }
 
@@ -198,28 +199,48 @@ impl MacGrid {
     }
 
     /// Sets `active` to the cells within `ACTIVE_MARGIN` of the particles at `x`, and
-    /// clears the velocities and masses of the faces of the old region.
+    /// clears the velocities and masses of the faces of the old region outside the new one
+    /// (the transfer to the grid writes every face of the new one).
     pub fn set_active(&mut self, x: &[Vec3]) {
         use rayon::prelude::*;
         let old = self.active;
+        // `cell_of` is monotone in each coordinate, so the box of the particles' cells is
+        // that of the extreme coordinates (`max(0.0)` sends NaN to 0, as `cell_of` does).
+        let inv = 1.0 / self.dx;
+        let (lo, hi) = x
+            .par_iter()
+            .fold(
+                || (Vec3::splat(f32::INFINITY), Vec3::splat(0.0)),
+                |(lo, hi), &x| {
+                    let s = (x * inv).max(Vec3::ZERO);
+                    (lo.min(s), hi.max(s))
+                },
+            )
+            .reduce(
+                || (Vec3::splat(f32::INFINITY), Vec3::splat(0.0)),
+                |a, b| (a.0.min(b.0), a.1.max(b.1)),
+            );
+        let bounds = if x.is_empty() {
+            Region::default()
+        } else {
+            let cell = |s: Vec3| [0, 1, 2].map(|a| (s[a] as i32 as usize).min(self.n[a] - 1));
+            Region {
+                lo: cell(lo),
+                hi: cell(hi).map(|q| q + 1),
+            }
+        };
+        self.active = bounds.grown(ACTIVE_MARGIN, self.n);
         for a in 0..3 {
             let dims = self.vel[a].dims;
-            let faces = old.faces(a);
+            let (faces, keep) = (old.faces(a), self.active.faces(a));
             for f in [&mut self.vel[a], &mut self.mass[a], &mut self.vel_old[a]] {
-                region::for_each_in(&mut f.data, dims, faces, |_, _, u| *u = 0.0);
+                region::for_each_in(&mut f.data, dims, faces, |_, n, u| {
+                    if !(0..3).all(|d| n[d] >= keep.lo[d] && n[d] < keep.hi[d]) {
+                        *u = 0.0;
+                    }
+                });
             }
         }
-        let bounds = x
-            .par_iter()
-            .map(|&x| {
-                let c = self.cell_coords(self.cell_of(x));
-                Region {
-                    lo: c,
-                    hi: c.map(|q| q + 1),
-                }
-            })
-            .reduce(Region::default, |a, b| a.union(&b));
-        self.active = bounds.grown(ACTIVE_MARGIN, self.n);
     }
 
     /// Domain size, m.
