@@ -6,11 +6,11 @@
 //! and each block scatters into its own small buffer; the buffers are then summed slab by
 //! slab in block order. The result does not depend on the thread count.
 
-use crate::grid::kernel::{gather8, trilinear, MacKernel};
-use crate::grid::{face_offset, MacGrid};
+use crate::grid::kernel::{gather8, trilinear, MacKernel, MacStencil};
+use crate::grid::{face_offset, FaceField, MacGrid};
 use crate::params::{Solver, TransferKind};
 use crate::particles::Particles;
-use glam::{Mat3, Vec3};
+use glam::{Mat3, Vec3, Vec3A};
 use rayon::prelude::*;
 
 /// z-slabs of cells per scatter block. A particle touches nodes at most one slab outside
@@ -226,14 +226,15 @@ pub fn grid_to_particles(particles: &mut Particles, grid: &MacGrid, solver: &Sol
     match solver.transfer {
         TransferKind::Apic => it.for_each(|((&x, v), c)| {
             let st = kernel.stencil(x);
-            let mut rows = [Vec3::ZERO; 3];
-            for a in 0..3 {
-                let (base, w) = st.lattice(a);
-                let (u, grad) = apic_sample(&gather8(&vel[a].data, dims[a], base), &w);
-                v[a] = u;
-                rows[a] = grad * inv_dx;
-            }
-            *c = Mat3::from_cols(rows[0], rows[1], rows[2]).transpose();
+            let (u, grad) = apic_sample(&st, vel, dims);
+            *v = Vec3::from(u);
+            // Row `a` of `C` is lattice `a`'s gradient: column `d` holds component `d` of
+            // all three.
+            *c = Mat3::from_cols(
+                Vec3::from(grad[0] * inv_dx),
+                Vec3::from(grad[1] * inv_dx),
+                Vec3::from(grad[2] * inv_dx),
+            );
         }),
         TransferKind::Flip => it.for_each(|((&x, v), c)| {
             let st = kernel.stencil(x);
@@ -262,23 +263,30 @@ pub fn grid_to_particles(particles: &mut Particles, grid: &MacGrid, solver: &Sol
 }
 
 /// Trilinear value and, for Eq. 6, the gradient of the weights times the values (per
-/// cell, not yet divided by `dx`), summed in loop order `dk, dj, di`.
+/// cell, not yet divided by `dx`), summed in loop order `dk, dj, di`. The three lattices
+/// go in the lanes of a `Vec3A`: lane `a` does lattice `a`'s scalar arithmetic exactly.
+/// Returns `u` and the gradient's components `[x, y, z]`, each by lattice.
 #[inline(always)]
-fn apic_sample(val: &[f32; 8], w: &[[f32; 2]; 3]) -> (f32, Vec3) {
+fn apic_sample(
+    st: &MacStencil,
+    vel: &[FaceField; 3],
+    dims: [[usize; 3]; 3],
+) -> (Vec3A, [Vec3A; 3]) {
     const SIGN: [f32; 2] = [-1.0, 1.0];
-    let mut u = 0.0;
-    let mut grad = Vec3::ZERO;
+    let vals = [0, 1, 2].map(|a| gather8(&vel[a].data, dims[a], st.lattice(a).0));
+    let (w0, w1, w2) = (st.lanes(0), st.lanes(1), st.lanes(2));
+    let mut u = Vec3A::ZERO;
+    let mut grad = [Vec3A::ZERO; 3];
     for dk in 0..2 {
         for dj in 0..2 {
-            let wjk = w[1][dj] * w[2][dk];
+            let wjk = w1[dj] * w2[dk];
             for di in 0..2 {
-                let ui = val[di + 2 * dj + 4 * dk];
-                u += w[0][di] * wjk * ui;
-                grad += Vec3::new(
-                    SIGN[di] * wjk,
-                    w[0][di] * SIGN[dj] * w[2][dk],
-                    w[0][di] * w[1][dj] * SIGN[dk],
-                ) * ui;
+                let q = di + 2 * dj + 4 * dk;
+                let ui = Vec3A::new(vals[0][q], vals[1][q], vals[2][q]);
+                u += w0[di] * wjk * ui;
+                grad[0] += (SIGN[di] * wjk) * ui;
+                grad[1] += (w0[di] * SIGN[dj] * w2[dk]) * ui;
+                grad[2] += (w0[di] * w1[dj] * SIGN[dk]) * ui;
             }
         }
     }

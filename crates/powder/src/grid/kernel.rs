@@ -1,7 +1,7 @@
 //! The trilinear kernel `N(x)` of Eq. 3-6 on a face lattice, and its gradient.
 
 use super::{face_offset, FaceField};
-use glam::Vec3;
+use glam::{Vec3, Vec3A};
 
 /// The 8 nodes around a point on one lattice: base node, and per-axis fraction in [0, 1].
 #[derive(Clone, Copy, Debug)]
@@ -136,6 +136,15 @@ pub struct MacStencil {
 }
 
 impl MacStencil {
+    /// Weights `[k = 0, k = 1]` along axis `d`, one lane per lattice (`Vec3A` lane `a` is
+    /// lattice `a`'s `axis_weights()[d][k]`).
+    #[inline(always)]
+    pub fn lanes(&self, d: usize) -> [Vec3A; 2] {
+        let w = &self.w[d];
+        let v = |a: usize, k: usize| w[usize::from(d != a)][k];
+        [0, 1].map(|k| Vec3A::new(v(0, k), v(1, k), v(2, k)))
+    }
+
     /// Base node and per-axis weights (as `Stencil::axis_weights`) on lattice `a`.
     #[inline(always)]
     pub fn lattice(&self, a: usize) -> ([usize; 3], [[f32; 2]; 3]) {
