@@ -7,7 +7,7 @@
 //! slab in block order. The result does not depend on the thread count.
 
 use crate::grid::kernel::{gather8, trilinear, MacKernel, MacStencil};
-use crate::grid::{face_offset, FaceField, MacGrid};
+use crate::grid::{FaceField, MacGrid};
 use crate::params::{Solver, TransferKind};
 use crate::particles::Particles;
 use glam::{Mat3, Vec3, Vec3A};
@@ -42,6 +42,13 @@ pub fn sort_by_cell(particles: &mut Particles, grid: &MacGrid, cell_start: &mut 
     }
     particles.permute(&order);
 }
+
+/// `face_offset` per axis, one lane per lattice.
+const OFFSET: [Vec3A; 3] = [
+    Vec3A::new(0.0, 0.5, 0.5),
+    Vec3A::new(0.5, 0.0, 0.5),
+    Vec3A::new(0.5, 0.5, 0.0),
+];
 
 /// One block's private accumulators for the three lattices.
 #[derive(Clone, Debug, Default)]
@@ -133,34 +140,41 @@ pub fn particles_to_grid(
                     }
                 }
             }
+            // Lane `a` of each `Vec3A` is lattice `a`, with its scalar arithmetic.
+            let first = buf.first_slab;
             for p in range {
                 let x = particles.x[p];
-                let v = particles.v[p];
                 let m = particles.m[p];
-                let c = particles.c[p];
+                let c = if affine { particles.c[p] } else { Mat3::ZERO };
                 let st = kernel.stencil(x);
-                for a in 0..3 {
-                    let (b, w) = st.lattice(a);
-                    let row = if affine { c.row(a) } else { Vec3::ZERO };
-                    let d = dims[a];
-                    // The affine velocity at node (di, dj, dk) is `u0 + step . (di, dj, dk)`.
-                    let x0 =
-                        (Vec3::new(b[0] as f32, b[1] as f32, b[2] as f32) + face_offset(a)) * dx;
-                    let u0 = v[a] + row.dot(x0 - x);
-                    let step = row * dx;
-                    let base = b[0] + d[0] * (b[1] + d[1] * (b[2] - buf.first_slab[a]));
-                    let mm = &mut buf.mm[a];
-                    for dk in 0..2 {
-                        for dj in 0..2 {
-                            let wjk = m * w[1][dj] * w[2][dk];
-                            let ujk = u0 + step.y * dj as f32 + step.z * dk as f32;
-                            let at = base + d[0] * (dj + d[1] * dk);
-                            let nodes = &mut mm[at..at + 2];
-                            for di in 0..2 {
-                                let mw = wjk * w[0][di];
-                                let node = &mut nodes[di];
-                                node[0] += mw;
-                                node[1] += mw * (ujk + step.x * di as f32);
+                let (w0, w1, w2) = (st.lanes(0), st.lanes(1), st.lanes(2));
+                // Row `a` of `C` is lattice `a`'s: column `d` holds component `d` of all three.
+                let (rx, ry, rz) = (
+                    Vec3A::from(c.x_axis),
+                    Vec3A::from(c.y_axis),
+                    Vec3A::from(c.z_axis),
+                );
+                // `x0 - x` per lattice, `x0` its node (0, 0, 0): the affine velocity at node
+                // (di, dj, dk) is `u0 + step . (di, dj, dk)`.
+                let off = |d: usize| (st.base_lanes(d) + OFFSET[d]) * dx - Vec3A::splat(x[d]);
+                let u0 = Vec3A::from(particles.v[p]) + (rx * off(0) + ry * off(1) + rz * off(2));
+                let (sx, sy, sz) = (rx * dx, ry * dx, rz * dx);
+                let at = [0, 1, 2].map(|a| {
+                    let (b, d) = (st.lattice(a).0, dims[a]);
+                    b[0] + d[0] * (b[1] + d[1] * (b[2] - first[a]))
+                });
+                for dk in 0..2 {
+                    for dj in 0..2 {
+                        let wjk = m * w1[dj] * w2[dk];
+                        let ujk = u0 + sy * dj as f32 + sz * dk as f32;
+                        for di in 0..2 {
+                            let mw = wjk * w0[di];
+                            let mu = mw * (ujk + sx * di as f32);
+                            for a in 0..3 {
+                                let d = dims[a];
+                                let node = &mut buf.mm[a][at[a] + di + d[0] * (dj + d[1] * dk)];
+                                node[0] += mw[a];
+                                node[1] += mu[a];
                             }
                         }
                     }

@@ -112,16 +112,24 @@ impl MacKernel {
         MacStencil { base, w }
     }
 
-    /// The trilinear interpolation of the three lattices at `x` (as `smog::interpolate`).
+    /// The trilinear interpolation of the three lattices at `x` (as `smog::interpolate`),
+    /// the lattices in the lanes of a `Vec3A` (lane `a` does lattice `a`'s arithmetic).
     #[inline(always)]
     pub fn interpolate(&self, vel: &[FaceField; 3], x: Vec3) -> Vec3 {
         let st = self.stencil(x);
-        let mut out = Vec3::ZERO;
-        for a in 0..3 {
-            let (base, w) = st.lattice(a);
-            out[a] = trilinear(&gather8(&vel[a].data, vel[a].dims, base), &w);
+        let vals = [0, 1, 2].map(|a| gather8(&vel[a].data, vel[a].dims, st.lattice(a).0));
+        let (w0, w1, w2) = (st.lanes(0), st.lanes(1), st.lanes(2));
+        let mut u = Vec3A::ZERO;
+        for dk in 0..2 {
+            for dj in 0..2 {
+                let wjk = w1[dj] * w2[dk];
+                for di in 0..2 {
+                    let q = di + 2 * dj + 4 * dk;
+                    u += w0[di] * wjk * Vec3A::new(vals[0][q], vals[1][q], vals[2][q]);
+                }
+            }
         }
-        out
+        Vec3::from(u)
     }
 }
 
@@ -143,6 +151,13 @@ impl MacStencil {
         let w = &self.w[d];
         let v = |a: usize, k: usize| w[usize::from(d != a)][k];
         [0, 1].map(|k| Vec3A::new(v(0, k), v(1, k), v(2, k)))
+    }
+
+    /// Base node along axis `d`, one lane per lattice, as f32 (exact below 2^24).
+    #[inline(always)]
+    pub fn base_lanes(&self, d: usize) -> Vec3A {
+        let b = |a: usize| self.base[d][usize::from(d != a)] as f32;
+        Vec3A::new(b(0), b(1), b(2))
     }
 
     /// Base node and per-axis weights (as `Stencil::axis_weights`) on lattice `a`.
