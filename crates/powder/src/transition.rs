@@ -62,7 +62,12 @@ fn size_scale(t: &Transition, m: f32, grain_mass: f32) -> f32 {
 /// DESIGN §2.8: a particle is at the surface when any of the 26 cells around its cell is
 /// Air (beyond an open side counts as Air, beyond a wall does not).
 pub fn at_surface(grid: &MacGrid, x: Vec3) -> bool {
-    let [i, j, k] = grid.cell_coords(grid.cell_of(x));
+    cell_at_surface(grid, grid.cell_of(x))
+}
+
+/// `at_surface` of the particles in cell `c`.
+fn cell_at_surface(grid: &MacGrid, c: usize) -> bool {
+    let [i, j, k] = grid.cell_coords(c);
     for dk in -1i32..=1 {
         for dj in -1i32..=1 {
             for di in -1i32..=1 {
@@ -106,27 +111,38 @@ pub fn decide(particles: &Particles, grid: &MacGrid, t: &Transition, grain_mass:
         .par_iter()
         .zip(particles.v.par_iter())
         .zip(particles.m.par_iter().zip(particles.kind.par_iter()))
-        .map(|((&x, &v), (&m, &kind))| {
-            let scale = size_scale(t, m, grain_mass);
-            let mean = kernel.interpolate(vel, x);
-            let u_rel = (v - mean).length();
-            let speed = v.length();
-            if u_rel < t.u_rel * scale && speed < t.u_max * scale {
-                return Fate::Stays;
-            }
-            let surface = at_surface(grid, x);
-            let split = || {
-                let n = (speed / (t.u_max * scale) * t.split_gain)
-                    .round()
-                    .clamp(2.0, t.split_max.max(2) as f32);
-                Fate::Split(n as u32)
-            };
-            match (kind, surface) {
-                (_, true) if t.smog => Fate::ToSmog,
-                (Kind::Grain, _) if t.split => split(),
-                _ => Fate::Stays,
-            }
-        })
+        // Particles are sorted by cell: remember the last cell's surface test (a pure
+        // memo, so the result does not depend on how rayon splits the work).
+        .map_init(
+            || (usize::MAX, false),
+            |memo, ((&x, &v), (&m, &kind))| {
+                let scale = size_scale(t, m, grain_mass);
+                let speed = v.length();
+                // A fast particle moves on whatever its relative velocity.
+                if speed < t.u_max * scale {
+                    let mean = kernel.interpolate(vel, x);
+                    if (v - mean).length() < t.u_rel * scale {
+                        return Fate::Stays;
+                    }
+                }
+                let c = grid.cell_of(x);
+                if memo.0 != c {
+                    *memo = (c, cell_at_surface(grid, c));
+                }
+                let surface = memo.1;
+                let split = || {
+                    let n = (speed / (t.u_max * scale) * t.split_gain)
+                        .round()
+                        .clamp(2.0, t.split_max.max(2) as f32);
+                    Fate::Split(n as u32)
+                };
+                match (kind, surface) {
+                    (_, true) if t.smog => Fate::ToSmog,
+                    (Kind::Grain, _) if t.split => split(),
+                    _ => Fate::Stays,
+                }
+            },
+        )
         .collect()
 }
 
