@@ -84,6 +84,23 @@ impl Particles {
         gather(&mut self.id, order);
     }
 
+    /// As `permute`, gathering into `spare`'s buffers and swapping them in, so that no
+    /// allocation is made once `spare` has grown to the store's size.
+    pub fn permute_into(&mut self, order: &[u32], spare: &mut Particles) {
+        fn gather<T: Copy + Send + Sync>(v: &mut Vec<T>, out: &mut Vec<T>, order: &[u32]) {
+            use rayon::prelude::*;
+            out.clear();
+            out.par_extend(order.par_iter().map(|&i| v[i as usize]));
+            std::mem::swap(v, out);
+        }
+        gather(&mut self.x, &mut spare.x, order);
+        gather(&mut self.v, &mut spare.v, order);
+        gather(&mut self.c, &mut spare.c, order);
+        gather(&mut self.m, &mut spare.m, order);
+        gather(&mut self.kind, &mut spare.kind, order);
+        gather(&mut self.id, &mut spare.id, order);
+    }
+
     /// A copy made in parallel (the retry snapshot takes one every substep).
     pub fn par_clone(&self) -> Particles {
         Particles {

@@ -10,7 +10,7 @@ use crate::pressure::{self, Projection};
 use crate::sampling::Rng;
 use crate::sim::Simulation;
 use crate::timing::{timed, StageTimes};
-use crate::transfer::{self, P2gScratch};
+use crate::transfer::{self, P2gScratch, SortScratch};
 use crate::transition::{self, Pending, TransitionReport};
 use glam::Vec3;
 use powder_pressure::{PoissonSolver, SolveStats};
@@ -20,6 +20,7 @@ use rayon::prelude::*;
 pub struct Scratch {
     /// Sorted-particle index per cell (`transfer::sort_by_cell`).
     pub cell_start: Vec<u32>,
+    pub sort: SortScratch,
     pub p2g: P2gScratch,
     pub projection: Projection,
     pub granular: GranularScratch,
@@ -32,6 +33,7 @@ impl Scratch {
     pub fn new(grid: &MacGrid) -> Self {
         Self {
             cell_start: Vec::new(),
+            sort: SortScratch::default(),
             p2g: P2gScratch::new(grid),
             projection: Projection::new(grid),
             granular: GranularScratch::default(),
@@ -135,7 +137,7 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
     });
     // Line 3: particles to grid (Eq. 3-4), sorted by cell for a deterministic scatter.
     timed(&mut t.sort, || {
-        transfer::sort_by_cell(particles, grid, &mut scratch.cell_start)
+        transfer::sort_by_cell_with(particles, grid, &mut scratch.cell_start, &mut scratch.sort)
     });
     timed(&mut t.p2g, || {
         transfer::particles_to_grid(

@@ -20,27 +20,53 @@ pub const BLOCK: usize = 4;
 /// Sorts particles by cell index (stable counting sort) and returns `cell_start`, of
 /// length `cells + 1`: the particles of cell `c` are `cell_start[c]..cell_start[c + 1]`.
 pub fn sort_by_cell(particles: &mut Particles, grid: &MacGrid, cell_start: &mut Vec<u32>) {
+    sort_by_cell_with(particles, grid, cell_start, &mut SortScratch::default());
+}
+
+/// The sort's buffers, kept across steps.
+#[derive(Clone, Debug, Default)]
+pub struct SortScratch {
+    keys: Vec<u32>,
+    next: Vec<u32>,
+    order: Vec<u32>,
+    /// The permuted store is gathered here, then swapped in.
+    spare: Particles,
+}
+
+/// `sort_by_cell` with buffers that live across steps. When no particle changed its place
+/// in the order (a heap at rest), the store is left as it is.
+pub fn sort_by_cell_with(
+    particles: &mut Particles,
+    grid: &MacGrid,
+    cell_start: &mut Vec<u32>,
+    s: &mut SortScratch,
+) {
     let cells = grid.cell_count();
-    let keys: Vec<u32> = particles
-        .x
-        .par_iter()
-        .map(|&x| grid.cell_of(x) as u32)
-        .collect();
+    s.keys.clear();
+    s.keys
+        .par_extend(particles.x.par_iter().map(|&x| grid.cell_of(x) as u32));
     cell_start.clear();
     cell_start.resize(cells + 1, 0);
-    for &k in &keys {
+    for &k in &s.keys {
         cell_start[k as usize + 1] += 1;
     }
     for c in 0..cells {
         cell_start[c + 1] += cell_start[c];
     }
-    let mut next = cell_start[..cells].to_vec();
-    let mut order = vec![0u32; keys.len()];
-    for (p, &k) in keys.iter().enumerate() {
-        order[next[k as usize] as usize] = p as u32;
-        next[k as usize] += 1;
+    // A stable counting sort is the identity exactly when the keys are already in order.
+    let sorted = s.keys.par_windows(2).all(|w| w[0] <= w[1]);
+    if sorted {
+        return;
     }
-    particles.permute(&order);
+    s.next.clear();
+    s.next.extend_from_slice(&cell_start[..cells]);
+    s.order.clear();
+    s.order.resize(s.keys.len(), 0);
+    for (p, &k) in s.keys.iter().enumerate() {
+        s.order[s.next[k as usize] as usize] = p as u32;
+        s.next[k as usize] += 1;
+    }
+    particles.permute_into(&s.order, &mut s.spare);
 }
 
 /// `face_offset` per axis, one lane per lattice.
