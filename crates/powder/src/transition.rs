@@ -313,44 +313,44 @@ pub fn drag_particles(
     }
     let decay = 1.0 - (-k * dt).exp();
     let vol = (smog.dx as f64).powi(3);
-    let impulse = |p: usize, x: Vec3, v: Vec3, m: f32| -> (usize, Vec3) {
-        let c = grid.cell_of(x);
-        let count = (cell_start[c + 1] - cell_start[c]) as f64;
-        // Quiet smog beyond the band does not move, and so takes no impulse.
-        if count == 0.0
-            || smog.rho[c] <= 0.0
-            || !smog.band[c]
-            || removed.get(p).copied().unwrap_or(false)
-        {
-            return (c, Vec3::ZERO);
+    // Particles are sorted by cell and have not moved since: cell `c` holds the particles
+    // `cell_start[c]..cell_start[c + 1]`.
+    let takes_drag = |c: usize| smog.band[c] && smog.rho[c] > 0.0;
+    let impulse = |p: usize, c: usize, v: Vec3, m: f32| -> Vec3 {
+        if removed.get(p).copied().unwrap_or(false) {
+            return Vec3::ZERO;
         }
         // The particle's share of the cell's smog, and the pair's reduced mass.
+        let count = (cell_start[c + 1] - cell_start[c]) as f64;
         let share = smog.rho[c] * vol / count;
         let mu = (m as f64 * share / (m as f64 + share)) as f32;
-        (c, (v - smog.cell_velocity(c)) * decay * mu)
+        (v - smog.cell_velocity(c)) * decay * mu
     };
-    let given: Vec<(usize, Vec3)> = (0..particles.len())
+    // What each cell's smog receives, summed in particle order; only cells with smog in
+    // the band (quiet smog beyond it does not move, and so takes no impulse).
+    let given: Vec<(usize, Vec3)> = (0..smog.rho.len())
         .into_par_iter()
-        .map(|p| impulse(p, particles.x[p], particles.v[p], particles.m[p]))
+        .filter(|&c| cell_start[c + 1] > cell_start[c] && takes_drag(c))
+        .filter_map(|c| {
+            let mut sum = Vec3::ZERO;
+            for p in cell_start[c] as usize..cell_start[c + 1] as usize {
+                sum += impulse(p, c, particles.v[p], particles.m[p]);
+            }
+            (sum != Vec3::ZERO).then_some((c, sum))
+        })
         .collect();
     particles
         .v
         .par_iter_mut()
-        .zip(particles.m.par_iter())
-        .zip(given.par_iter())
-        .for_each(|((v, &m), (_, j))| {
-            *v -= *j / m;
-        });
-    // Sum per cell in particle order (particles are sorted by cell), then give it to smog.
-    let mut sum = Vec3::ZERO;
-    for (q, &(c, j)) in given.iter().enumerate() {
-        sum += j;
-        let last = q + 1 == given.len() || given[q + 1].0 != c;
-        if last {
-            if sum != Vec3::ZERO {
-                smog.add_momentum(c, sum);
+        .enumerate()
+        .zip(particles.x.par_iter().zip(particles.m.par_iter()))
+        .for_each(|((p, v), (&x, &m))| {
+            let c = grid.cell_of(x);
+            if takes_drag(c) {
+                *v -= impulse(p, c, *v, m) / m;
             }
-            sum = Vec3::ZERO;
-        }
+        });
+    for (c, j) in given {
+        smog.add_momentum(c, j);
     }
 }
