@@ -368,23 +368,13 @@ impl PoissonSolver {
             ),
             Preconditioner::Multigrid => {
                 let mg = self.mg32.as_mut().expect("multigrid allocated");
-                if loaded {
-                    mg.vcycle_loaded();
-                } else {
-                    mg.vcycle(&self.r);
-                }
                 let z = (!fused).then_some(&mut self.z[..]);
-                from_cycle(&lay, &wb, &mg.levels[0].x, &self.r, z, &mut self.partial)
+                cycle(mg, loaded, &lay, &wb, &self.r, z, &mut self.partial)
             }
             Preconditioner::MultigridF64 => {
                 let mg = self.mg64.as_mut().expect("multigrid allocated");
-                if loaded {
-                    mg.vcycle_loaded();
-                } else {
-                    mg.vcycle(&self.r);
-                }
                 let z = (!fused).then_some(&mut self.z[..]);
-                from_cycle(&lay, &wb, &mg.levels[0].x, &self.r, z, &mut self.partial)
+                cycle(mg, loaded, &lay, &wb, &self.r, z, &mut self.partial)
             }
         };
         if self.comps.sealed() == 0 {
@@ -707,6 +697,24 @@ fn jacobi(
         }
         acc
     })
+}
+
+/// One V-cycle on `r` (already the cycle's input when `loaded`), then `from_cycle`.
+fn cycle<T: Real>(
+    mg: &mut Multigrid<T>,
+    loaded: bool,
+    lay: &Layout,
+    wb: &Box3,
+    r: &[f64],
+    z: Option<&mut [f64]>,
+    partial: &mut [f64],
+) -> f64 {
+    if loaded {
+        mg.vcycle_loaded();
+    } else {
+        mg.vcycle(r);
+    }
+    from_cycle(lay, wb, &mg.levels[0].x, r, z, partial)
 }
 
 /// `z = x` (the cycle's output, widened; not stored when `z` is `None`), returns `r . z`.

@@ -69,23 +69,9 @@ impl Particles {
         filter(&mut self.id, keep);
     }
 
-    /// Reorders every attribute so that particle `p` becomes `order[p]`-th old one.
-    pub fn permute(&mut self, order: &[u32]) {
-        fn gather<T: Copy + Send + Sync>(v: &mut Vec<T>, order: &[u32]) {
-            use rayon::prelude::*;
-            let new: Vec<T> = order.par_iter().map(|&i| v[i as usize]).collect();
-            *v = new;
-        }
-        gather(&mut self.x, order);
-        gather(&mut self.v, order);
-        gather(&mut self.c, order);
-        gather(&mut self.m, order);
-        gather(&mut self.kind, order);
-        gather(&mut self.id, order);
-    }
-
-    /// As `permute`, gathering into `spare`'s buffers and swapping them in, so that no
-    /// allocation is made once `spare` has grown to the store's size.
+    /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one,
+    /// gathering into `spare`'s buffers and swapping them in, so that no allocation is made
+    /// once `spare` has grown to the store's size.
     pub fn permute_into(&mut self, order: &[u32], spare: &mut Particles) {
         fn gather<T: Copy + Send + Sync>(v: &mut Vec<T>, out: &mut Vec<T>, order: &[u32]) {
             use rayon::prelude::*;
@@ -101,16 +87,15 @@ impl Particles {
         gather(&mut self.id, &mut spare.id, order);
     }
 
-    /// A copy made in parallel (the retry snapshot takes one every substep).
-    pub fn par_clone(&self) -> Particles {
-        Particles {
-            x: par_copy(&self.x),
-            v: par_copy(&self.v),
-            c: par_copy(&self.c),
-            m: par_copy(&self.m),
-            kind: par_copy(&self.kind),
-            id: par_copy(&self.id),
-        }
+    /// `self = src`, copied in parallel into the buffers `self` already has (the retry
+    /// snapshot takes one every substep).
+    pub fn copy_from(&mut self, src: &Particles) {
+        copy_into(&mut self.x, &src.x);
+        copy_into(&mut self.v, &src.v);
+        copy_into(&mut self.c, &src.c);
+        copy_into(&mut self.m, &src.m);
+        copy_into(&mut self.kind, &src.kind);
+        copy_into(&mut self.id, &src.id);
     }
 
     /// Total mass, kg, summed in f64.
@@ -144,10 +129,11 @@ impl Particles {
     }
 }
 
-/// `v.clone()`, copied in parallel.
-pub fn par_copy<T: Copy + Send + Sync>(v: &[T]) -> Vec<T> {
+/// `dst = src`, reusing `dst`'s allocation, in parallel.
+pub fn copy_into<T: Copy + Send + Sync>(dst: &mut Vec<T>, src: &[T]) {
     use rayon::prelude::*;
-    let mut out = Vec::with_capacity(v.len());
-    out.par_extend(v.par_iter().copied());
-    out
+    dst.truncate(src.len());
+    let have = dst.len();
+    dst.extend_from_slice(&src[have..]);
+    dst.par_iter_mut().zip(src).for_each(|(d, s)| *d = *s);
 }

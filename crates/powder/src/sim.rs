@@ -4,7 +4,7 @@ use crate::error::Error;
 use crate::grid::{Label, MacGrid, Region};
 use crate::ledger::Ledger;
 use crate::params::Params;
-use crate::particles::Particles;
+use crate::particles::{copy_into, Particles};
 use crate::smog::SmogField;
 use crate::solids::Collider;
 use crate::step::{self, Scratch, SubstepReport};
@@ -205,27 +205,9 @@ pub(crate) struct Snapshot {
     emitter_credit: Vec<f64>,
 }
 
-/// `dst = src`, reusing `dst`'s allocation, in parallel.
-fn copy_into<T: Copy + Send + Sync>(dst: &mut Vec<T>, src: &[T]) {
-    use rayon::prelude::*;
-    dst.truncate(src.len());
-    let have = dst.len();
-    dst.extend_from_slice(&src[have..]);
-    dst.par_iter_mut().zip(src).for_each(|(d, s)| *d = *s);
-}
-
-fn copy_particles(dst: &mut Particles, src: &Particles) {
-    copy_into(&mut dst.x, &src.x);
-    copy_into(&mut dst.v, &src.v);
-    copy_into(&mut dst.c, &src.c);
-    copy_into(&mut dst.m, &src.m);
-    copy_into(&mut dst.kind, &src.kind);
-    copy_into(&mut dst.id, &src.id);
-}
-
 impl Snapshot {
     fn take(&mut self, s: &Simulation) {
-        copy_particles(&mut self.particles, &s.particles);
+        self.particles.copy_from(&s.particles);
         copy_into(&mut self.rho, &s.smog.rho);
         for a in 0..3 {
             copy_into(&mut self.smog_vel[a], &s.smog.vel[a].data);
@@ -242,7 +224,7 @@ impl Snapshot {
     }
 
     fn restore(&self, s: &mut Simulation) {
-        copy_particles(&mut s.particles, &self.particles);
+        s.particles.copy_from(&self.particles);
         copy_into(&mut s.smog.rho, &self.rho);
         for a in 0..3 {
             copy_into(&mut s.smog.vel[a].data, &self.smog_vel[a]);

@@ -8,7 +8,7 @@
 //! changes that momentum by exactly `m` times the cell's velocity, which is what the
 //! transitions rely on.
 
-use crate::grid::kernel::Stencil;
+use crate::grid::kernel::{gather8, trilinear, MacKernel, MacStencil, Stencil};
 use crate::grid::region::{for_each_in, Region, RowSpans};
 use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
 use glam::Vec3;
@@ -165,7 +165,8 @@ impl SmogField {
 
     /// Velocity interpolated at `x`, m/s.
     pub fn velocity_at(&self, x: Vec3) -> Vec3 {
-        interpolate(&self.vel, x, self.dx)
+        let v = &self.vel;
+        MacKernel::new(1.0 / self.dx, [v[0].dims, v[1].dims, v[2].dims]).interpolate(v, x)
     }
 
     /// Adds mass `m` moving at `v` to cell `c`, keeping momentum exactly: the mass alone
@@ -353,7 +354,7 @@ impl SmogField {
     /// Eq. 13, advection of `u_d` by itself: semi-Lagrangian MacCormack, clamped to the
     /// values around the departure point so it cannot overshoot (Selle et al. 2008).
     pub fn advect_velocity(&mut self, dt: f32) {
-        let (dx, inv_dx) = (self.dx, 1.0 / self.dx);
+        let dx = self.dx;
         // Into a buffer kept for the run: a fresh copy each substep page-faulted 3 MB.
         let mut src = std::mem::take(&mut self.vel_src);
         for (s, v) in src.iter_mut().zip(&self.vel) {
@@ -367,6 +368,11 @@ impl SmogField {
             }
         }
         let (band, n, spans) = (&self.band, self.n, &self.spans);
+        let kernel = MacKernel::new(1.0 / dx, [src[0].dims, src[1].dims, src[2].dims]);
+        let nodes = |st: &MacStencil, b: usize| {
+            let (base, w) = st.lattice(b);
+            (gather8(&src[b].data, src[b].dims, base), w)
+        };
         for a in 0..3 {
             let dims = src[a].dims;
             let off = face_offset(a);
@@ -384,18 +390,27 @@ impl SmogField {
                         return;
                     }
                     let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
-                    let back = Point::locate(x - u * dt, inv_dx, n);
-                    let (forward, lo, hi) = back.sample_with_bounds(&src[a], a);
+                    let back = x - u * dt;
+                    let st = kernel.stencil(back);
+                    let (around, w) = nodes(&st, a);
+                    let forward = trilinear(&around, &w);
+                    let (lo, hi) = around
+                        .iter()
+                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+                            (l.min(v), h.max(v))
+                        });
                     let mut u_back = Vec3::ZERO;
                     for b in 0..3 {
                         u_back[b] = if b == a {
                             forward
                         } else {
-                            back.sample(&src[b], b)
+                            let (v, w) = nodes(&st, b);
+                            trilinear(&v, &w)
                         };
                     }
                     // Trace forward from the departure point and correct by half the error.
-                    let again = Point::locate(back.x + u_back * dt, inv_dx, n).sample(&src[a], a);
+                    let (v, w) = nodes(&kernel.stencil(back + u_back * dt), a);
+                    let again = trilinear(&v, &w);
                     let corrected = forward + 0.5 * (src[a].data[idx] - again);
                     // `lo > hi` only when the samples are NaN: leave that to the step's check.
                     *o = if lo <= hi {
@@ -905,121 +920,4 @@ fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
         out[b] = 0.25 * s;
     }
     out
-}
-
-/// Trilinear interpolation of the three face lattices at `x`, m/s.
-pub fn interpolate(vel: &[FaceField; 3], x: Vec3, dx: f32) -> Vec3 {
-    let mut out = Vec3::ZERO;
-    for a in 0..3 {
-        out[a] = sample_with_bounds(&vel[a], x, dx, a).0;
-    }
-    out
-}
-
-/// Component `a` at `x`, with the smallest and largest of the 8 nodes used.
-#[inline]
-fn sample_with_bounds(f: &FaceField, x: Vec3, dx: f32, a: usize) -> (f32, f32, f32) {
-    let st = Stencil::new(x, 1.0 / dx, a, f.dims);
-    let w = st.axis_weights();
-    let (d, base) = (f.dims, f.idx(st.base[0], st.base[1], st.base[2]));
-    let (mut s, mut lo, mut hi) = (0.0, f32::INFINITY, f32::NEG_INFINITY);
-    for dk in 0..2 {
-        for dj in 0..2 {
-            let at = base + d[0] * (dj + d[1] * dk);
-            let wjk = w[1][dj] * w[2][dk];
-            for di in 0..2 {
-                let v = f.data[at + di];
-                s += w[0][di] * wjk * v;
-                lo = lo.min(v);
-                hi = hi.max(v);
-            }
-        }
-    }
-    (s, lo, hi)
-}
-
-/// A point located on the three face lattices at once: per axis, the base node and
-/// fraction for nodes at whole cells (a lattice's own axis) and at half cells (the other
-/// two), clamped as `Stencil` clamps them. Samples equal `sample_with_bounds`'s bit for bit.
-#[derive(Clone, Copy)]
-struct Point {
-    x: Vec3,
-    base: [[usize; 2]; 3],
-    frac: [[f32; 2]; 3],
-}
-
-impl Point {
-    #[inline(always)]
-    fn locate(x: Vec3, inv_dx: f32, n: [usize; 3]) -> Self {
-        let mut p = Point {
-            x,
-            base: [[0; 2]; 3],
-            frac: [[0.0; 2]; 3],
-        };
-        for d in 0..3 {
-            // Whole cells: `n + 1` nodes along `d`; half cells: `n` nodes.
-            for (o, offset, nodes) in [(0, 0.0f32, n[d] + 1), (1, 0.5, n[d])] {
-                let s = x[d] * inv_dx - offset;
-                let hi = nodes.saturating_sub(2) as f32;
-                // Through i32, not usize: the saturating f32-to-usize cast cost a fifth of
-                // the advection. The clamp keeps the value in range (NaN goes to 0).
-                let b = s.max(0.0).min(hi) as i32;
-                p.base[d][o] = b as usize;
-                p.frac[d][o] = (s - b as f32).clamp(0.0, 1.0);
-            }
-        }
-        p
-    }
-
-    /// Base index in lattice `a`'s data and the per-axis weights.
-    #[inline(always)]
-    fn stencil(&self, f: &FaceField, a: usize) -> (usize, [[f32; 2]; 3]) {
-        let o = |d: usize| usize::from(d != a);
-        let b = [0, 1, 2].map(|d| self.base[d][o(d)]);
-        let w = [0, 1, 2].map(|d| {
-            let t = self.frac[d][o(d)];
-            [1.0 - t, t]
-        });
-        (f.idx(b[0], b[1], b[2]), w)
-    }
-
-    /// Component `a` here, interpolated on lattice `f`.
-    #[inline(always)]
-    fn sample(&self, f: &FaceField, a: usize) -> f32 {
-        let (base, w) = self.stencil(f, a);
-        let d = f.dims;
-        let mut s = 0.0;
-        for dk in 0..2 {
-            for dj in 0..2 {
-                let at = base + d[0] * (dj + d[1] * dk);
-                let wjk = w[1][dj] * w[2][dk];
-                let row = &f.data[at..at + 2];
-                s += w[0][0] * wjk * row[0];
-                s += w[0][1] * wjk * row[1];
-            }
-        }
-        s
-    }
-
-    /// As `sample`, with the smallest and largest of the 8 nodes.
-    #[inline(always)]
-    fn sample_with_bounds(&self, f: &FaceField, a: usize) -> (f32, f32, f32) {
-        let (base, w) = self.stencil(f, a);
-        let d = f.dims;
-        let (mut s, mut lo, mut hi) = (0.0, f32::INFINITY, f32::NEG_INFINITY);
-        for dk in 0..2 {
-            for dj in 0..2 {
-                let at = base + d[0] * (dj + d[1] * dk);
-                let wjk = w[1][dj] * w[2][dk];
-                let row = &f.data[at..at + 2];
-                for di in 0..2 {
-                    let v = row[di];
-                    s += w[0][di] * wjk * v;
-                    lo = lo.min(v);
-                    hi = hi.max(v);
-                }
-            }
-        }
-        (s, lo, hi)
-    }
 }

@@ -112,7 +112,7 @@ impl MacKernel {
         MacStencil { base, w }
     }
 
-    /// The trilinear interpolation of the three lattices at `x` (as `smog::interpolate`),
+    /// The trilinear interpolation of the three lattices at `x` (as `Stencil` per lattice),
     /// the lattices in the lanes of a `Vec3A` (lane `a` does lattice `a`'s arithmetic).
     #[inline(always)]
     pub fn interpolate(&self, vel: &[FaceField; 3], x: Vec3) -> Vec3 {

@@ -41,6 +41,17 @@ pub fn for_each_in<T: Send>(
     r: Region,
     f: impl Fn(usize, [usize; 3], &mut T) + Sync,
 ) {
+    for_each_run(data, dims, r, |_, _| (r.lo[0], r.hi[0]), f);
+}
+
+/// As `for_each_in`, but in row `(j, k)` only `i` in `run(j, k)` (clipped to `r`).
+fn for_each_run<T: Send>(
+    data: &mut [T],
+    dims: [usize; 3],
+    r: Region,
+    run: impl Fn(usize, usize) -> (usize, usize) + Sync,
+    f: impl Fn(usize, [usize; 3], &mut T) + Sync,
+) {
     if r.is_empty() {
         return;
     }
@@ -51,7 +62,8 @@ pub fn for_each_in<T: Send>(
         .for_each(|(dk, plane)| {
             let k = r.lo[2] + dk;
             for j in r.lo[1]..r.hi[1] {
-                for i in r.lo[0]..r.hi[0] {
+                let (lo, hi) = run(j, k);
+                for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
                     let l = i + dims[0] * j;
                     f(l + k * slab, [i, j, k], &mut plane[l]);
                 }
@@ -61,10 +73,21 @@ pub fn for_each_in<T: Send>(
 
 /// The nodes of `r`, in parallel.
 pub fn nodes_of(r: Region) -> impl ParallelIterator<Item = [usize; 3]> {
+    nodes_in_runs(r, move |_, _| (r.lo[0], r.hi[0]))
+}
+
+/// As `nodes_of`, but in row `(j, k)` only `i` in `run(j, k)` (clipped to `r`).
+fn nodes_in_runs(
+    r: Region,
+    run: impl Fn(usize, usize) -> (usize, usize) + Sync + Send + Copy,
+) -> impl ParallelIterator<Item = [usize; 3]> {
     let (lo, hi) = (r.lo, r.hi);
     let ks = if r.is_empty() { 0..0 } else { lo[2]..hi[2] };
     ks.into_par_iter().flat_map_iter(move |k| {
-        (lo[1]..hi[1]).flat_map(move |j| (lo[0]..hi[0]).map(move |i| [i, j, k]))
+        (lo[1]..hi[1]).flat_map(move |j| {
+            let (a, b) = run(j, k);
+            (a.max(lo[0])..b.min(hi[0])).map(move |i| [i, j, k])
+        })
     })
 }
 
@@ -209,23 +232,7 @@ impl RowSpans {
         r: Region,
         f: impl Fn(usize, [usize; 3], &mut T) + Sync,
     ) {
-        if r.is_empty() {
-            return;
-        }
-        let slab = dims[0] * dims[1];
-        data[r.lo[2] * slab..r.hi[2] * slab]
-            .par_chunks_mut(slab)
-            .enumerate()
-            .for_each(|(dk, plane)| {
-                let k = r.lo[2] + dk;
-                for j in r.lo[1]..r.hi[1] {
-                    let (lo, hi) = self.row(lattice, j, k);
-                    for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
-                        let l = i + dims[0] * j;
-                        f(l + k * slab, [i, j, k], &mut plane[l]);
-                    }
-                }
-            });
+        for_each_run(data, dims, r, |j, k| self.row(lattice, j, k), f);
     }
 
     /// The nodes of `r` on lattice `lattice` within the runs, in parallel.
@@ -234,14 +241,7 @@ impl RowSpans {
         lattice: Option<usize>,
         r: Region,
     ) -> impl ParallelIterator<Item = [usize; 3]> + '_ {
-        let (lo, hi) = (r.lo, r.hi);
-        let ks = if r.is_empty() { 0..0 } else { lo[2]..hi[2] };
-        ks.into_par_iter().flat_map_iter(move |k| {
-            (lo[1]..hi[1]).flat_map(move |j| {
-                let (a, b) = self.row(lattice, j, k);
-                (a.max(lo[0])..b.min(hi[0])).map(move |i| [i, j, k])
-            })
-        })
+        nodes_in_runs(r, move |j, k| self.row(lattice, j, k))
     }
 }
 
