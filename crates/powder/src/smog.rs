@@ -9,7 +9,7 @@
 //! transitions rely on.
 
 use crate::grid::kernel::{gather8, trilinear, MacKernel, MacStencil, Stencil};
-use crate::grid::region::{for_each_in, Region, RowSpans};
+use crate::grid::region::{for_each_in, for_each_row_in, Region, RowSpans};
 use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
 use glam::Vec3;
 use powder_pressure::{Cell, PoissonSolver, SolveStats};
@@ -320,19 +320,27 @@ impl SmogField {
     /// `QUIET_DENSITY` (what sets the density passes; the flux limit keeps quiet cells
     /// positive and exact at any Courant number).
     fn max_face_speed(&self, a: usize) -> f32 {
-        let (rho, n, f) = (&self.rho, self.n, &self.vel[a]);
-        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
-        self.spans
-            .nodes(Some(a), self.region.faces(a))
-            .filter(|&q| {
-                let mut lo = q;
-                (q[a] < n[a] && rho[lin(q)] > QUIET_DENSITY)
-                    || (q[a] > 0 && {
-                        lo[a] -= 1;
-                        rho[lin(lo)] > QUIET_DENSITY
-                    })
+        let (rho, n, f, spans) = (&self.rho, self.n, &self.vel[a], &self.spans);
+        let r = self.region.faces(a);
+        let cs = [1, n[0], n[0] * n[1]][a];
+        r.slabs()
+            .into_par_iter()
+            .map(|k| {
+                let mut fastest = 0.0f32;
+                for j in r.lo[1]..r.hi[1] {
+                    let (lo, hi) = spans.row(Some(a), j, k);
+                    for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
+                        let fa = [i, j, k][a];
+                        let h = i + n[0] * (j + n[1] * k);
+                        if (fa < n[a] && rho[h] > QUIET_DENSITY)
+                            || (fa > 0 && rho[h - cs] > QUIET_DENSITY)
+                        {
+                            fastest = fastest.max(f.at(i, j, k).abs());
+                        }
+                    }
+                }
+                fastest
             })
-            .map(|q| f.at(q[0], q[1], q[2]).abs())
             .reduce(|| 0.0, f32::max)
     }
 
@@ -342,9 +350,15 @@ impl SmogField {
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (band, n) = (&self.band, self.n);
-            for_each_in(&mut self.vel[a].data, dims, old.faces(a), |_, f, u| {
-                if !face_in_band(band, n, a, f) {
-                    *u = 0.0;
+            let cs = [1, n[0], n[0] * n[1]][a];
+            for_each_row_in(&mut self.vel[a].data, dims, old.faces(a), |_, f0, row| {
+                let h0 = f0[0] + n[0] * (f0[1] + n[1] * f0[2]);
+                for (q, u) in row.iter_mut().enumerate() {
+                    let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
+                    // Not `face_in_band`, by offsets.
+                    if !((fa < n[a] && band[h]) || (fa > 0 && band[h - cs])) {
+                        *u = 0.0;
+                    }
                 }
             });
         }
@@ -373,51 +387,60 @@ impl SmogField {
             let (base, w) = st.lattice(b);
             (gather8(&src[b].data, src[b].dims, base), w)
         };
+        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
         for a in 0..3 {
             let dims = src[a].dims;
             let off = face_offset(a);
-            spans.for_each(
+            let cs = [1, n[0], n[0] * n[1]][a];
+            spans.for_each_row(
                 &mut self.vel[a].data,
                 Some(a),
                 dims,
                 self.region.faces(a),
-                |idx, f, o| {
-                    if !face_in_band(band, n, a, f) {
-                        return;
-                    }
-                    let u = velocity_on_face(&src, a, f);
-                    if u == Vec3::ZERO {
-                        return;
-                    }
-                    let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
-                    let back = x - u * dt;
-                    let st = kernel.stencil(back);
-                    let (around, w) = nodes(&st, a);
-                    let forward = trilinear(&around, &w);
-                    let (lo, hi) = around
-                        .iter()
-                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
-                            (l.min(v), h.max(v))
-                        });
-                    let mut u_back = Vec3::ZERO;
-                    for b in 0..3 {
-                        u_back[b] = if b == a {
-                            forward
+                |idx0, f0, row| {
+                    let h0 = lin(f0);
+                    for (q, o) in row.iter_mut().enumerate() {
+                        let (f, h) = ([f0[0] + q, f0[1], f0[2]], h0 + q);
+                        // `face_in_band`, by offsets.
+                        if !((f[a] < n[a] && band[h]) || (f[a] > 0 && band[h - cs])) {
+                            continue;
+                        }
+                        let u = velocity_on_face(&src, a, f);
+                        if u == Vec3::ZERO {
+                            continue;
+                        }
+                        let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
+                        let back = x - u * dt;
+                        let st = kernel.stencil(back);
+                        let (around, w) = nodes(&st, a);
+                        let forward = trilinear(&around, &w);
+                        let (lo, hi) = around
+                            .iter()
+                            .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+                                (l.min(v), h.max(v))
+                            });
+                        let mut u_back = Vec3::ZERO;
+                        for b in 0..3 {
+                            u_back[b] = if b == a {
+                                forward
+                            } else {
+                                let (v, w) = nodes(&st, b);
+                                trilinear(&v, &w)
+                            };
+                        }
+                        // Trace forward from the departure point and correct by half the
+                        // error.
+                        let (base, w) = kernel.lattice_stencil(back + u_back * dt, a);
+                        let again = trilinear(&gather8(&src[a].data, dims, base), &w);
+                        let corrected = forward + 0.5 * (src[a].data[idx0 + q] - again);
+                        // `lo > hi` only when the samples are NaN: leave that to the step's
+                        // check.
+                        *o = if lo <= hi {
+                            corrected.clamp(lo, hi)
                         } else {
-                            let (v, w) = nodes(&st, b);
-                            trilinear(&v, &w)
+                            corrected
                         };
                     }
-                    // Trace forward from the departure point and correct by half the error.
-                    let (v, w) = nodes(&kernel.stencil(back + u_back * dt), a);
-                    let again = trilinear(&v, &w);
-                    let corrected = forward + 0.5 * (src[a].data[idx] - again);
-                    // `lo > hi` only when the samples are NaN: leave that to the step's check.
-                    *o = if lo <= hi {
-                        corrected.clamp(lo, hi)
-                    } else {
-                        corrected
-                    };
                 },
             );
         }
@@ -428,21 +451,24 @@ impl SmogField {
     fn update_faces(&mut self, f: impl Fn(usize, Vec3, &mut f32) + Sync) {
         let dx = self.dx;
         let (band, n, spans) = (&self.band, self.n, &self.spans);
+        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let off = face_offset(a);
-            spans.for_each(
+            let cs = [1, n[0], n[0] * n[1]][a];
+            spans.for_each_row(
                 &mut self.vel[a].data,
                 Some(a),
                 dims,
                 self.region.faces(a),
-                |_, c, u| {
-                    if face_in_band(band, n, a, c) {
-                        f(
-                            a,
-                            (Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32) + off) * dx,
-                            u,
-                        );
+                |_, f0, row| {
+                    let h0 = lin(f0);
+                    for (q, u) in row.iter_mut().enumerate() {
+                        let (c, h) = ([f0[0] + q, f0[1], f0[2]], h0 + q);
+                        if (c[a] < n[a] && band[h]) || (c[a] > 0 && band[h - cs]) {
+                            let x = Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32);
+                            f(a, (x + off) * dx, u);
+                        }
                     }
                 },
             );
@@ -485,44 +511,40 @@ impl SmogField {
             };
         });
         // Faces touching a solid are at rest; faces touching sand take the grains' velocity.
+        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (cells, open) = (&self.cells, self.open);
+            let cs = [1, n[0], n[0] * n[1]][a];
             let grain = &grid.vel[a].data;
-            spans.for_each(
+            spans.for_each_row(
                 &mut self.vel[a].data,
                 Some(a),
                 dims,
                 region.faces(a),
-                |idx, f, u| {
-                    if !face_in_band(band, n, a, f) {
-                        return;
-                    }
-                    let side = |lo: bool| -> Option<usize> {
-                        let mut c = f;
-                        if lo {
-                            if f[a] == 0 {
-                                return None;
+                |idx, f0, row| {
+                    let h0 = lin(f0);
+                    for (q, u) in row.iter_mut().enumerate() {
+                        let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
+                        // The cells either side, `None` beyond the domain.
+                        let sides = [(fa > 0).then(|| h - cs), (fa < n[a]).then_some(h)];
+                        if !sides.iter().flatten().any(|&c| band[c]) {
+                            continue;
+                        }
+                        let mut touches_material = false;
+                        let mut touches_solid = false;
+                        for (s, side) in sides.into_iter().enumerate() {
+                            match side {
+                                None => touches_solid |= !open[2 * a + s],
+                                Some(c) if cells[c] == Cell::Solid => touches_solid = true,
+                                Some(c) => touches_material |= grid.label[c] == Label::Fluid,
                             }
-                            c[a] -= 1;
-                        } else if f[a] == n[a] {
-                            return None;
                         }
-                        Some(c[0] + n[0] * (c[1] + n[1] * c[2]))
-                    };
-                    let mut touches_material = false;
-                    let mut touches_solid = false;
-                    for (lo, s) in [(true, side(true)), (false, side(false))] {
-                        match s {
-                            None => touches_solid |= !open[2 * a + usize::from(!lo)],
-                            Some(c) if cells[c] == Cell::Solid => touches_solid = true,
-                            Some(c) => touches_material |= grid.label[c] == Label::Fluid,
+                        if touches_solid {
+                            *u = 0.0;
+                        } else if touches_material {
+                            *u = grain[idx + q];
                         }
-                    }
-                    if touches_solid {
-                        *u = 0.0;
-                    } else if touches_material {
-                        *u = grain[idx];
                     }
                 },
             );
@@ -530,9 +552,21 @@ impl SmogField {
         {
             let (cells, vel) = (&self.cells, &self.vel);
             self.rhs.par_iter_mut().for_each(|r| *r = 0.0);
-            spans.for_each(&mut self.rhs, None, n, region, |c, ijk, r| {
-                if cells[c] == Cell::Fluid {
-                    *r = -(divergence(vel, ijk, dx) * dx * dx) as f64;
+            let [u, v, w] = [0, 1, 2].map(|a| &vel[a].data);
+            let (du, dv) = (vel[0].dims, vel[1].dims);
+            let dw = vel[2].dims;
+            let (sv, sw) = (dv[0], dw[0] * dw[1]);
+            spans.for_each_row(&mut self.rhs, None, n, region, |c0, [i0, j, k], row| {
+                let (iu, iv) = (i0 + du[0] * (j + du[1] * k), i0 + dv[0] * (j + dv[1] * k));
+                let iw = i0 + dw[0] * (j + dw[1] * k);
+                for (q, r) in row.iter_mut().enumerate() {
+                    if cells[c0 + q] == Cell::Fluid {
+                        let (iu, iv, iw) = (iu + q, iv + q, iw + q);
+                        // `divergence`, by offsets.
+                        let div =
+                            (u[iu + 1] - u[iu] + v[iv + sv] - v[iv] + w[iw + sw] - w[iw]) / dx;
+                        *r = -(div * dx * dx) as f64;
+                    }
                 }
             });
         }
@@ -547,41 +581,36 @@ impl SmogField {
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (cells, p, open) = (&self.cells, &self.p, self.open);
-            spans.for_each(
+            let cs = [1, n[0], n[0] * n[1]][a];
+            // A wall is a solid; an open side is air at `p = 0`.
+            let side = |open: bool| (if open { Cell::Air } else { Cell::Solid }, 0.0);
+            spans.for_each_row(
                 &mut self.vel[a].data,
                 Some(a),
                 dims,
                 region.faces(a),
-                |_, f, u| {
-                    let cell_at = |lo: bool| -> (Cell, f64) {
-                        let mut c = f;
-                        if lo {
-                            if f[a] == 0 {
-                                return (if open[2 * a] { Cell::Air } else { Cell::Solid }, 0.0);
-                            }
-                            c[a] -= 1;
-                        } else if f[a] == n[a] {
-                            return (
-                                if open[2 * a + 1] {
-                                    Cell::Air
-                                } else {
-                                    Cell::Solid
-                                },
-                                0.0,
-                            );
+                |_, f0, row| {
+                    let h0 = lin(f0);
+                    for (q, u) in row.iter_mut().enumerate() {
+                        let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
+                        let (lo, p_lo) = if fa == 0 {
+                            side(open[2 * a])
+                        } else {
+                            (cells[h - cs], p[h - cs])
+                        };
+                        let (hi, p_hi) = if fa == n[a] {
+                            side(open[2 * a + 1])
+                        } else {
+                            (cells[h], p[h])
+                        };
+                        if lo == Cell::Solid
+                            || hi == Cell::Solid
+                            || (lo != Cell::Fluid && hi != Cell::Fluid)
+                        {
+                            continue;
                         }
-                        let i = c[0] + n[0] * (c[1] + n[1] * c[2]);
-                        (cells[i], p[i])
-                    };
-                    let (lo, p_lo) = cell_at(true);
-                    let (hi, p_hi) = cell_at(false);
-                    if lo == Cell::Solid
-                        || hi == Cell::Solid
-                        || (lo != Cell::Fluid && hi != Cell::Fluid)
-                    {
-                        return;
+                        *u -= ((p_hi - p_lo) / dx as f64) as f32;
                     }
-                    *u -= ((p_hi - p_lo) / dx as f64) as f32;
                 },
             );
         }
@@ -640,94 +669,109 @@ impl SmogField {
     fn sweep(&mut self, grid: &MacGrid, settling: f32, dt: f32, a: usize) -> f64 {
         let (n, dx, open, region) = (self.n, self.dx, self.open, self.region);
         let spans = &self.spans;
-        let blocked = |c: usize| grid.label[c] == Label::Solid;
+        let label = &grid.label;
         let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
         let dims = self.vel[a].dims;
         let fidx = |f: [usize; 3]| f[0] + dims[0] * (f[1] + dims[1] * f[2]);
         let faces = region.faces(a);
+        // Along `a`, the cell `d` cells past a face's high side is `d * cs` further on.
+        let cs = [1, n[0], n[0] * n[1]][a];
+        let fs = [1, dims[0], dims[0] * dims[1]][a];
+        let settle = if a == 1 { settling } else { 0.0 };
         // Fluxes through each face, in density units (kg/m^3 moved into the high side).
         {
             let (vel, rho, band) = (&self.vel[a].data, &self.rho, &self.band);
-            spans.for_each(&mut self.flux[a], Some(a), dims, faces, |idx, f, fl| {
-                *fl = 0.0;
-                if !face_in_band(band, n, a, f) {
-                    return;
-                }
-                let u = vel[idx] - if a == 1 { settling } else { 0.0 };
-                let cell_at = |d: isize| -> Option<usize> {
-                    let q = f[a] as isize + d;
-                    if q < 0 || q >= n[a] as isize {
-                        return None;
+            spans.for_each_row(&mut self.flux[a], Some(a), dims, faces, |idx, f0, row| {
+                // The cell on the high side of the row's first face (when there is one).
+                let h0 = lin(f0);
+                for (q, fl) in row.iter_mut().enumerate() {
+                    *fl = 0.0;
+                    let fa = f0[a] + if a == 0 { q } else { 0 };
+                    let h = h0 + q;
+                    // `face_in_band`, by offsets.
+                    if !((fa < n[a] && band[h]) || (fa > 0 && band[h - cs])) {
+                        continue;
                     }
-                    let mut c = f;
-                    c[a] = q as usize;
-                    Some(lin(c)).filter(|&c| !blocked(c))
-                };
-                let courant = (u * dt / dx) as f64;
-                match (cell_at(-1), cell_at(0)) {
-                    (Some(l), Some(h)) => {
-                        let (up, down, far) = if u > 0.0 {
-                            (l, h, cell_at(-2))
-                        } else {
-                            (h, l, cell_at(1))
-                        };
-                        let r_up = rho[up];
-                        let r_far = far.map_or(r_up, |c| rho[c]);
-                        // QUICKEST (Leonard 1979): third order in space and time. It is not
-                        // limited, which keeps peaks; positivity comes from the scaling below.
-                        let c = courant.abs().min(1.0);
-                        let r_down = rho[down];
-                        let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
-                            - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
-                        *fl = courant * face.max(0.0);
+                    let u = vel[idx + q] - settle;
+                    let cell_at = |d: isize| -> Option<usize> {
+                        let p = fa as isize + d;
+                        if p < 0 || p >= n[a] as isize {
+                            return None;
+                        }
+                        let c = (h as isize + d * cs as isize) as usize;
+                        (label[c] != Label::Solid).then_some(c)
+                    };
+                    let courant = (u * dt / dx) as f64;
+                    match (cell_at(-1), cell_at(0)) {
+                        (Some(l), Some(h)) => {
+                            let (up, down, far) = if u > 0.0 {
+                                (l, h, cell_at(-2))
+                            } else {
+                                (h, l, cell_at(1))
+                            };
+                            let r_up = rho[up];
+                            let r_far = far.map_or(r_up, |c| rho[c]);
+                            // QUICKEST (Leonard 1979): third order in space and time. It is
+                            // not limited, which keeps peaks; positivity comes from the
+                            // scaling below.
+                            let c = courant.abs().min(1.0);
+                            let r_down = rho[down];
+                            let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
+                                - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
+                            *fl = courant * face.max(0.0);
+                        }
+                        // Out through an open side; nothing comes in.
+                        (Some(l), None) if fa == n[a] && open[2 * a + 1] && u > 0.0 => {
+                            *fl = courant * rho[l]
+                        }
+                        (None, Some(h)) if fa == 0 && open[2 * a] && u < 0.0 => {
+                            *fl = courant * rho[h]
+                        }
+                        _ => {}
                     }
-                    // Out through an open side; nothing comes in.
-                    (Some(l), None) if f[a] == n[a] && open[2 * a + 1] && u > 0.0 => {
-                        *fl = courant * rho[l]
-                    }
-                    (None, Some(h)) if f[a] == 0 && open[2 * a] && u < 0.0 => {
-                        *fl = courant * rho[h]
-                    }
-                    _ => {}
                 }
             });
         }
         // Scale each cell's outgoing fluxes so it never gives more than it holds.
         {
             let (flux, rho) = (&self.flux[a], &self.rho);
-            spans.for_each(&mut self.sweep[0], None, n, region, |c, ijk, s| {
-                let mut hi = ijk;
-                hi[a] += 1;
-                let outgoing = flux[fidx(hi)].max(0.0) + (-flux[fidx(ijk)]).max(0.0);
-                *s = if outgoing > rho[c] {
-                    rho[c] / outgoing
-                } else {
-                    1.0
-                };
+            spans.for_each_row(&mut self.sweep[0], None, n, region, |c0, ijk, row| {
+                let f0 = fidx(ijk);
+                for (q, s) in row.iter_mut().enumerate() {
+                    let (c, lo) = (c0 + q, f0 + q);
+                    let outgoing = flux[lo + fs].max(0.0) + (-flux[lo]).max(0.0);
+                    *s = if outgoing > rho[c] {
+                        rho[c] / outgoing
+                    } else {
+                        1.0
+                    };
+                }
             });
         }
-        let scale = &self.sweep[0];
-        spans.for_each(&mut self.flux[a], Some(a), dims, faces, |_, f, fl| {
-            let donor = if *fl > 0.0 {
-                (f[a] > 0).then(|| {
-                    let mut c = f;
-                    c[a] -= 1;
-                    c
-                })
+        // A face's flux times its donor's scale (the donor is the upwind cell, if it is in
+        // the region along `a`); `c` is the face's high-side cell index, `fa` its place.
+        let (scale, flux) = (&self.sweep[0], &self.flux[a]);
+        let (rlo, rhi) = (region.lo[a], region.hi[a]);
+        let scaled = |fl: f64, fa: usize, c: usize| -> f64 {
+            let donor = if fl > 0.0 {
+                (fa > rlo && fa <= rhi).then(|| c - cs)
             } else {
-                (f[a] < n[a]).then_some(f)
+                (fa < n[a] && fa >= rlo && fa < rhi).then_some(c)
             };
-            if let Some(c) = donor.filter(|&c| c[a] >= region.lo[a] && c[a] < region.hi[a]) {
-                *fl *= scale[lin(c)];
+            donor.map_or(fl, |d| fl * scale[d])
+        };
+        // Apply (antisymmetric, so the sum is kept).
+        spans.for_each_row(&mut self.rho, None, n, region, |c0, ijk, row| {
+            let f0 = fidx(ijk);
+            for (q, r) in row.iter_mut().enumerate() {
+                let (c, lo) = (c0 + q, f0 + q);
+                let fa = ijk[a] + if a == 0 { q } else { 0 };
+                let from_lo = scaled(flux[lo], fa, c);
+                let to_hi = scaled(flux[lo + fs], fa + 1, c + cs);
+                *r = (*r + from_lo - to_hi).max(0.0);
             }
         });
-        // Apply (antisymmetric, so the sum is kept) and count what left.
-        let flux = &self.flux[a];
-        spans.for_each(&mut self.rho, None, n, region, |_, ijk, r| {
-            let mut hi = ijk;
-            hi[a] += 1;
-            *r = (*r + flux[fidx(ijk)] - flux[fidx(hi)]).max(0.0);
-        });
+        // What left through open sides.
         let vol = (dx as f64).powi(3);
         let mut left = 0.0f64;
         for (side, fa) in [(0, 0), (1, n[a])] {
@@ -746,7 +790,7 @@ impl SmogField {
                     if !face_in_band(&self.band, n, a, f) {
                         continue;
                     }
-                    let fl = flux[fidx(f)];
+                    let fl = scaled(flux[fidx(f)], fa, lin(f));
                     left += if side == 0 {
                         (-fl).max(0.0)
                     } else {
@@ -769,21 +813,16 @@ impl SmogField {
         let (n, region) = (self.n, self.region);
         let lambda = (mu * dt / (self.dx * self.dx)) as f64;
         let open_cell = |c: usize| grid.label[c] != Label::Solid;
-        let neighbours = |c: usize| -> [Option<usize>; 6] {
-            let [i, j, k] = node_coords(n, c);
+        let stride = [1, n[0], n[0] * n[1]];
+        // The open cells next to cell `c` at `ijk`, -x, +x, -y, +y, -z, +z.
+        let neighbours = |c: usize, ijk: [usize; 3]| -> [Option<usize>; 6] {
             let mut out = [None; 6];
-            let ijk = [i, j, k];
             for a in 0..3 {
-                for (s, d) in [(0usize, -1isize), (1, 1)] {
-                    let q = ijk[a] as isize + d;
-                    if q >= 0 && q < n[a] as isize {
-                        let mut m = ijk;
-                        m[a] = q as usize;
-                        let id = m[0] + n[0] * (m[1] + n[1] * m[2]);
-                        if open_cell(id) {
-                            out[2 * a + s] = Some(id);
-                        }
-                    }
+                if ijk[a] > 0 && open_cell(c - stride[a]) {
+                    out[2 * a] = Some(c - stride[a]);
+                }
+                if ijk[a] + 1 < n[a] && open_cell(c + stride[a]) {
+                    out[2 * a + 1] = Some(c + stride[a]);
                 }
             }
             out
@@ -797,41 +836,58 @@ impl SmogField {
         };
         let (band, rho0, spans) = (&self.band, &self.rho, &self.spans);
         let [mut r, mut prev] = std::mem::take(&mut self.sweep);
-        spans.for_each(&mut prev, None, n, region, |c, _, x| *x = rho0[c]);
+        spans.for_each_row(&mut prev, None, n, region, |c0, _, row| {
+            row.copy_from_slice(&rho0[c0..c0 + row.len()])
+        });
         for _ in 0..sweeps {
-            spans.for_each(&mut r, None, n, region, |c, _, out| {
-                // Beyond the band `r` stays `rho`: quiet smog is not moved.
-                if !open_cell(c) || !band[c] {
-                    *out = rho0[c];
-                    return;
+            spans.for_each_row(&mut r, None, n, region, |c0, ijk, row| {
+                for (q, out) in row.iter_mut().enumerate() {
+                    let c = c0 + q;
+                    // Beyond the band `r` stays `rho`: quiet smog is not moved.
+                    if !open_cell(c) || !band[c] {
+                        *out = rho0[c];
+                        continue;
+                    }
+                    let nb = neighbours(c, [ijk[0] + q, ijk[1], ijk[2]]);
+                    let count = nb.iter().flatten().count() as f64;
+                    let sum: f64 = nb.iter().flatten().map(|&q| prev[q]).sum();
+                    *out = (rho0[c] + lambda * sum) / (1.0 + lambda * count);
                 }
-                let nb = neighbours(c);
-                let count = nb.iter().flatten().count() as f64;
-                let sum: f64 = nb.iter().flatten().map(|&q| prev[q]).sum();
-                *out = (rho0[c] + lambda * sum) / (1.0 + lambda * count);
             });
             std::mem::swap(&mut r, &mut prev);
         }
         let (r, mut new) = (prev, r);
         // Conservative update from the fluxes of `r` across faces of the band.
-        spans.for_each(&mut new, None, n, region, |c, _, out| {
-            *out = rho0[c];
-            if !open_cell(c) {
-                return;
-            }
-            for q in neighbours(c).into_iter().flatten() {
-                if band[c] || band[q] {
-                    *out += lambda * (r[q] - r[c]);
+        spans.for_each_row(&mut new, None, n, region, |c0, ijk, row| {
+            for (q, out) in row.iter_mut().enumerate() {
+                let c = c0 + q;
+                *out = rho0[c];
+                if !open_cell(c) {
+                    continue;
+                }
+                for q in neighbours(c, [ijk[0] + q, ijk[1], ijk[2]])
+                    .into_iter()
+                    .flatten()
+                {
+                    if band[c] || band[q] {
+                        *out += lambda * (r[q] - r[c]);
+                    }
                 }
             }
         });
         // Only a wildly unconverged solve could take a cell below zero: keep the old field.
-        let ok = spans
-            .nodes(None, region)
-            .all(|q| new[q[0] + n[0] * (q[1] + n[1] * q[2])] >= 0.0);
+        let ok = region.slabs().into_par_iter().all(|k| {
+            (region.lo[1]..region.hi[1]).all(|j| {
+                let (lo, hi) = spans.row(None, j, k);
+                let c0 = n[0] * (j + n[1] * k);
+                (lo.max(region.lo[0])..hi.min(region.hi[0])).all(|i| new[c0 + i] >= 0.0)
+            })
+        });
         if ok {
             let new = &new;
-            spans.for_each(&mut self.rho, None, n, region, |c, _, x| *x = new[c]);
+            spans.for_each_row(&mut self.rho, None, n, region, |c0, _, row| {
+                row.copy_from_slice(&new[c0..c0 + row.len()])
+            });
         }
         self.sweep = [new, r];
     }

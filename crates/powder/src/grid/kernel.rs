@@ -112,6 +112,24 @@ impl MacKernel {
         MacStencil { base, w }
     }
 
+    /// The stencil of `x` on lattice `a` alone: `stencil(x).lattice(a)` in half the work.
+    #[inline(always)]
+    pub fn lattice_stencil(&self, x: Vec3, a: usize) -> ([usize; 3], [[f32; 2]; 3]) {
+        let mut base = [0; 3];
+        let mut w = [[0.0; 2]; 3];
+        for d in 0..3 {
+            let s = x[d] * self.inv_dx;
+            let (b, f) = if d == a {
+                axis_stencil(s - 0.0, self.hi[d][0])
+            } else {
+                axis_stencil(s - 0.5, self.hi[d][1])
+            };
+            base[d] = b;
+            w[d] = [1.0 - f, f];
+        }
+        (base, w)
+    }
+
     /// The trilinear interpolation of the three lattices at `x` (as `Stencil` per lattice),
     /// the lattices in the lanes of a `Vec3A` (lane `a` does lattice `a`'s arithmetic).
     #[inline(always)]

@@ -44,6 +44,17 @@ pub fn for_each_in<T: Send>(
     for_each_run(data, dims, r, |_, _| (r.lo[0], r.hi[0]), f);
 }
 
+/// As `for_each_in`, but `f(index, node, row)` takes each row of `r` at once: `row[q]` is
+/// the node `q` after `node` along x, at `index + q`.
+pub fn for_each_row_in<T: Send>(
+    data: &mut [T],
+    dims: [usize; 3],
+    r: Region,
+    f: impl Fn(usize, [usize; 3], &mut [T]) + Sync,
+) {
+    for_each_run_row(data, dims, r, |_, _| (r.lo[0], r.hi[0]), f);
+}
+
 /// As `for_each_in`, but in row `(j, k)` only `i` in `run(j, k)` (clipped to `r`).
 fn for_each_run<T: Send>(
     data: &mut [T],
@@ -51,6 +62,22 @@ fn for_each_run<T: Send>(
     r: Region,
     run: impl Fn(usize, usize) -> (usize, usize) + Sync,
     f: impl Fn(usize, [usize; 3], &mut T) + Sync,
+) {
+    for_each_run_row(data, dims, r, run, |idx, [i, j, k], row| {
+        for (q, v) in row.iter_mut().enumerate() {
+            f(idx + q, [i + q, j, k], v);
+        }
+    });
+}
+
+/// As `for_each_run`, but `f(index, node, run)` takes each row's run at once: `run[q]` is
+/// the node `q` after `node` along x, at `index + q`.
+fn for_each_run_row<T: Send>(
+    data: &mut [T],
+    dims: [usize; 3],
+    r: Region,
+    run: impl Fn(usize, usize) -> (usize, usize) + Sync,
+    f: impl Fn(usize, [usize; 3], &mut [T]) + Sync,
 ) {
     if r.is_empty() {
         return;
@@ -63,9 +90,10 @@ fn for_each_run<T: Send>(
             let k = r.lo[2] + dk;
             for j in r.lo[1]..r.hi[1] {
                 let (lo, hi) = run(j, k);
-                for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
-                    let l = i + dims[0] * j;
-                    f(l + k * slab, [i, j, k], &mut plane[l]);
+                let (lo, hi) = (lo.max(r.lo[0]), hi.min(r.hi[0]));
+                if lo < hi {
+                    let l = lo + dims[0] * j;
+                    f(l + k * slab, [lo, j, k], &mut plane[l..l + (hi - lo)]);
                 }
             }
         });
@@ -233,6 +261,19 @@ impl RowSpans {
         f: impl Fn(usize, [usize; 3], &mut T) + Sync,
     ) {
         for_each_run(data, dims, r, |j, k| self.row(lattice, j, k), f);
+    }
+
+    /// As `for_each`, but `f(index, node, run)` takes each row's run at once (`run[q]` is
+    /// the node `q` after `node` along x): for kernels that find neighbours by offsets.
+    pub fn for_each_row<T: Send>(
+        &self,
+        data: &mut [T],
+        lattice: Option<usize>,
+        dims: [usize; 3],
+        r: Region,
+        f: impl Fn(usize, [usize; 3], &mut [T]) + Sync,
+    ) {
+        for_each_run_row(data, dims, r, |j, k| self.row(lattice, j, k), f);
     }
 
     /// The nodes of `r` on lattice `lattice` within the runs, in parallel.
