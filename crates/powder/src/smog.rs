@@ -962,17 +962,16 @@ fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
     let mut out = Vec3::ZERO;
     out[a] = vel[a].at(f[0], f[1], f[2]);
     for b in (0..3).filter(|&b| b != a) {
-        let field = &vel[b];
-        let top = field.dims[a] - 1;
-        let mut s = 0.0;
-        for ga in [f[a].saturating_sub(1).min(top), f[a].min(top)] {
-            for gb in [f[b], f[b] + 1] {
-                let mut g = f;
-                g[a] = ga;
-                g[b] = gb;
-                s += field.at(g[0], g[1], g[2]);
-            }
-        }
+        let (data, d) = (&vel[b].data, vel[b].dims);
+        let stride = [1, d[0], d[0] * d[1]];
+        let top = d[a] - 1;
+        let (lo, hi) = (f[a].saturating_sub(1).min(top), f[a].min(top));
+        let mut g = f;
+        g[a] = lo;
+        // The faces (lo, f_b), (lo, f_b + 1), (hi, f_b), (hi, f_b + 1), summed in that order.
+        let i0 = g[0] + d[0] * (g[1] + d[1] * g[2]);
+        let i1 = i0 + (hi - lo) * stride[a];
+        let s = 0.0 + data[i0] + data[i0 + stride[b]] + data[i1] + data[i1 + stride[b]];
         out[b] = 0.25 * s;
     }
     out
