@@ -225,7 +225,6 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
             transition::drag_particles(
                 particles,
                 smog,
-                grid,
                 &scratch.cell_start,
                 &scratch.pending.remove,
                 sp.particle_drag,

@@ -302,7 +302,6 @@ pub fn smog_to_dust(
 pub fn drag_particles(
     particles: &mut Particles,
     smog: &mut SmogField,
-    grid: &MacGrid,
     cell_start: &[u32],
     removed: &[bool],
     k: f32,
@@ -314,9 +313,13 @@ pub fn drag_particles(
     let decay = 1.0 - (-k * dt).exp();
     let vol = (smog.dx as f64).powi(3);
     // Particles are sorted by cell and have not moved since: cell `c` holds the particles
-    // `cell_start[c]..cell_start[c + 1]`.
+    // `cell_start[c]..cell_start[c + 1]`, and those are all of them.
+    debug_assert_eq!(
+        cell_start.last().map(|&l| l as usize),
+        Some(particles.len())
+    );
     let takes_drag = |c: usize| smog.band[c] && smog.rho[c] > 0.0;
-    let impulse = |p: usize, c: usize, v: Vec3, m: f32| -> Vec3 {
+    let impulse = |p: usize, c: usize, v: Vec3, m: f32, v_smog: Vec3| -> Vec3 {
         if removed.get(p).copied().unwrap_or(false) {
             return Vec3::ZERO;
         }
@@ -324,32 +327,46 @@ pub fn drag_particles(
         let count = (cell_start[c + 1] - cell_start[c]) as f64;
         let share = smog.rho[c] * vol / count;
         let mu = (m as f64 * share / (m as f64 + share)) as f32;
-        (v - smog.cell_velocity(c)) * decay * mu
+        (v - v_smog) * decay * mu
     };
-    // What each cell's smog receives, summed in particle order; only cells with smog in
-    // the band (quiet smog beyond it does not move, and so takes no impulse).
-    let given: Vec<(usize, Vec3)> = (0..smog.rho.len())
+    // One z slab's cells hold one run of the sorted particles: the slabs go in parallel.
+    let (n, plane) = (smog.n, smog.n[0] * smog.n[1]);
+    let mut slabs = Vec::with_capacity(n[2]);
+    let mut rest = &mut particles.v[..cell_start[n[2] * plane] as usize];
+    for k in 0..n[2] {
+        let len = (cell_start[(k + 1) * plane] - cell_start[k * plane]) as usize;
+        let (slab, tail) = rest.split_at_mut(len);
+        slabs.push((k, slab));
+        rest = tail;
+    }
+    let m = &particles.m;
+    // Each particle gives its impulse to its cell's smog, whose share is summed in particle
+    // order; only cells with smog in the band (quiet smog beyond it does not move, and so
+    // takes no impulse).
+    let given: Vec<(usize, Vec3)> = slabs
         .into_par_iter()
-        .filter(|&c| cell_start[c + 1] > cell_start[c] && takes_drag(c))
-        .filter_map(|c| {
-            let mut sum = Vec3::ZERO;
-            for p in cell_start[c] as usize..cell_start[c + 1] as usize {
-                sum += impulse(p, c, particles.v[p], particles.m[p]);
+        .flat_map_iter(|(k, v)| {
+            let first = cell_start[k * plane] as usize;
+            let mut given = Vec::new();
+            for c in k * plane..(k + 1) * plane {
+                let (lo, hi) = (cell_start[c] as usize, cell_start[c + 1] as usize);
+                if lo == hi || !takes_drag(c) {
+                    continue;
+                }
+                let v_smog = smog.cell_velocity(c);
+                let mut sum = Vec3::ZERO;
+                for p in lo..hi {
+                    let j = impulse(p, c, v[p - first], m[p], v_smog);
+                    sum += j;
+                    v[p - first] -= j / m[p];
+                }
+                if sum != Vec3::ZERO {
+                    given.push((c, sum));
+                }
             }
-            (sum != Vec3::ZERO).then_some((c, sum))
+            given
         })
         .collect();
-    particles
-        .v
-        .par_iter_mut()
-        .enumerate()
-        .zip(particles.x.par_iter().zip(particles.m.par_iter()))
-        .for_each(|((p, v), (&x, &m))| {
-            let c = grid.cell_of(x);
-            if takes_drag(c) {
-                *v -= impulse(p, c, *v, m) / m;
-            }
-        });
     for (c, j) in given {
         smog.add_momentum(c, j);
     }
