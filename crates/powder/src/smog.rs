@@ -64,6 +64,9 @@ pub struct SmogField {
     /// Scratch of the band filter and the diffusion sweeps.
     mask: Vec<bool>,
     sweep: [Vec<f64>; 2],
+    /// Scratch of the diffusion: per cell, bit `2a` (`2a + 1`) for an open cell at `-a`
+    /// (`+a`), bit 6 for an open cell itself, bit 7 for one in the band too.
+    links: Vec<u8>,
 }
 
 impl SmogField {
@@ -89,6 +92,7 @@ impl SmogField {
             solver_dims: n,
             mask: vec![false; cells],
             sweep: [vec![0.0; cells], vec![0.0; cells]],
+            links: vec![0; cells],
         }
     }
 
@@ -814,18 +818,47 @@ impl SmogField {
         let lambda = (mu * dt / (self.dx * self.dx)) as f64;
         let open_cell = |c: usize| grid.label[c] != Label::Solid;
         let stride = [1, n[0], n[0] * n[1]];
-        // The open cells next to cell `c` at `ijk`, -x, +x, -y, +y, -z, +z.
-        let neighbours = |c: usize, ijk: [usize; 3]| -> [Option<usize>; 6] {
-            let mut out = [None; 6];
-            for a in 0..3 {
-                if ijk[a] > 0 && open_cell(c - stride[a]) {
-                    out[2 * a] = Some(c - stride[a]);
+        let (band, rho0, spans) = (&self.band, &self.rho, &self.spans);
+        // Who is open around each cell, once for all the sweeps.
+        spans.for_each_row(&mut self.links, None, n, region, |c0, ijk, row| {
+            for (q, l) in row.iter_mut().enumerate() {
+                let (c, ijk) = (c0 + q, [ijk[0] + q, ijk[1], ijk[2]]);
+                *l = 0;
+                for a in 0..3 {
+                    if ijk[a] > 0 && open_cell(c - stride[a]) {
+                        *l |= 1 << (2 * a);
+                    }
+                    if ijk[a] + 1 < n[a] && open_cell(c + stride[a]) {
+                        *l |= 1 << (2 * a + 1);
+                    }
                 }
-                if ijk[a] + 1 < n[a] && open_cell(c + stride[a]) {
-                    out[2 * a + 1] = Some(c + stride[a]);
+                if open_cell(c) {
+                    *l |= 1 << 6 | u8::from(band[c]) << 7;
                 }
             }
-            out
+        });
+        let links = &self.links;
+        let offsets = [
+            -1,
+            1,
+            -(n[0] as isize),
+            n[0] as isize,
+            -((n[0] * n[1]) as isize),
+        ];
+        let offsets = [
+            offsets[0],
+            offsets[1],
+            offsets[2],
+            offsets[3],
+            offsets[4],
+            -offsets[4],
+        ];
+        // The open cells next to cell `c`, -x, +x, -y, +y, -z, +z.
+        let neighbours = move |c: usize| {
+            let l = links[c];
+            (0..6)
+                .filter(move |&b| l & (1 << b) != 0)
+                .map(move |b| (c as isize + offsets[b]) as usize)
         };
         // Jacobi contracts the error by 6 lambda / (1 + 6 lambda) a sweep: stop at 1e-12.
         let rate = 6.0 * lambda / (1.0 + 6.0 * lambda);
@@ -834,23 +867,21 @@ impl SmogField {
         } else {
             ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
         };
-        let (band, rho0, spans) = (&self.band, &self.rho, &self.spans);
         let [mut r, mut prev] = std::mem::take(&mut self.sweep);
         spans.for_each_row(&mut prev, None, n, region, |c0, _, row| {
             row.copy_from_slice(&rho0[c0..c0 + row.len()])
         });
         for _ in 0..sweeps {
-            spans.for_each_row(&mut r, None, n, region, |c0, ijk, row| {
+            spans.for_each_row(&mut r, None, n, region, |c0, _, row| {
                 for (q, out) in row.iter_mut().enumerate() {
                     let c = c0 + q;
                     // Beyond the band `r` stays `rho`: quiet smog is not moved.
-                    if !open_cell(c) || !band[c] {
+                    if links[c] & 1 << 7 == 0 {
                         *out = rho0[c];
                         continue;
                     }
-                    let nb = neighbours(c, [ijk[0] + q, ijk[1], ijk[2]]);
-                    let count = nb.iter().flatten().count() as f64;
-                    let sum: f64 = nb.iter().flatten().map(|&q| prev[q]).sum();
+                    let count = (links[c] & 0x3f).count_ones() as f64;
+                    let sum: f64 = neighbours(c).map(|q| prev[q]).sum();
                     *out = (rho0[c] + lambda * sum) / (1.0 + lambda * count);
                 }
             });
@@ -858,17 +889,14 @@ impl SmogField {
         }
         let (r, mut new) = (prev, r);
         // Conservative update from the fluxes of `r` across faces of the band.
-        spans.for_each_row(&mut new, None, n, region, |c0, ijk, row| {
+        spans.for_each_row(&mut new, None, n, region, |c0, _, row| {
             for (q, out) in row.iter_mut().enumerate() {
                 let c = c0 + q;
                 *out = rho0[c];
-                if !open_cell(c) {
+                if links[c] & 1 << 6 == 0 {
                     continue;
                 }
-                for q in neighbours(c, [ijk[0] + q, ijk[1], ijk[2]])
-                    .into_iter()
-                    .flatten()
-                {
+                for q in neighbours(c) {
                     if band[c] || band[q] {
                         *out += lambda * (r[q] - r[c]);
                     }
