@@ -3,7 +3,7 @@
 use crate::{set_threads, Failure, RunArgs};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use powder::{CheckpointError, Simulation};
-use powder_io::{write_atomic, write_ply, FrameStats, OutputDir, StatsWriter};
+use powder_io::{write_atomic, write_atomic_with, write_ply, FrameStats, OutputDir, StatsWriter};
 use powder_scene::{bytes, Scene};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -145,7 +145,9 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         .map_err(|e| fault(e, frame - 1, saved))?;
         let signal = stop.received();
         if frame % every == 0 || frame == scene.frames || signal.is_some() {
-            write_atomic(&checkpoint, &sim.checkpoint(hash)).map_err(|e| fault(e, frame, saved))?;
+            // Streamed into the file: no copy of the whole state is held.
+            write_atomic_with(&checkpoint, |w| sim.write_checkpoint(hash, w))
+                .map_err(|e| fault(e, frame, saved))?;
             saved = Some(frame);
         }
         crate::render::preview_frame(preview.as_mut(), frame)?;
@@ -187,20 +189,25 @@ fn resume(
     hash: u64,
     frames: u32,
 ) -> Result<powder::checkpoint::Header, Failure> {
-    let bytes = std::fs::read(path).map_err(|e| match e.kind() {
+    let cannot_read = |e: std::io::Error| match e.kind() {
         std::io::ErrorKind::NotFound => Failure::Input(format!(
             "no checkpoint to resume from: `{}` does not exist (run without --resume to start)",
             path.display()
         )),
         _ => Failure::Run(format!("cannot read `{}`: {e}", path.display())),
-    })?;
-    let header = sim.restore_checkpoint(&bytes, hash).map_err(|e| match e {
-        CheckpointError::SceneChanged { .. } => Failure::Input(format!(
-            "cannot resume from `{}`: {e}; run without --resume to start again",
-            path.display()
-        )),
-        _ => Failure::Run(format!("cannot resume from `{}`: {e}", path.display())),
-    })?;
+    };
+    let mut file = std::fs::File::open(path).map_err(cannot_read)?;
+    let len = file.metadata().map_err(cannot_read)?.len();
+    // Streamed: the file is never held whole beside the state it decodes to.
+    let header = sim
+        .restore_checkpoint_from(&mut file, len, hash)
+        .map_err(|e| match e {
+            CheckpointError::SceneChanged { .. } => Failure::Input(format!(
+                "cannot resume from `{}`: {e}; run without --resume to start again",
+                path.display()
+            )),
+            _ => Failure::Run(format!("cannot resume from `{}`: {e}", path.display())),
+        })?;
     if header.frame > frames {
         return Err(Failure::Input(format!(
             "`{}` is at frame {}, past the {frames} frames of this run: ask for more with --frames",

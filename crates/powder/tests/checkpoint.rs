@@ -169,3 +169,42 @@ fn bad_checkpoints_are_refused_and_change_nothing() {
         .expect("the good one restores");
     assert!(b.checkpoint(hash) == good);
 }
+
+/// Streamed both ways through a source and a sink that move a few bytes per call, the
+/// checkpoint is the same bytes and restores to the same state.
+#[test]
+fn checkpoint_streams_in_small_pieces() {
+    struct Trickle<T>(T, usize);
+    impl<T: std::io::Write> std::io::Write for Trickle<T> {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0.write(&b[..b.len().min(self.1)])
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    impl<T: std::io::Read> std::io::Read for Trickle<T> {
+        fn read(&mut self, b: &mut [u8]) -> std::io::Result<usize> {
+            let n = b.len().min(self.1);
+            self.0.read(&mut b[..n])
+        }
+    }
+    let hash = hash64(b"the scene");
+    let mut a = fresh();
+    a.step_frame();
+    let good = a.checkpoint(hash);
+    assert_eq!(good.len(), a.checkpoint_len());
+    let mut sink = Trickle(Vec::new(), 7);
+    a.write_checkpoint(hash, &mut sink).unwrap();
+    assert!(sink.0 == good);
+    let mut b = fresh();
+    let len = good.len() as u64;
+    b.restore_checkpoint_from(&mut Trickle(&good[..], 5), len, hash)
+        .expect("restores");
+    assert!(b.checkpoint(hash) == good);
+    // A source shorter than its stated length is cut short, not read past.
+    let e = fresh()
+        .restore_checkpoint_from(&mut &good[..good.len() - 3], len, hash)
+        .expect_err("short source");
+    assert!(matches!(e, CheckpointError::Truncated { .. }), "{e}");
+}
