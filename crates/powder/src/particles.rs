@@ -69,22 +69,61 @@ impl Particles {
         filter(&mut self.id, keep);
     }
 
-    /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one,
-    /// gathering into `spare`'s buffers and swapping them in, so that no allocation is made
-    /// once `spare` has grown to the store's size.
-    pub fn permute_into(&mut self, order: &[u32], spare: &mut Particles) {
-        fn gather<T: Copy + Send + Sync>(v: &mut Vec<T>, out: &mut Vec<T>, order: &[u32]) {
-            use rayon::prelude::*;
-            out.clear();
-            out.par_extend(order.par_iter().map(|&i| v[i as usize]));
-            std::mem::swap(v, out);
+    /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one
+    /// (`order` is a permutation). In place, cycle by cycle: a gather into spare buffers
+    /// held a second copy of the store (17 MB at Throwing's size). The attributes are
+    /// permuted in parallel with each other.
+    pub fn permute(&mut self, order: &[u32]) {
+        fn cycles<T: Copy>(v: &mut [T], order: &[u32]) {
+            debug_assert_eq!(v.len(), order.len());
+            // One bit per slot already holding its new particle.
+            let mut done = vec![0u64; v.len().div_ceil(64)];
+            let is_done = |done: &[u64], i: usize| done[i / 64] >> (i % 64) & 1 != 0;
+            for start in 0..v.len() {
+                if is_done(&done, start) {
+                    continue;
+                }
+                let first = v[start];
+                let mut j = start;
+                loop {
+                    done[j / 64] |= 1 << (j % 64);
+                    let k = order[j] as usize;
+                    // `k` placed already means `order` is no permutation: stop rather
+                    // than go round for ever.
+                    if k == start || is_done(&done, k) {
+                        debug_assert_eq!(k, start, "not a permutation");
+                        v[j] = first;
+                        break;
+                    }
+                    v[j] = v[k];
+                    j = k;
+                }
+            }
         }
-        gather(&mut self.x, &mut spare.x, order);
-        gather(&mut self.v, &mut spare.v, order);
-        gather(&mut self.c, &mut spare.c, order);
-        gather(&mut self.m, &mut spare.m, order);
-        gather(&mut self.kind, &mut spare.kind, order);
-        gather(&mut self.id, &mut spare.id, order);
+        let Particles {
+            x,
+            v,
+            c,
+            m,
+            kind,
+            id,
+        } = self;
+        rayon::join(
+            || cycles(c, order),
+            || {
+                rayon::join(
+                    || {
+                        cycles(x, order);
+                        cycles(v, order);
+                    },
+                    || {
+                        cycles(m, order);
+                        cycles(kind, order);
+                        cycles(id, order);
+                    },
+                )
+            },
+        );
     }
 
     /// `self = src`, copied in parallel into the buffers `self` already has (the retry
@@ -136,4 +175,50 @@ pub fn copy_into<T: Copy + Send + Sync>(dst: &mut Vec<T>, src: &[T]) {
     let have = dst.len();
     dst.extend_from_slice(&src[have..]);
     dst.par_iter_mut().zip(src).for_each(|(d, s)| *d = *s);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `permute` in place equals a gather into a fresh store, for a permutation with long
+    /// cycles, short ones and fixed points.
+    #[test]
+    fn permute_in_place_is_a_gather() {
+        let n = 1000u32;
+        let mut p = Particles::default();
+        for i in 0..n {
+            let f = i as f32;
+            p.push(
+                Vec3::new(f, -f, 2.0 * f),
+                Vec3::splat(f + 0.5),
+                f,
+                Kind::Grain,
+                i,
+            );
+            p.c[i as usize] = Mat3::from_diagonal(Vec3::splat(f));
+            if i % 3 == 0 {
+                p.kind[i as usize] = Kind::Dust;
+            }
+        }
+        // The first 10 stay; the rest are shuffled (Fisher-Yates with an LCG).
+        let mut order: Vec<u32> = (0..n).collect();
+        let mut s = 12345u64;
+        for i in (11..n as usize).rev() {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            order.swap(i, 10 + (s >> 33) as usize % (i - 9));
+        }
+        let expected = Particles {
+            x: order.iter().map(|&i| p.x[i as usize]).collect(),
+            v: order.iter().map(|&i| p.v[i as usize]).collect(),
+            c: order.iter().map(|&i| p.c[i as usize]).collect(),
+            m: order.iter().map(|&i| p.m[i as usize]).collect(),
+            kind: order.iter().map(|&i| p.kind[i as usize]).collect(),
+            id: order.iter().map(|&i| p.id[i as usize]).collect(),
+        };
+        p.permute(&order);
+        assert_eq!(p, expected);
+    }
 }

@@ -29,8 +29,6 @@ pub struct SortScratch {
     keys: Vec<u32>,
     next: Vec<u32>,
     order: Vec<u32>,
-    /// The permuted store is gathered here, then swapped in.
-    spare: Particles,
 }
 
 /// `sort_by_cell` with buffers that live across steps. When no particle changed its place
@@ -66,7 +64,7 @@ pub fn sort_by_cell_with(
         s.order[s.next[k as usize] as usize] = p as u32;
         s.next[k as usize] += 1;
     }
-    particles.permute_into(&s.order, &mut s.spare);
+    particles.permute(&s.order);
 }
 
 /// `face_offset` per axis, one lane per lattice.
