@@ -27,7 +27,6 @@ pub fn sort_by_cell(particles: &mut Particles, grid: &MacGrid, cell_start: &mut 
 #[derive(Clone, Debug, Default)]
 pub struct SortScratch {
     keys: Vec<u32>,
-    next: Vec<u32>,
     order: Vec<u32>,
 }
 
@@ -56,14 +55,17 @@ pub fn sort_by_cell_with(
     if sorted {
         return;
     }
-    s.next.clear();
-    s.next.extend_from_slice(&cell_start[..cells]);
+    // Backwards, with each cell's end in `cell_start[k + 1]` as its cursor (stable, and
+    // no per-cell cursor array): it ends at the cell's start, so shift back by one.
     s.order.clear();
     s.order.resize(s.keys.len(), 0);
-    for (p, &k) in s.keys.iter().enumerate() {
-        s.order[s.next[k as usize] as usize] = p as u32;
-        s.next[k as usize] += 1;
+    for (p, &k) in s.keys.iter().enumerate().rev() {
+        let end = &mut cell_start[k as usize + 1];
+        *end -= 1;
+        s.order[*end as usize] = p as u32;
     }
+    cell_start.copy_within(1..=cells, 0);
+    cell_start[cells] = s.keys.len() as u32;
     particles.permute(&s.order);
 }
 
