@@ -71,35 +71,13 @@ impl Particles {
 
     /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one
     /// (`order` is a permutation). In place, cycle by cycle: a gather into spare buffers
-    /// held a second copy of the store (17 MB at Throwing's size). The attributes are
-    /// permuted in parallel with each other.
-    pub fn permute(&mut self, order: &[u32]) {
-        fn cycles<T: Copy>(v: &mut [T], order: &[u32]) {
-            debug_assert_eq!(v.len(), order.len());
-            // One bit per slot already holding its new particle.
-            let mut done = vec![0u64; v.len().div_ceil(64)];
-            let is_done = |done: &[u64], i: usize| done[i / 64] >> (i % 64) & 1 != 0;
-            for start in 0..v.len() {
-                if is_done(&done, start) {
-                    continue;
-                }
-                let first = v[start];
-                let mut j = start;
-                loop {
-                    done[j / 64] |= 1 << (j % 64);
-                    let k = order[j] as usize;
-                    // `k` placed already means `order` is no permutation: stop rather
-                    // than go round for ever.
-                    if k == start || is_done(&done, k) {
-                        debug_assert_eq!(k, start, "not a permutation");
-                        v[j] = first;
-                        break;
-                    }
-                    v[j] = v[k];
-                    j = k;
-                }
-            }
-        }
+    /// held a second copy of the store (17 MB at Throwing's size). The cycles are listed
+    /// once in `cycles` (any buffer; its allocation is reused), so that each attribute's
+    /// moves have their addresses known ahead instead of chasing `order`; the attributes
+    /// are moved in parallel with each other.
+    pub fn permute(&mut self, order: &[u32], cycles: &mut Vec<u32>) {
+        list_cycles(order, cycles);
+        let cycles = &cycles[..];
         let Particles {
             x,
             v,
@@ -109,17 +87,17 @@ impl Particles {
             id,
         } = self;
         rayon::join(
-            || cycles(c, order),
+            || rotate_cycles(c, cycles),
             || {
                 rayon::join(
                     || {
-                        cycles(x, order);
-                        cycles(v, order);
+                        rotate_cycles(x, cycles);
+                        rotate_cycles(v, cycles);
                     },
                     || {
-                        cycles(m, order);
-                        cycles(kind, order);
-                        cycles(id, order);
+                        rotate_cycles(m, cycles);
+                        rotate_cycles(kind, cycles);
+                        rotate_cycles(id, cycles);
                     },
                 )
             },
@@ -177,6 +155,65 @@ pub fn copy_into<T: Copy + Send + Sync>(dst: &mut Vec<T>, src: &[T]) {
     dst.par_iter_mut().zip(src).for_each(|(d, s)| *d = *s);
 }
 
+/// Marks the last slot of a cycle in `list_cycles`' list.
+const CYCLE_END: u32 = 1 << 31;
+
+/// The cycles of the permutation `order` of length 2 or more, each as its slots `j`,
+/// `order[j]`, `order[order[j]]`, ..., the last marked with `CYCLE_END`.
+fn list_cycles(order: &[u32], cycles: &mut Vec<u32>) {
+    assert!(
+        order.len() < CYCLE_END as usize,
+        "too many particles to sort"
+    );
+    cycles.clear();
+    // One bit per slot already listed.
+    let mut done = vec![0u64; order.len().div_ceil(64)];
+    let is_done = |done: &[u64], i: usize| done[i / 64] >> (i % 64) & 1 != 0;
+    for start in 0..order.len() {
+        if order[start] as usize == start || is_done(&done, start) {
+            continue;
+        }
+        let mut j = start;
+        loop {
+            done[j / 64] |= 1 << (j % 64);
+            let k = order[j] as usize;
+            // `k` listed already means `order` is no permutation: stop rather than go
+            // round for ever.
+            if k == start || is_done(&done, k) {
+                debug_assert_eq!(k, start, "not a permutation");
+                cycles.push(j as u32 | CYCLE_END);
+                break;
+            }
+            cycles.push(j as u32);
+            j = k;
+        }
+    }
+}
+
+/// `v[j] = old v[order[j]]` along the cycles of `list_cycles`.
+fn rotate_cycles<T: Copy>(v: &mut [T], cycles: &[u32]) {
+    let mut i = 0;
+    while i < cycles.len() {
+        let j0 = cycles[i];
+        i += 1;
+        if j0 & CYCLE_END != 0 {
+            continue;
+        }
+        let first = v[j0 as usize];
+        let mut prev = j0 as usize;
+        while let Some(&e) = cycles.get(i) {
+            i += 1;
+            let j = (e & !CYCLE_END) as usize;
+            v[prev] = v[j];
+            prev = j;
+            if e & CYCLE_END != 0 {
+                break;
+            }
+        }
+        v[prev] = first;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -218,7 +255,7 @@ mod tests {
             kind: order.iter().map(|&i| p.kind[i as usize]).collect(),
             id: order.iter().map(|&i| p.id[i as usize]).collect(),
         };
-        p.permute(&order);
+        p.permute(&order, &mut Vec::new());
         assert_eq!(p, expected);
     }
 }

@@ -66,7 +66,8 @@ pub fn sort_by_cell_with(
     }
     cell_start.copy_within(1..=cells, 0);
     cell_start[cells] = s.keys.len() as u32;
-    particles.permute(&s.order);
+    // The keys are spent: their buffer holds the permutation's cycles.
+    particles.permute(&s.order, &mut s.keys);
 }
 
 /// `face_offset` per axis, one lane per lattice.
