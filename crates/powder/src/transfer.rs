@@ -27,10 +27,7 @@ pub fn sort_by_cell(particles: &mut Particles, grid: &MacGrid, cell_start: &mut 
 #[derive(Clone, Debug, Default)]
 pub struct SortScratch {
     keys: Vec<u32>,
-    next: Vec<u32>,
     order: Vec<u32>,
-    /// The permuted store is gathered here, then swapped in.
-    spare: Particles,
 }
 
 /// `sort_by_cell` with buffers that live across steps. When no particle changed its place
@@ -58,15 +55,19 @@ pub fn sort_by_cell_with(
     if sorted {
         return;
     }
-    s.next.clear();
-    s.next.extend_from_slice(&cell_start[..cells]);
+    // Backwards, with each cell's end in `cell_start[k + 1]` as its cursor (stable, and
+    // no per-cell cursor array): it ends at the cell's start, so shift back by one.
     s.order.clear();
     s.order.resize(s.keys.len(), 0);
-    for (p, &k) in s.keys.iter().enumerate() {
-        s.order[s.next[k as usize] as usize] = p as u32;
-        s.next[k as usize] += 1;
+    for (p, &k) in s.keys.iter().enumerate().rev() {
+        let end = &mut cell_start[k as usize + 1];
+        *end -= 1;
+        s.order[*end as usize] = p as u32;
     }
-    particles.permute_into(&s.order, &mut s.spare);
+    cell_start.copy_within(1..=cells, 0);
+    cell_start[cells] = s.keys.len() as u32;
+    // The keys are spent: their buffer holds the permutation's cycles.
+    particles.permute(&s.order, &mut s.keys);
 }
 
 /// `face_offset` per axis, one lane per lattice.
