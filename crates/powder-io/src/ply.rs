@@ -47,19 +47,32 @@ pub fn radius(m: f32, grain_mass: f32, grain_radius: f32) -> f32 {
 
 /// The whole file in memory: header then records.
 pub fn encode(p: &Particles, grain_mass: f32, grain_radius: f32) -> Vec<u8> {
-    let n = p.len();
-    let mut out = header(n).into_bytes();
-    out.reserve(n * VERTEX_BYTES);
-    for i in 0..n {
+    let mut out = Vec::with_capacity(header(p.len()).len() + p.len() * VERTEX_BYTES);
+    encode_into(&mut out, p, grain_mass, grain_radius).expect("writing to a Vec cannot fail");
+    out
+}
+
+/// Writes the file to `w`, header then records, a record at a time (a frame of a million
+/// particles is 37 MB that need not sit in memory).
+pub fn encode_into(
+    w: &mut dyn std::io::Write,
+    p: &Particles,
+    grain_mass: f32,
+    grain_radius: f32,
+) -> std::io::Result<()> {
+    w.write_all(header(p.len()).as_bytes())?;
+    let mut record = [0u8; VERTEX_BYTES];
+    for i in 0..p.len() {
         let (x, v, m) = (p.x[i], p.v[i], p.m[i]);
         let r = radius(m, grain_mass, grain_radius);
-        for f in [x.x, x.y, x.z, v.x, v.y, v.z, m, r] {
-            out.extend_from_slice(&f.to_le_bytes());
+        for (q, f) in [x.x, x.y, x.z, v.x, v.y, v.z, m, r].into_iter().enumerate() {
+            record[4 * q..4 * q + 4].copy_from_slice(&f.to_le_bytes());
         }
-        out.push(p.kind[i] as u8);
-        out.extend_from_slice(&p.id[i].to_le_bytes());
+        record[32] = p.kind[i] as u8;
+        record[33..].copy_from_slice(&p.id[i].to_le_bytes());
+        w.write_all(&record)?;
     }
-    out
+    Ok(())
 }
 
 /// Writes `p` to `path` atomically.
@@ -69,8 +82,7 @@ pub fn write_ply(
     grain_mass: f32,
     grain_radius: f32,
 ) -> Result<(), IoError> {
-    let bytes = encode(p, grain_mass, grain_radius);
-    write_atomic_with(path, |w| w.write_all(&bytes))
+    write_atomic_with(path, |w| encode_into(w, p, grain_mass, grain_radius))
 }
 
 /// A frame read back: the particles (with `C = 0`, which PLY does not keep) and their
