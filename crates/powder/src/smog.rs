@@ -54,8 +54,9 @@ pub struct SmogField {
     spans: RowSpans,
     /// The velocity before advection (scratch of `advect_velocity`).
     vel_src: [FaceField; 3],
-    /// Per-pass fluxes, in density units of the upwind cell, one lattice per axis.
-    flux: [Vec<f64>; 3],
+    /// One sweep's fluxes, in density units of the upwind cell, on the faces of its axis
+    /// (the sweeps of the three axes take turns in it).
+    flux: Vec<f64>,
     cells: Vec<Cell>,
     rhs: Vec<f64>,
     /// Smog pressure of the last projection (the next one starts from it).
@@ -81,7 +82,13 @@ impl SmogField {
             vel: [lattice(0), lattice(1), lattice(2)],
             vel_src: [lattice(0), lattice(1), lattice(2)],
             open: grid.open,
-            flux: [0, 1, 2].map(|a| vec![0.0; lattice(a).data.len()]),
+            flux: vec![
+                0.0;
+                (0..3)
+                    .map(|a| face_dims(n, a).iter().product())
+                    .max()
+                    .unwrap_or(0)
+            ],
             band: vec![false; cells],
             region: Region::default(),
             rested: Region::default(),
@@ -685,7 +692,7 @@ impl SmogField {
         // Fluxes through each face, in density units (kg/m^3 moved into the high side).
         {
             let (vel, rho, band) = (&self.vel[a].data, &self.rho, &self.band);
-            spans.for_each_row(&mut self.flux[a], Some(a), dims, faces, |idx, f0, row| {
+            spans.for_each_row(&mut self.flux, Some(a), dims, faces, |idx, f0, row| {
                 // The cell on the high side of the row's first face (when there is one).
                 let h0 = lin(f0);
                 for (q, fl) in row.iter_mut().enumerate() {
@@ -738,7 +745,7 @@ impl SmogField {
         }
         // Scale each cell's outgoing fluxes so it never gives more than it holds.
         {
-            let (flux, rho) = (&self.flux[a], &self.rho);
+            let (flux, rho) = (&self.flux, &self.rho);
             spans.for_each_row(&mut self.sweep[0], None, n, region, |c0, ijk, row| {
                 let f0 = fidx(ijk);
                 for (q, s) in row.iter_mut().enumerate() {
@@ -754,7 +761,7 @@ impl SmogField {
         }
         // A face's flux times its donor's scale (the donor is the upwind cell, if it is in
         // the region along `a`); `c` is the face's high-side cell index, `fa` its place.
-        let (scale, flux) = (&self.sweep[0], &self.flux[a]);
+        let (scale, flux) = (&self.sweep[0], &self.flux);
         let (rlo, rhi) = (region.lo[a], region.hi[a]);
         let scaled = |fl: f64, fa: usize, c: usize| -> f64 {
             let donor = if fl > 0.0 {
