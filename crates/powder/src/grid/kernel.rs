@@ -135,19 +135,11 @@ impl MacKernel {
     #[inline(always)]
     pub fn interpolate(&self, vel: &[FaceField; 3], x: Vec3) -> Vec3 {
         let st = self.stencil(x);
-        let vals = [0, 1, 2].map(|a| gather8(&vel[a].data, vel[a].dims, st.lattice(a).0));
-        let (w0, w1, w2) = (st.lanes(0), st.lanes(1), st.lanes(2));
-        let mut u = Vec3A::ZERO;
-        for dk in 0..2 {
-            for dj in 0..2 {
-                let wjk = w1[dj] * w2[dk];
-                for di in 0..2 {
-                    let q = di + 2 * dj + 4 * dk;
-                    u += w0[di] * wjk * Vec3A::new(vals[0][q], vals[1][q], vals[2][q]);
-                }
-            }
-        }
-        Vec3::from(u)
+        // One lattice at a time: measured faster than the three in the lanes of a `Vec3A`.
+        Vec3::from_array([0, 1, 2].map(|a| {
+            let (base, w) = st.lattice(a);
+            trilinear(&gather8(&vel[a].data, vel[a].dims, base), &w)
+        }))
     }
 }
 
