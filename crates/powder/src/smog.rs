@@ -308,14 +308,26 @@ impl SmogField {
             let stride = [1, n[0], plane][a];
             self.mask.copy_from_slice(&self.band);
             let prev = &self.mask;
-            for_each_in(&mut self.band, n, grown, |c, ijk, b| {
-                if *b {
-                    return;
+            let window = |x: usize| {
+                let lo = x.saturating_sub(BAND).max(grown.lo[a]);
+                (lo, (x + BAND).min(grown.hi[a] - 1))
+            };
+            for_each_row_in(&mut self.band, n, grown, |c0, ijk, row| {
+                if a == 0 {
+                    let start = c0 - ijk[0];
+                    for (q, b) in row.iter_mut().enumerate() {
+                        let (lo, hi) = window(ijk[0] + q);
+                        *b = *b || prev[start + lo..=start + hi].contains(&true);
+                    }
+                } else {
+                    // The rows `BAND` either side along `a`, or-ed in whole.
+                    let (lo, hi) = window(ijk[a]);
+                    let start = c0 - ijk[a] * stride;
+                    for q in lo..=hi {
+                        let other = &prev[start + q * stride..][..row.len()];
+                        row.iter_mut().zip(other).for_each(|(b, &o)| *b |= o);
+                    }
                 }
-                let i = ijk[a];
-                let lo = i.saturating_sub(BAND).max(grown.lo[a]);
-                let hi = (i + BAND).min(grown.hi[a] - 1);
-                *b = (lo..=hi).any(|q| prev[c - i * stride + q * stride]);
             });
         }
         self.region = grown.grown(1, n);
