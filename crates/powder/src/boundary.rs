@@ -2,7 +2,7 @@
 //! leaves through open sides, solid faces, and the Coulomb friction of Eq. 18.
 
 use crate::granular::{face_group, NO_GROUP};
-use crate::grid::region::for_each_in;
+use crate::grid::region::RowSpans;
 use crate::grid::{Label, MacGrid};
 use crate::particles::Particles;
 use crate::solids::Collider;
@@ -201,18 +201,42 @@ pub fn push_out_of_solids(
         });
 }
 
+/// Runs of the cells within one cell of a Material or Solid cell (which hold every
+/// particle): a face outside their faces has no mass, so the transfer left it at rest.
+fn near_particles(g: &MacGrid) -> RowSpans {
+    let mut exact = RowSpans::new(g.n);
+    exact.exact_where(g.active, |c| g.label[c] != Label::Air);
+    let mut near = RowSpans::new(g.n);
+    near.dilate_from(&exact);
+    near
+}
+
+/// Runs of the Material cells.
+fn material(g: &MacGrid) -> RowSpans {
+    let mut s = RowSpans::new(g.n);
+    s.exact_where(g.active, |c| g.label[c] == Label::Fluid);
+    s
+}
+
 /// Sets every face with a Solid side to the solid's velocity (zero for the walls and static
 /// colliders, the collider's own for moving ones): `u . n = u_solid . n`.
 pub fn enforce_solid_faces(grid: &mut MacGrid) {
+    let near = near_particles(grid);
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
-        for_each_in(&mut vel, g.vel[a].dims, g.active_faces(a), |_, f, u| {
-            let (lo, hi) = g.face_sides(a, f);
-            if lo == Label::Solid || hi == Label::Solid {
-                *u = 0.0;
-            }
-        });
+        near.for_each(
+            &mut vel,
+            Some(a),
+            g.vel[a].dims,
+            g.active_faces(a),
+            |_, f, u| {
+                let (lo, hi) = g.face_sides(a, f);
+                if lo == Label::Solid || hi == Label::Solid {
+                    *u = 0.0;
+                }
+            },
+        );
         grid.vel[a].data = vel;
     }
 }
@@ -230,79 +254,60 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
     let n = grid.n;
     let cell_mass = density * grid.dx.powi(3);
     let g = &*grid;
-    // Per cell: the factor on each tangential component, and the velocity of the solid
-    // it slides on (friction acts on the velocity relative to the solid).
-    // Material cells hold particles, so they all lie in the active region: only its cells
-    // are computed, indexed within it.
-    let r = g.active;
-    let rn = [0, 1, 2].map(|a| r.hi[a].saturating_sub(r.lo[a]));
-    let factors: Vec<([f32; 3], Vec3)> = (0..if r.is_empty() {
-        0
-    } else {
-        rn[0] * rn[1] * rn[2]
-    })
-        .into_par_iter()
-        .map(|l| {
-            let mut fac = [1.0f32; 3];
-            let mut solid_v = Vec3::ZERO;
-            let ijk = [
-                r.lo[0] + l % rn[0],
-                r.lo[1] + (l / rn[0]) % rn[1],
-                r.lo[2] + l / (rn[0] * rn[1]),
-            ];
-            let c = g.cell(ijk[0], ijk[1], ijk[2]);
-            if g.label[c] != Label::Fluid {
-                return (fac, solid_v);
-            }
-            for a in 0..3 {
-                for forward in [false, true] {
-                    if g.label_beyond(ijk, a, forward) != Label::Solid {
-                        continue;
-                    }
-                    let mu = solid_friction(g, ijk, a, forward);
-                    if mu <= 0.0 {
-                        continue;
-                    }
-                    // Wall face between the cell and the solid; its normal points into the solid.
-                    let mut f = ijk;
-                    if forward {
-                        f[a] += 1;
-                    }
-                    let fidx = g.vel[a].idx(f[0], f[1], f[2]);
-                    let into = if forward { 1.0 } else { -1.0 };
-                    let us = g.solid_velocity_beyond(ijk, a, forward);
-                    solid_v = us;
-                    let approach = ((g.vel_old[a].data[fidx] - us[a]) * into).max(0.0);
-                    let share = (g.mass[a].data[fidx] / cell_mass).min(1.0);
-                    let dun = dt * g.pressure[c].max(0.0) / (density * g.dx) + share * approach;
-                    let (t1, t2) = ((a + 1) % 3, (a + 2) % 3);
-                    let ut = Vec3::new(
-                        cell_centre(g, t1, ijk) - us[t1],
-                        cell_centre(g, t2, ijk) - us[t2],
-                        0.0,
-                    )
-                    .length();
-                    let s = if ut > 0.0 {
-                        (1.0 - mu * dun / ut).max(0.0)
-                    } else {
-                        0.0
-                    };
-                    fac[t1] *= s;
-                    fac[t2] *= s;
+    // Per Material cell: the factor on each tangential component, and the velocity of the
+    // solid it slides on (friction acts on the velocity relative to the solid); 1 and 0
+    // for every other cell.
+    let factors = |ijk: [usize; 3]| {
+        let mut fac = [1.0f32; 3];
+        let mut solid_v = Vec3::ZERO;
+        let c = g.cell(ijk[0], ijk[1], ijk[2]);
+        if g.label[c] != Label::Fluid {
+            return (fac, solid_v);
+        }
+        for a in 0..3 {
+            for forward in [false, true] {
+                if g.label_beyond(ijk, a, forward) != Label::Solid {
+                    continue;
                 }
+                let mu = solid_friction(g, ijk, a, forward);
+                if mu <= 0.0 {
+                    continue;
+                }
+                // Wall face between the cell and the solid; its normal points into the solid.
+                let mut f = ijk;
+                if forward {
+                    f[a] += 1;
+                }
+                let fidx = g.vel[a].idx(f[0], f[1], f[2]);
+                let into = if forward { 1.0 } else { -1.0 };
+                let us = g.solid_velocity_beyond(ijk, a, forward);
+                solid_v = us;
+                let approach = ((g.vel_old[a].data[fidx] - us[a]) * into).max(0.0);
+                let share = (g.mass[a].data[fidx] / cell_mass).min(1.0);
+                let dun = dt * g.pressure[c].max(0.0) / (density * g.dx) + share * approach;
+                let (t1, t2) = ((a + 1) % 3, (a + 2) % 3);
+                let ut = Vec3::new(
+                    cell_centre(g, t1, ijk) - us[t1],
+                    cell_centre(g, t2, ijk) - us[t2],
+                    0.0,
+                )
+                .length();
+                let s = if ut > 0.0 {
+                    (1.0 - mu * dun / ut).max(0.0)
+                } else {
+                    0.0
+                };
+                fac[t1] *= s;
+                fac[t2] *= s;
             }
-            (fac, solid_v)
-        })
-        .collect();
+        }
+        (fac, solid_v)
+    };
     // Per face: the smaller factor of the two cells it separates, with that cell's solid.
     let face_factor = |a: usize, f: [usize; 3]| {
         let mut best = (1.0f32, 0.0f32);
         let mut consider = |c: [usize; 3]| {
-            if (0..3).any(|d| c[d] < r.lo[d] || c[d] >= r.hi[d]) {
-                return;
-            }
-            let l = (c[0] - r.lo[0]) + rn[0] * ((c[1] - r.lo[1]) + rn[1] * (c[2] - r.lo[2]));
-            let (fac, us) = factors[l];
+            let (fac, us) = factors(c);
             if fac[a] < best.0 {
                 best = (fac[a], us[a]);
             }
@@ -317,18 +322,30 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         }
         best
     };
-    // Faces of rigid groups had their friction as bodies (`granular`).
-    for a in 0..3 {
-        let mut vel = std::mem::take(&mut grid.vel[a].data);
-        let g = &*grid;
-        for_each_in(&mut vel, g.vel[a].dims, g.active_faces(a), |_, f, u| {
-            // The group lookup only where friction acts.
-            let (s, us) = face_factor(a, f);
-            if s < 1.0 && face_group(g, group, a, f) == NO_GROUP {
-                *u = us + (*u - us) * s;
-            }
-        });
-        grid.vel[a].data = vel;
+    // Only faces of Material cells have a factor below 1. Faces of rigid groups had their
+    // friction as bodies (`granular`).
+    // The factors read the velocities before friction: all changes are found, then made.
+    let fluid = material(g);
+    let changes: [Vec<(usize, f32)>; 3] = [0, 1, 2].map(|a| {
+        let vel = &g.vel[a];
+        fluid
+            .nodes(Some(a), g.active_faces(a))
+            .filter_map(|f| {
+                // The group lookup only where friction acts.
+                let (s, us) = face_factor(a, f);
+                if s < 1.0 && face_group(g, group, a, f) == NO_GROUP {
+                    let idx = vel.idx(f[0], f[1], f[2]);
+                    Some((idx, us + (vel.data[idx] - us) * s))
+                } else {
+                    None
+                }
+            })
+            .collect()
+    });
+    for (a, changes) in changes.into_iter().enumerate() {
+        for (idx, u) in changes {
+            grid.vel[a].data[idx] = u;
+        }
     }
 }
 
@@ -364,41 +381,56 @@ pub fn cell_centre(g: &MacGrid, axis: usize, c: [usize; 3]) -> f32 {
 /// the mean of their valid neighbours on the same lattice, so particles at the free
 /// surface sample solved velocities only.
 pub fn extrapolate_velocity(grid: &mut MacGrid) {
+    // Only faces next to the particles' cells can have a valid neighbour that moves: every
+    // other face and its neighbours are at rest.
+    let near = near_particles(grid);
     for a in 0..3 {
         let g = &*grid;
         let dims = g.vel[a].dims;
         let faces = g.active_faces(a);
         // A face is valid when it has a Material or a Solid side. Outside the active
         // faces nothing moves: those count as not valid.
-        let mut valid = vec![false; g.vel[a].data.len()];
-        for_each_in(&mut valid, dims, faces, |_, f, v| {
-            let (lo, hi) = g.face_sides(a, f);
-            *v = lo != Label::Air || hi != Label::Air;
-        });
+        let valid = |f: [usize; 3]| {
+            (0..3).all(|d| f[d] >= faces.lo[d] && f[d] < faces.hi[d]) && {
+                let (lo, hi) = g.face_sides(a, f);
+                lo != Label::Air || hi != Label::Air
+            }
+        };
         let src = &g.vel[a];
         let strides = [1, dims[0], dims[0] * dims[1]];
-        let mut new = src.data.clone();
-        let valid_ref = &valid;
-        for_each_in(&mut new, dims, faces, |idx, f, out| {
-            if valid_ref[idx] {
-                return;
-            }
-            let mut sum = 0.0;
-            let mut count = 0;
-            for d in 0..3 {
-                if f[d] > 0 && valid_ref[idx - strides[d]] {
-                    sum += src.data[idx - strides[d]];
-                    count += 1;
+        // A face that changes is not valid and reads only valid ones: found, then made.
+        let changes: Vec<(usize, f32)> = near
+            .nodes(Some(a), faces)
+            .filter_map(|f| {
+                if valid(f) {
+                    return None;
                 }
-                if f[d] + 1 < dims[d] && valid_ref[idx + strides[d]] {
-                    sum += src.data[idx + strides[d]];
-                    count += 1;
+                let idx = src.idx(f[0], f[1], f[2]);
+                let mut sum = 0.0;
+                let mut count = 0;
+                for d in 0..3 {
+                    let mut n = f;
+                    if f[d] > 0 && {
+                        n[d] -= 1;
+                        valid(n)
+                    } {
+                        sum += src.data[idx - strides[d]];
+                        count += 1;
+                    }
+                    let mut n = f;
+                    if f[d] + 1 < dims[d] && {
+                        n[d] += 1;
+                        valid(n)
+                    } {
+                        sum += src.data[idx + strides[d]];
+                        count += 1;
+                    }
                 }
-            }
-            if count > 0 {
-                *out = sum / count as f32;
-            }
-        });
-        grid.vel[a].data = new;
+                (count > 0).then(|| (idx, sum / count as f32))
+            })
+            .collect();
+        for (idx, u) in changes {
+            grid.vel[a].data[idx] = u;
+        }
     }
 }

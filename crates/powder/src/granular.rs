@@ -2,7 +2,7 @@
 //! each Material cell is rigid if friction can stop its deformation within one step;
 //! 6-connected rigid cells move as rigid bodies, the rest feel the frictional stress.
 
-use crate::grid::region::for_each_in;
+use crate::grid::region::RowSpans;
 use crate::grid::{Label, MacGrid};
 use crate::params::Material;
 use glam::Vec3;
@@ -40,6 +40,10 @@ pub struct GranularScratch {
     sigma: Vec<Sym>,
     group: Vec<u32>,
     stack: Vec<usize>,
+    /// Runs of this step's Material cells, and of the last step's (`None` before the
+    /// first): only those cells hold a nonzero `rigid`, `sigma` or `group`.
+    fluid: Option<RowSpans>,
+    last: Option<RowSpans>,
 }
 
 impl GranularScratch {
@@ -106,45 +110,61 @@ pub fn apply(
     scratch.rigid.resize(cells, false);
     scratch.sigma.resize(cells, [0.0; 6]);
     scratch.group.resize(cells, NO_GROUP);
+    // Clear what the last step set (everything the first time), then work on the
+    // Material cells only.
+    let mut fluid = scratch.last.take().unwrap_or_else(|| RowSpans::new(grid.n));
+    match &scratch.fluid {
+        Some(last) => last.for_each_cell(&mut scratch.rigid, |_, r| *r = false),
+        None => scratch.rigid.par_iter_mut().for_each(|r| *r = false),
+    }
+    match &scratch.fluid {
+        Some(last) => last.for_each_cell(&mut scratch.sigma, |_, s| *s = [0.0; 6]),
+        None => scratch.sigma.par_iter_mut().for_each(|s| *s = [0.0; 6]),
+    }
+    match &scratch.fluid {
+        Some(last) => last.for_each_cell(&mut scratch.group, |_, g| *g = NO_GROUP),
+        None => scratch.group.par_iter_mut().for_each(|g| *g = NO_GROUP),
+    }
+    {
+        let g = &*grid;
+        fluid.exact_where(g.active, |c| g.label[c] == Label::Fluid);
+    }
+    scratch.last = scratch.fluid.replace(fluid);
+    let fluid = scratch.fluid.as_ref().expect("set above");
 
     // Eq. 8-10: frictional and rigid stress, and the yield test.
     {
         let g = &*grid;
-        scratch
-            .rigid
-            .par_iter_mut()
-            .zip(scratch.sigma.par_iter_mut())
-            .enumerate()
-            .for_each(|(c, (rigid, sigma))| {
-                *rigid = false;
-                *sigma = [0.0; 6];
-                if g.label[c] != Label::Fluid {
-                    return;
-                }
-                let d = strain_rate(g, g.cell_coords(c));
-                let norm_d = frobenius(&d);
-                let p = g.pressure[c].max(0.0);
-                // |sigma_rigid|_F = rho |D|_F dx^2 / dt; friction supplies up to sqrt(3) sin(phi) p + c.
-                let rigid_scale = rho * dx * dx / dt;
-                // Signs: Eq. 12 adds `dt / rho div(sigma)`, and for that to resist deformation
-                // (as friction must) the stress points along +D. The paper's minus signs in
-                // Eq. 8-9 belong to Zhu and Bridson's opposite stress convention; taken with
-                // Eq. 12 as printed they would speed shear up. Only magnitudes enter Eq. 10.
-                if rigid_scale * norm_d <= 3f32.sqrt() * sin_phi * p + material.cohesion {
-                    *rigid = true;
-                    *sigma = d.map(|x| rigid_scale * x);
-                } else if norm_d > 0.0 && p > 0.0 {
-                    let s = sin_phi * p / (norm_d * (1.0f32 / 3.0).sqrt());
-                    *sigma = d.map(|x| s * x);
-                }
-            });
+        let (rigid, sigma) = (&mut scratch.rigid, &mut scratch.sigma);
+        fluid.for_each_cell2(rigid, sigma, |c, rigid, sigma| {
+            if g.label[c] != Label::Fluid {
+                return;
+            }
+            let d = strain_rate(g, g.cell_coords(c));
+            let norm_d = frobenius(&d);
+            let p = g.pressure[c].max(0.0);
+            // |sigma_rigid|_F = rho |D|_F dx^2 / dt; friction supplies up to sqrt(3) sin(phi) p + c.
+            let rigid_scale = rho * dx * dx / dt;
+            // Signs: Eq. 12 adds `dt / rho div(sigma)`, and for that to resist deformation
+            // (as friction must) the stress points along +D. The paper's minus signs in
+            // Eq. 8-9 belong to Zhu and Bridson's opposite stress convention; taken with
+            // Eq. 12 as printed they would speed shear up. Only magnitudes enter Eq. 10.
+            if rigid_scale * norm_d <= 3f32.sqrt() * sin_phi * p + material.cohesion {
+                *rigid = true;
+                *sigma = d.map(|x| rigid_scale * x);
+            } else if norm_d > 0.0 && p > 0.0 {
+                let s = sin_phi * p / (norm_d * (1.0f32 / 3.0).sqrt());
+                *sigma = d.map(|x| s * x);
+            }
+        });
     }
 
     let (groups, refs) = flood_fill(grid, scratch);
-    project_rigid_groups(grid, &scratch.group, groups, &refs);
-    apply_frictional_stress(grid, &scratch.sigma, &scratch.group, dt / rho);
+    let fluid = scratch.fluid.as_ref().expect("set above");
+    project_rigid_groups(grid, fluid, &scratch.group, groups, &refs);
+    apply_frictional_stress(grid, fluid, &scratch.sigma, &scratch.group, dt / rho);
     GranularReport {
-        rigid_cells: scratch.rigid.iter().filter(|&&r| r).count() as u32,
+        rigid_cells: fluid.cells().filter(|&c| scratch.rigid[c]).count() as u32,
         groups,
     }
 }
@@ -152,10 +172,11 @@ pub fn apply(
 /// Labels 6-connected rigid cells with group ids; returns the count and each group's
 /// reference point (mean cell centre), m.
 fn flood_fill(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
-    s.group.fill(NO_GROUP);
+    // `group` is `NO_GROUP` everywhere (see `apply`); rigid cells are Material cells.
     let mut refs = Vec::new();
     let n = grid.n;
-    for seed in 0..grid.cell_count() {
+    let fluid = s.fluid.as_ref().expect("set by apply");
+    for seed in fluid.cells() {
         if !s.rigid[seed] || s.group[seed] != NO_GROUP {
             continue;
         }
@@ -311,9 +332,12 @@ impl GroupSums {
     }
 }
 
-/// The sums over the faces of lattice `a` in z-slabs `k0..k1`.
+/// The sums over the faces of lattice `a` in z-slabs `k0..k1` (only faces of the runs
+/// `fluid` of the Material cells can have a rigid side).
+#[allow(clippy::too_many_arguments)]
 fn sum_faces(
     grid: &MacGrid,
+    fluid: &RowSpans,
     group: &[u32],
     refs: &[Vec3],
     ng: usize,
@@ -326,7 +350,8 @@ fn sum_faces(
     let r = grid.active_faces(a);
     for k in k0.max(r.lo[2])..k1.min(r.hi[2]) {
         for j in r.lo[1]..r.hi[1] {
-            for i in r.lo[0]..r.hi[0] {
+            let (lo, hi) = fluid.row(Some(a), j, k);
+            for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
                 let f = [i, j, k];
                 let pos = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx;
                 let idx = grid.vel[a].idx(i, j, k);
@@ -388,7 +413,13 @@ fn sum_faces(
 /// - Friction (Eq. 18 for the body as a whole): the tangential momentum drops by at most
 ///   `mu` times the normal impulse the solids gave the group this step. Braking only the
 ///   faces that touch would make the next fit tip the body into the floor.
-fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[Vec3]) {
+fn project_rigid_groups(
+    grid: &mut MacGrid,
+    fluid: &RowSpans,
+    group: &[u32],
+    groups: u32,
+    refs: &[Vec3],
+) {
     if groups == 0 {
         return;
     }
@@ -406,13 +437,13 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
     let sums: Vec<GroupSums> = if ng <= DENSE_GROUPS {
         blocks
             .par_iter()
-            .map(|&(a, k0, k1)| sum_faces(grid, group, refs, ng, a, k0, k1))
+            .map(|&(a, k0, k1)| sum_faces(grid, fluid, group, refs, ng, a, k0, k1))
             .collect()
     } else {
         vec![blocks
             .iter()
             .fold(GroupSums::new(ng), |mut acc, &(a, k0, k1)| {
-                acc.add(sum_faces(grid, group, refs, ng, a, k0, k1));
+                acc.add(sum_faces(grid, fluid, group, refs, ng, a, k0, k1));
                 acc
             })]
     };
@@ -511,7 +542,7 @@ fn project_rigid_groups(grid: &mut MacGrid, group: &[u32], groups: u32, refs: &[
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
         let motion = &motion;
-        for_each_in(&mut vel, dims, g.active_faces(a), |_, f, u| {
+        fluid.for_each(&mut vel, Some(a), dims, g.active_faces(a), |_, f, u| {
             let id = face_group(g, group, a, f);
             if id == NO_GROUP {
                 return;
@@ -634,7 +665,13 @@ pub fn solve_psd6(g: &[f64; 36], r: &[f64; 6]) -> [f64; 6] {
 
 /// Eq. 12: `u += dt / rho div(sigma_f)` on faces outside the rigid groups that have a
 /// Material side and no Solid side. `k = dt / rho`.
-fn apply_frictional_stress(grid: &mut MacGrid, sigma: &[Sym], group: &[u32], k: f32) {
+fn apply_frictional_stress(
+    grid: &mut MacGrid,
+    fluid: &RowSpans,
+    sigma: &[Sym],
+    group: &[u32],
+    k: f32,
+) {
     let n = grid.n;
     let inv_dx = 1.0 / grid.dx;
     // Cell strides; a stress outside the grid reads as 0.
@@ -650,7 +687,7 @@ fn apply_frictional_stress(grid: &mut MacGrid, sigma: &[Sym], group: &[u32], k: 
                 0.0
             }
         };
-        for_each_in(&mut vel, dims, g.active_faces(a), |_, f, u| {
+        fluid.for_each(&mut vel, Some(a), dims, g.active_faces(a), |_, f, u| {
             let (lo, hi) = g.face_sides(a, f);
             if lo == Label::Solid
                 || hi == Label::Solid

@@ -1,7 +1,7 @@
 //! Pressure projection (Alg. 1 line 4): make the grid velocity divergence-free on Material
 //! cells, with `p = 0` in Air and the solid's velocity on solid faces.
 
-use crate::grid::region::for_each_in;
+use crate::grid::region::RowSpans;
 use crate::grid::{Label, MacGrid};
 use powder_pressure::{PoissonSolver, SolveStats};
 use rayon::prelude::*;
@@ -13,6 +13,9 @@ pub struct Projection {
     p: Vec<f64>,
     /// The labels the solve sees: Material cells that would be pulled are freed (Air).
     cells: Vec<Label>,
+    /// Runs of the Material cells: the only cells (and their faces) the projection reads
+    /// or changes.
+    fluid: RowSpans,
 }
 
 impl Projection {
@@ -23,6 +26,7 @@ impl Projection {
             rhs: vec![0.0; cells],
             p: vec![0.0; cells],
             cells: vec![Label::Air; cells],
+            fluid: RowSpans::new(grid.n),
         }
     }
 }
@@ -52,18 +56,18 @@ pub fn project(
     let rest_mass = density * grid.dx.powi(3);
     {
         let g = &*grid;
-        proj.rhs.par_iter_mut().enumerate().for_each(|(c, b)| {
-            *b = if g.label[c] == Label::Fluid {
-                let target = OVERFILL_RELAXATION * overfill(g, c, rest_mass) / dt;
-                -((divergence(g, c) - target) as f64) * scale
-            } else {
-                0.0
-            };
+        proj.fluid
+            .exact_where(g.active, |c| g.label[c] == Label::Fluid);
+        // The solver reads `b` and the start only on Material cells.
+        proj.fluid.for_each_cell(&mut proj.rhs, |c, b| {
+            if g.label[c] != Label::Fluid {
+                return;
+            }
+            let target = OVERFILL_RELAXATION * overfill(g, c, rest_mass) / dt;
+            *b = -((divergence(g, c) - target) as f64) * scale;
         });
-        proj.p
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(c, p)| *p = g.pressure[c] as f64);
+        proj.fluid
+            .for_each_cell(&mut proj.p, |c, p| *p = g.pressure[c] as f64);
     }
     // Sand resists compression but not separation: where the solve asks for tension
     // (p < 0), those cells are freed (p = 0, like Air) and the rest solved again, a few
@@ -92,22 +96,21 @@ pub fn project(
         if round == SEPARATION_ROUNDS {
             break;
         }
-        let peak = proj.p.par_iter().map(|p| p.abs()).reduce(|| 0.0, f64::max);
+        // The solve leaves `p = 0` off the Material cells.
+        let peak = proj
+            .fluid
+            .cells()
+            .map(|c| proj.p[c].abs())
+            .fold(0.0, f64::max);
         let limit = -TENSION_TOLERANCE * peak;
-        let freed: usize = proj
-            .cells
-            .par_iter_mut()
-            .zip(proj.p.par_iter_mut())
-            .map(|(c, p)| {
-                if *c == Label::Fluid && *p < limit {
-                    *c = Label::Air;
-                    *p = 0.0;
-                    1
-                } else {
-                    0
-                }
-            })
-            .sum();
+        let mut freed = 0usize;
+        for c in proj.fluid.cells() {
+            if proj.cells[c] == Label::Fluid && proj.p[c] < limit {
+                proj.cells[c] = Label::Air;
+                proj.p[c] = 0.0;
+                freed += 1;
+            }
+        }
         if freed == 0 {
             if tol > tolerance {
                 // Same cells: the solver keeps its hierarchy and goes on from this `p`.
@@ -116,19 +119,11 @@ pub fn project(
             break;
         }
     }
-    proj.p
-        .par_iter_mut()
-        .zip(proj.cells.par_iter())
-        .for_each(|(p, c)| {
-            if *c != Label::Fluid {
-                *p = 0.0;
-            }
-        });
     grid.pressure
         .par_iter_mut()
-        .zip(proj.p.par_iter())
-        .for_each(|(o, p)| *o = *p as f32);
-    apply_pressure_gradient(grid, density, dt);
+        .zip(proj.p.par_iter().zip(proj.cells.par_iter()))
+        .for_each(|(o, (p, c))| *o = if *c == Label::Fluid { *p as f32 } else { 0.0 });
+    apply_pressure_gradient(grid, &proj.fluid, density, dt);
     stats
 }
 
@@ -168,12 +163,14 @@ fn overfill(g: &MacGrid, c: usize, rest_mass: f32) -> f32 {
 }
 
 /// `u -= dt / (rho dx) (p_hi - p_lo)` on faces with a Material side and no Solid side.
-fn apply_pressure_gradient(grid: &mut MacGrid, density: f32, dt: f32) {
+/// Only the faces of the Material cells' runs `fluid` can have a Material side.
+fn apply_pressure_gradient(grid: &mut MacGrid, fluid: &RowSpans, density: f32, dt: f32) {
     let k = dt / (density * grid.dx);
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
-        for_each_in(&mut vel, g.vel[a].dims, g.active_faces(a), |_, f, u| {
+        let (dims, faces) = (g.vel[a].dims, g.active_faces(a));
+        fluid.for_each(&mut vel, Some(a), dims, faces, |_, f, u| {
             let (lo, hi) = g.face_sides(a, f);
             if lo == Label::Solid
                 || hi == Label::Solid

@@ -245,6 +245,103 @@ impl RowSpans {
     }
 }
 
+impl RowSpans {
+    /// Exact runs of the cells of `r` where `is(cell index)`: per row, from the first such
+    /// cell to the last (rows outside `r` have none).
+    pub fn exact_where(&mut self, r: Region, is: impl Fn(usize) -> bool + Sync) {
+        let n = self.n;
+        let (nx, ny) = (n[0], n[1]);
+        self.rows.par_iter_mut().for_each(|s| *s = [0, 0]);
+        if r.is_empty() {
+            return;
+        }
+        self.rows[r.lo[2] * ny..r.hi[2] * ny]
+            .par_chunks_mut(ny)
+            .enumerate()
+            .for_each(|(dk, rows)| {
+                let k = r.lo[2] + dk;
+                for j in r.lo[1]..r.hi[1] {
+                    let base = nx * (j + ny * k);
+                    if let Some(lo) = (r.lo[0]..r.hi[0]).find(|&i| is(base + i)) {
+                        let hi = (lo..r.hi[0]).rev().find(|&i| is(base + i)).unwrap() + 1;
+                        rows[j] = [lo as u32, hi as u32];
+                    }
+                }
+            });
+    }
+
+    /// The runs of `src` grown to every cell within one cell (26 neighbours) of a covered
+    /// one, as [`RowSpans::dilated`] grows its exact runs.
+    pub fn dilate_from(&mut self, src: &RowSpans) {
+        let n = self.n;
+        let ny = n[1];
+        let exact = &src.rows;
+        self.rows
+            .par_chunks_mut(ny)
+            .enumerate()
+            .for_each(|(k, rows)| {
+                for (j, out) in rows.iter_mut().enumerate() {
+                    let (mut lo, mut hi) = (u32::MAX, 0u32);
+                    for kk in k.saturating_sub(1)..(k + 2).min(n[2]) {
+                        for jj in j.saturating_sub(1)..(j + 2).min(ny) {
+                            let [l, h] = exact[jj + ny * kk];
+                            if l < h {
+                                lo = lo.min(l);
+                                hi = hi.max(h);
+                            }
+                        }
+                    }
+                    *out = if lo < hi {
+                        [lo.saturating_sub(1), (hi + 1).min(n[0] as u32)]
+                    } else {
+                        [0, 0]
+                    };
+                }
+            });
+    }
+
+    /// The covered cells in increasing index order (one thread).
+    pub fn cells(&self) -> impl Iterator<Item = usize> + '_ {
+        let (nx, ny) = (self.n[0], self.n[1]);
+        self.rows
+            .iter()
+            .enumerate()
+            .flat_map(move |(r, &[lo, hi])| {
+                let base = nx * (r % ny) + nx * ny * (r / ny);
+                (lo as usize..hi as usize).map(move |i| base + i)
+            })
+    }
+
+    /// Calls `f(cell index, value)` on the covered cells of `data` (a cell array), in
+    /// parallel over z slabs.
+    pub fn for_each_cell<T: Send>(&self, data: &mut [T], f: impl Fn(usize, &mut T) + Sync) {
+        let mut none = vec![(); data.len()];
+        self.for_each_cell2(data, &mut none, |c, a, _| f(c, a));
+    }
+
+    /// As [`RowSpans::for_each_cell`] on two cell arrays at once.
+    pub fn for_each_cell2<A: Send, B: Send>(
+        &self,
+        a: &mut [A],
+        b: &mut [B],
+        f: impl Fn(usize, &mut A, &mut B) + Sync,
+    ) {
+        let (nx, ny) = (self.n[0], self.n[1]);
+        a.par_chunks_mut(nx * ny)
+            .zip(b.par_chunks_mut(nx * ny))
+            .zip(self.rows.par_chunks(ny))
+            .enumerate()
+            .for_each(|(k, ((pa, pb), rows))| {
+                for (j, &[lo, hi]) in rows.iter().enumerate() {
+                    let l = nx * j;
+                    for i in lo as usize..hi as usize {
+                        f(l + i + nx * ny * k, &mut pa[l + i], &mut pb[l + i]);
+                    }
+                }
+            });
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
