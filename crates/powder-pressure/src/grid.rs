@@ -362,15 +362,18 @@ pub(crate) fn coarse_labels(
     }
 }
 
-/// `diag0` codes over `wb`; cells outside `wb` are not touched.
-pub(crate) fn diag_codes(lay: &Layout, labels: &[Cell], wb: &Box3, codes: &mut [u8]) {
+/// `diag0` codes on the runs of `sp`; cells outside them are not touched.
+pub(crate) fn diag_codes(lay: &Layout, labels: &[Cell], sp: &Span, codes: &mut [u8]) {
     let (sy, sz) = (lay.sy(), lay.sz());
+    let wb = sp.wb;
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
-    let n = wb.hi[0] + 1 - wb.lo[0];
     let f = |(d, plane): (usize, &mut [u8])| {
         let k = k0 + d;
         for j in wb.lo[1]..=wb.hi[1] {
-            let l = wb.lo[0] + sy * j;
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let l = i0 + sy * j;
             let [lc, lw, le, ls, ln, ld, lu] = stencil_rows(labels, l + sz * k, n, sy, sz);
             for (t, out) in plane[l..l + n].iter_mut().enumerate() {
                 let nb = [lw[t], le[t], ls[t], ln[t], ld[t], lu[t]];
@@ -389,5 +392,91 @@ pub(crate) fn diag_codes(lay: &Layout, labels: &[Cell], wb: &Box3, codes: &mut [
         codes.par_chunks_mut(sz).enumerate().for_each(f);
     } else {
         codes.chunks_mut(sz).enumerate().for_each(f);
+    }
+}
+
+/// Per padded row `j + s[1] k` of a level, the half-open run `[lo, hi)` of padded `i` from
+/// its first Fluid cell to its last (`lo == hi`: none). The kernels work on these runs
+/// only, so a solve costs what the Fluid cells cost, not their bounding box.
+///
+/// Every buffer is 0 outside the runs: nothing else is ever written, and a rebuild clears
+/// the old runs first ([`zero_runs`]). Outside them the true values are 0 too (0 off the
+/// Fluid cells, or a transfer of such zeros), so reading there needs no mask.
+pub(crate) type Runs = Vec<[u32; 2]>;
+
+/// Runs of the Fluid cells of `labels` in `bx` (every other row empty).
+pub(crate) fn fluid_runs(lay: &Layout, labels: &[Cell], bx: &Box3, runs: &mut Runs) {
+    let (s1, sy, sz) = (lay.s[1], lay.sy(), lay.sz());
+    runs.clear();
+    runs.resize(s1 * lay.s[2], [0, 0]);
+    let f = |(k, rows): (usize, &mut [[u32; 2]])| {
+        if k < bx.lo[2] || k > bx.hi[2] {
+            return;
+        }
+        for j in bx.lo[1]..=bx.hi[1] {
+            let row = &labels[sy * j + sz * k..][..sy];
+            let lo = (bx.lo[0]..=bx.hi[0]).find(|&i| row[i] == Cell::Fluid);
+            if let Some(lo) = lo {
+                let hi = (lo..=bx.hi[0])
+                    .rev()
+                    .find(|&i| row[i] == Cell::Fluid)
+                    .unwrap()
+                    + 1;
+                rows[j] = [lo as u32, hi as u32];
+            }
+        }
+    };
+    if lay.par(bx.cells()) {
+        runs.par_chunks_mut(s1).enumerate().for_each(f);
+    } else {
+        runs.chunks_mut(s1).enumerate().for_each(f);
+    }
+}
+
+/// Sets `v` to 0 on `runs` (rows of `row_len` entries, `rows` rows per plane; a run may
+/// index past a shorter row, which is clipped).
+pub(crate) fn zero_runs<T: Copy + Send + Sync>(
+    runs: &[[u32; 2]],
+    row_len: usize,
+    rows: usize,
+    v: &mut [T],
+    zero: T,
+) {
+    if v.is_empty() || runs.is_empty() {
+        return;
+    }
+    v.par_chunks_mut(row_len * rows)
+        .zip(runs.par_chunks(rows))
+        .for_each(|(plane, runs)| {
+            for (j, &[lo, hi]) in runs.iter().enumerate() {
+                let hi = (hi as usize).min(row_len);
+                if (lo as usize) < hi {
+                    plane[row_len * j + lo as usize..row_len * j + hi].fill(zero);
+                }
+            }
+        });
+}
+
+/// A level's box `wb` (its planes and rows) with the runs of each row.
+#[derive(Clone, Copy)]
+pub(crate) struct Span<'a> {
+    pub wb: Box3,
+    runs: &'a [[u32; 2]],
+    rows: usize,
+}
+
+impl<'a> Span<'a> {
+    pub fn new(lay: &Layout, wb: Box3, runs: &'a [[u32; 2]]) -> Self {
+        Self {
+            wb,
+            runs,
+            rows: lay.s[1],
+        }
+    }
+    /// First padded `i` and length of the run of row `(j, k)`, `None` when empty.
+    #[inline]
+    pub fn row(&self, j: usize, k: usize) -> Option<(usize, usize)> {
+        let [lo, hi] = self.runs[j + self.rows * k];
+        (lo < hi).then_some((lo as usize, (hi - lo) as usize))
     }
 }

@@ -30,7 +30,7 @@ mod grid;
 mod mg;
 
 use components::Components;
-use grid::{Box3, Layout, COUNT_MASK, FLUID_BIT};
+use grid::{Box3, Layout, Runs, Span, COUNT_MASK, FLUID_BIT};
 use mg::{Multigrid, Real};
 use rayon::prelude::*;
 
@@ -76,6 +76,13 @@ pub enum Preconditioner {
     MultigridF64,
 }
 
+/// The solver's [`Span`], borrowing only its `runs` field.
+macro_rules! span {
+    ($s:expr) => {
+        Span::new(&$s.lay, $s.wb, &$s.runs)
+    };
+}
+
 /// Reusable solver: buffers are allocated once per grid size.
 pub struct PoissonSolver {
     dims: Dims,
@@ -94,6 +101,8 @@ pub struct PoissonSolver {
     /// Bounding box of the Fluid cells, and that grown by 2: everything is computed on `wb`.
     bx: Box3,
     wb: Box3,
+    /// Runs of the Fluid cells in each row of `wb` (see [`grid::Runs`]).
+    runs: Runs,
     x: Vec<f64>,
     r: Vec<f64>,
     z: Vec<f64>,
@@ -130,6 +139,7 @@ impl PoissonSolver {
             plane_boxes: vec![None; lay.s[2]],
             bx: unit,
             wb: unit,
+            runs: Runs::new(),
             x: vec![0.0; n],
             r: vec![0.0; n],
             z: vec![0.0; n],
@@ -195,21 +205,35 @@ impl PoissonSolver {
         if !self.prepare(cells) {
             return done(x, 0.0);
         }
-        let (lay, wb) = (self.lay, self.wb);
-        copy_in(&lay, &wb, &self.codes, b, &mut self.bp, &mut self.partial);
+        let lay = self.lay;
+        copy_in(
+            &lay,
+            &span!(self),
+            &self.codes,
+            b,
+            &mut self.bp,
+            &mut self.partial,
+        );
         self.comps.project(&mut self.bp);
-        let bnorm = dot(&lay, &wb, &self.bp, &self.bp, &mut self.partial).sqrt();
+        let bnorm = dot(&lay, &span!(self), &self.bp, &self.bp, &mut self.partial).sqrt();
         if bnorm == 0.0 {
             return done(x, 0.0);
         }
         if !bnorm.is_finite() {
             return done(x, f64::INFINITY);
         }
-        copy_in(&lay, &wb, &self.codes, x, &mut self.x, &mut self.partial);
+        copy_in(
+            &lay,
+            &span!(self),
+            &self.codes,
+            x,
+            &mut self.x,
+            &mut self.partial,
+        );
         self.comps.project(&mut self.x);
         let rr = residual(
             &lay,
-            &wb,
+            &span!(self),
             &self.codes,
             &self.bp,
             &self.x,
@@ -227,7 +251,7 @@ impl PoissonSolver {
             while rz > 0.0 {
                 let pq = laplacian(
                     &lay,
-                    &wb,
+                    &span!(self),
                     &self.codes,
                     &self.p,
                     &mut self.q,
@@ -254,7 +278,7 @@ impl PoissonSolver {
         // Report the true residual, not the recurrence's.
         let rr = residual(
             &lay,
-            &wb,
+            &span!(self),
             &self.codes,
             &self.bp,
             &self.x,
@@ -262,7 +286,7 @@ impl PoissonSolver {
             &mut self.partial,
         );
         res = rr.sqrt() / bnorm;
-        copy_out(&lay, &wb, &self.x, x);
+        copy_out(&lay, &self.wb, &self.x, x);
         SolveStats {
             iterations: it,
             relative_residual: res,
@@ -278,11 +302,18 @@ impl PoissonSolver {
             z.iter_mut().for_each(|z| *z = 0.0);
             return;
         }
-        let (lay, wb) = (self.lay, self.wb);
-        copy_in(&lay, &wb, &self.codes, r, &mut self.r, &mut self.partial);
+        let lay = self.lay;
+        copy_in(
+            &lay,
+            &span!(self),
+            &self.codes,
+            r,
+            &mut self.r,
+            &mut self.partial,
+        );
         self.comps.project(&mut self.r);
         self.precondition(false, false);
-        copy_out(&lay, &wb, &self.z, z);
+        copy_out(&lay, &self.wb, &self.z, z);
     }
 
     /// Labels, codes, sealed components and the multigrid hierarchy for `cells`; false when
@@ -302,6 +333,20 @@ impl PoissonSolver {
 
     fn rebuild(&mut self, cells: &[Cell]) -> bool {
         let lay = self.lay;
+        // What the last cells left (see `grid::Runs`).
+        let (s0, s1) = (lay.s[0], lay.s[1]);
+        for v in [
+            &mut self.x,
+            &mut self.r,
+            &mut self.z,
+            &mut self.p,
+            &mut self.q,
+            &mut self.bp,
+        ] {
+            grid::zero_runs(&self.runs, s0, s1, v, 0.0);
+        }
+        grid::zero_runs(&self.runs, s0, s1, &mut self.codes, 0);
+        self.runs.clear();
         let Some(bx) = grid::fine_labels(
             &lay,
             &self.boundary,
@@ -313,13 +358,14 @@ impl PoissonSolver {
         };
         self.bx = bx;
         self.wb = bx.grow(2, &lay);
-        grid::diag_codes(&lay, &self.labels, &self.wb, &mut self.codes);
+        grid::fluid_runs(&lay, &self.labels, &bx, &mut self.runs);
+        grid::diag_codes(&lay, &self.labels, &span!(self), &mut self.codes);
         self.comps.analyze(&lay, &self.bx, &self.codes);
         if let Some(mg) = &mut self.mg32 {
-            mg.setup(&self.labels, &self.codes, bx, &self.boundary);
+            mg.setup(&self.labels, &self.codes, bx, &self.runs, &self.boundary);
         }
         if let Some(mg) = &mut self.mg64 {
-            mg.setup(&self.labels, &self.codes, bx, &self.boundary);
+            mg.setup(&self.labels, &self.codes, bx, &self.runs, &self.boundary);
         }
         true
     }
@@ -327,7 +373,7 @@ impl PoissonSolver {
     /// `x += alpha p`, `r -= alpha q`, returns `r . r`; when `fused`, also narrows `r` into
     /// the cycle's input.
     fn cg_step(&mut self, fused: bool, alpha: f64) -> f64 {
-        let (lay, wb) = (self.lay, self.wb);
+        let (lay, wb) = (self.lay, span!(self));
         let (x, r, p, q, part) = (
             &mut self.x,
             &mut self.r,
@@ -344,7 +390,7 @@ impl PoissonSolver {
 
     /// `p = z + beta p` (`p = z` for `None`), `z` from the cycle's output when `fused`.
     fn update_p(&mut self, fused: bool, beta: Option<f64>) {
-        let (lay, wb) = (self.lay, self.wb);
+        let (lay, wb) = (self.lay, span!(self));
         let (p, part) = (&mut self.p, &mut self.partial);
         match (fused, &self.mg32, &self.mg64) {
             (true, Some(mg), _) => p_update(&lay, &wb, &mg.levels[0].x, p, beta, part),
@@ -356,7 +402,7 @@ impl PoissonSolver {
     /// `z = M r` (projected), returns `r . z`. When `fused` (no sealed regions) `z` is left
     /// in the cycle's output only, and with `loaded` the cycle's input is already `r`.
     fn precondition(&mut self, fused: bool, loaded: bool) -> f64 {
-        let (lay, wb) = (self.lay, self.wb);
+        let (lay, wb) = (self.lay, span!(self));
         let rz = match self.precond {
             Preconditioner::Jacobi => jacobi(
                 &lay,
@@ -391,36 +437,32 @@ fn as_bytes(cells: &[Cell]) -> &[u8] {
     unsafe { std::slice::from_raw_parts(cells.as_ptr().cast::<u8>(), cells.len()) }
 }
 
-// CG kernels on padded f64 vectors over `wb`. Every vector is 0 on the non-Fluid cells of
-// `wb`, and the Laplacian uses neighbours only of Fluid cells, which lie at least 2 cells
-// inside `wb`; values a previous solve left outside `wb` are read only to be discarded.
+// CG kernels on padded f64 vectors over the runs of `wb` (`Span`). Every vector is 0 on
+// the non-Fluid cells, inside the runs and (see `grid::Runs`) outside them.
 
-/// Padded `dst = src` on Fluid cells, 0 elsewhere on `wb`.
+/// Padded `dst = src` on Fluid cells, 0 elsewhere on the runs.
 fn copy_in(
     lay: &Layout,
-    wb: &Box3,
+    sp: &Span,
     codes: &[u8],
     src: &[f64],
     dst: &mut [f64],
     partial: &mut [f64],
 ) {
-    let [n0, n1, n2] = lay.n;
+    let [n0, n1, _] = lay.n;
     let (sy, sz) = (lay.sy(), lay.sz());
-    // Interior part of the box's rows (`wb` may reach one ghost layer).
-    let (i0, i1) = (wb.lo[0], wb.hi[0].min(n0));
-    grid::reduce_planes(lay, wb, dst, partial, |k, d| {
+    let wb = sp.wb;
+    grid::reduce_planes(lay, &wb, dst, partial, |k, d| {
         for j in wb.lo[1]..=wb.hi[1] {
-            let l = sy * j;
-            d[l + wb.lo[0]..=l + wb.hi[0]].fill(0.0);
-            if j > n1 || k > n2 || i0 > i1 {
+            // Runs hold Fluid cells only, which are interior.
+            let Some((i0, n)) = sp.row(j, k) else {
                 continue;
-            }
-            let s = &src[(i0 - 1) + n0 * ((j - 1) + n1 * (k - 1))..][..i1 + 1 - i0];
-            let c = &codes[l + sz * k + i0..][..i1 + 1 - i0];
-            for ((d, s), c) in d[l + i0..=l + i1].iter_mut().zip(s).zip(c) {
-                if c & FLUID_BIT != 0 {
-                    *d = *s;
-                }
+            };
+            let l = sy * j;
+            let s = &src[(i0 - 1) + n0 * ((j - 1) + n1 * (k - 1))..][..n];
+            let c = &codes[l + sz * k + i0..][..n];
+            for ((d, s), c) in d[l + i0..l + i0 + n].iter_mut().zip(s).zip(c) {
+                *d = if c & FLUID_BIT != 0 { *s } else { 0.0 };
             }
         }
         0.0
@@ -451,19 +493,20 @@ fn copy_out(lay: &Layout, wb: &Box3, src: &[f64], dst: &mut [f64]) {
     }
 }
 
-/// `sum a b` over `wb`.
-fn dot(lay: &Layout, wb: &Box3, a: &[f64], b: &[f64], partial: &mut [f64]) -> f64 {
+/// `sum a b` over the runs.
+fn dot(lay: &Layout, sp: &Span, a: &[f64], b: &[f64], partial: &mut [f64]) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
+    let wb = sp.wb;
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
     let f = |(d, s): (usize, &mut f64)| {
         let k = k0 + d;
         let mut acc = 0.0;
         for j in wb.lo[1]..=wb.hi[1] {
-            let row = sy * j + sz * k;
-            let (a, b) = (
-                &a[row + wb.lo[0]..=row + wb.hi[0]],
-                &b[row + wb.lo[0]..=row + wb.hi[0]],
-            );
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let row = sy * j + sz * k + i0;
+            let (a, b) = (&a[row..row + n], &b[row..row + n]);
             acc += a.iter().zip(b).map(|(a, b)| a * b).sum::<f64>();
         }
         *s = acc;
@@ -527,28 +570,31 @@ fn stencil_row(
 /// `q = A p`, returns `p . q`.
 fn laplacian(
     lay: &Layout,
-    wb: &Box3,
+    sp: &Span,
     codes: &[u8],
     p: &[f64],
     q: &mut [f64],
     partial: &mut [f64],
 ) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
-    let n = wb.hi[0] + 1 - wb.lo[0];
-    grid::reduce_planes(lay, wb, q, partial, |k, q| {
+    let wb = sp.wb;
+    grid::reduce_planes(lay, &wb, q, partial, |k, q| {
         let mut acc = 0.0;
         for j in wb.lo[1]..=wb.hi[1] {
-            let l = wb.lo[0] + sy * j;
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let l = i0 + sy * j;
             acc += stencil_row(codes, p, l + sz * k, n, sy, sz, None, &mut q[l..]);
         }
         acc
     })
 }
 
-/// `r = b - A x`, returns `r . r`. Cells of `wb` that are not Fluid get 0.
+/// `r = b - A x`, returns `r . r`. Cells of the runs that are not Fluid get 0.
 fn residual(
     lay: &Layout,
-    wb: &Box3,
+    sp: &Span,
     codes: &[u8],
     b: &[f64],
     x: &[f64],
@@ -556,11 +602,14 @@ fn residual(
     partial: &mut [f64],
 ) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
-    let n = wb.hi[0] + 1 - wb.lo[0];
-    grid::reduce_planes(lay, wb, r, partial, |k, r| {
+    let wb = sp.wb;
+    grid::reduce_planes(lay, &wb, r, partial, |k, r| {
         let mut acc = 0.0;
         for j in wb.lo[1]..=wb.hi[1] {
-            let l = wb.lo[0] + sy * j;
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let l = i0 + sy * j;
             acc += stencil_row(codes, x, l + sz * k, n, sy, sz, Some(b), &mut r[l..]);
         }
         acc
@@ -572,7 +621,7 @@ fn residual(
 #[allow(clippy::too_many_arguments)]
 fn cg_update<T: Real>(
     lay: &Layout,
-    wb: &Box3,
+    sp: &Span,
     x: &mut [f64],
     r: &mut [f64],
     p: &[f64],
@@ -582,12 +631,16 @@ fn cg_update<T: Real>(
     partial: &mut [f64],
 ) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
+    let wb = sp.wb;
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
     let f = |k: usize, x: &mut [f64], r: &mut [f64], mut nr: Option<&mut [T]>| {
         let mut acc = 0.0;
         for j in wb.lo[1]..=wb.hi[1] {
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
             let row = sy * j;
-            let (lo, hi) = (row + wb.lo[0], row + wb.hi[0]);
+            let (lo, hi) = (row + i0, row + i0 + n - 1);
             let (p, q) = (&p[lo + sz * k..=hi + sz * k], &q[lo + sz * k..=hi + sz * k]);
             let (x, r) = (&mut x[lo..=hi], &mut r[lo..=hi]);
             match nr.as_deref_mut() {
@@ -612,7 +665,7 @@ fn cg_update<T: Real>(
         acc
     };
     if narrow.is_empty() {
-        return grid::reduce_planes2(lay, wb, x, r, partial, |k, x, r| f(k, x, r, None));
+        return grid::reduce_planes2(lay, &wb, x, r, partial, |k, x, r| f(k, x, r, None));
     }
     let pl = sz;
     let x = &mut x[k0 * pl..(k1 + 1) * pl];
@@ -640,17 +693,21 @@ fn cg_update<T: Real>(
 /// `p = z + beta p` (`p = z` when `beta` is `None`), `z` widened from `T`.
 fn p_update<T: Real>(
     lay: &Layout,
-    wb: &Box3,
+    sp: &Span,
     z: &[T],
     p: &mut [f64],
     beta: Option<f64>,
     partial: &mut [f64],
 ) {
     let (sy, sz) = (lay.sy(), lay.sz());
-    grid::reduce_planes(lay, wb, p, partial, |k, p| {
+    let wb = sp.wb;
+    grid::reduce_planes(lay, &wb, p, partial, |k, p| {
         for j in wb.lo[1]..=wb.hi[1] {
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
             let row = sy * j;
-            let (lo, hi) = (row + wb.lo[0], row + wb.hi[0]);
+            let (lo, hi) = (row + i0, row + i0 + n - 1);
             let z = &z[lo + sz * k..=hi + sz * k];
             match beta {
                 Some(beta) => p[lo..=hi]
@@ -670,18 +727,21 @@ fn p_update<T: Real>(
 /// Jacobi: `z = r / diag` on Fluid cells with a non-Solid neighbour; returns `r . z`.
 fn jacobi(
     lay: &Layout,
-    wb: &Box3,
+    sp: &Span,
     codes: &[u8],
     r: &[f64],
     z: &mut [f64],
     partial: &mut [f64],
 ) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
-    let n = wb.hi[0] + 1 - wb.lo[0];
-    grid::reduce_planes(lay, wb, z, partial, |k, z| {
+    let wb = sp.wb;
+    grid::reduce_planes(lay, &wb, z, partial, |k, z| {
         let mut acc = 0.0;
         for j in wb.lo[1]..=wb.hi[1] {
-            let l = wb.lo[0] + sy * j;
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let l = i0 + sy * j;
             let c = l + sz * k;
             let (cd, r, z) = (&codes[c..c + n], &r[c..c + n], &mut z[l..l + n]);
             for t in 0..n {
@@ -704,7 +764,7 @@ fn cycle<T: Real>(
     mg: &mut Multigrid<T>,
     loaded: bool,
     lay: &Layout,
-    wb: &Box3,
+    wb: &Span,
     r: &[f64],
     z: Option<&mut [f64]>,
     partial: &mut [f64],
@@ -720,13 +780,14 @@ fn cycle<T: Real>(
 /// `z = x` (the cycle's output, widened; not stored when `z` is `None`), returns `r . z`.
 fn from_cycle<T: Real>(
     lay: &Layout,
-    wb: &Box3,
+    sp: &Span,
     x: &[T],
     r: &[f64],
     z: Option<&mut [f64]>,
     partial: &mut [f64],
 ) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
+    let wb = sp.wb;
     let Some(z) = z else {
         // The same sums in the same order as below.
         let (k0, k1) = (wb.lo[2], wb.hi[2]);
@@ -734,7 +795,10 @@ fn from_cycle<T: Real>(
             let k = k0 + d;
             let mut acc = 0.0;
             for j in wb.lo[1]..=wb.hi[1] {
-                let (lo, hi) = (sy * j + sz * k + wb.lo[0], sy * j + sz * k + wb.hi[0]);
+                let Some((i0, n)) = sp.row(j, k) else {
+                    continue;
+                };
+                let (lo, hi) = (sy * j + sz * k + i0, sy * j + sz * k + i0 + n - 1);
                 for (x, r) in x[lo..=hi].iter().zip(&r[lo..=hi]) {
                     acc += r * x.to_f64();
                 }
@@ -749,11 +813,14 @@ fn from_cycle<T: Real>(
         }
         return partial.iter().sum();
     };
-    grid::reduce_planes(lay, wb, z, partial, |k, z| {
+    grid::reduce_planes(lay, &wb, z, partial, |k, z| {
         let mut acc = 0.0;
         for j in wb.lo[1]..=wb.hi[1] {
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
             let row = sy * j;
-            let (lo, hi) = (row + wb.lo[0], row + wb.hi[0]);
+            let (lo, hi) = (row + i0, row + i0 + n - 1);
             let (x, r) = (&x[lo + sz * k..=hi + sz * k], &r[lo + sz * k..=hi + sz * k]);
             for ((z, x), r) in z[lo..=hi].iter_mut().zip(x).zip(r) {
                 *z = x.to_f64();

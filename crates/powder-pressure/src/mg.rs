@@ -21,14 +21,15 @@
 //! coarse correction `P B R` with `R = P^T / 2` is semi-definite when the coarse solve `B`
 //! is, which holds level by level down to the coarsest sweeps.
 //!
-//! Work is confined to boxes. `bx` holds every Fluid cell of the level (level 0: their
-//! bounding box; coarser levels: the parents of the finer box), and `wb`, `bx` grown by 2,
-//! is where `x`, `b`, `res`, `diag` and `inv` are rewritten for each solve or cycle. Cells
-//! outside `wb` may keep values from an earlier solve with a larger box: every kernel reads
-//! only inside `wb`, from the outermost storage layer (never written, so 0), or discards
-//! what it read by a select on the Fluid mask.
+//! Work is confined to runs. `bx` holds every Fluid cell of the level (level 0: their
+//! bounding box; coarser levels: the parents of the finer box), and each row of it has a
+//! run from its first Fluid cell to its last ([`grid::Runs`]): `x`, `b`, `res`, `diag` and
+//! `inv` are written on the runs only, `t1` and `t2` on the runs' parents and their
+//! neighbours (`t1r`, `t2r`), so a cycle costs what the Fluid cells cost, not their box.
+//! Everything outside the runs is 0 (a new setup clears the old runs), which is also what a
+//! kernel over the whole box would have put there.
 
-use crate::grid::{self, for_planes, Box3, Layout, SyncPtr, COUNT_MASK};
+use crate::grid::{self, for_planes, Box3, Layout, Runs, Span, SyncPtr, COUNT_MASK};
 use crate::Cell;
 use rayon::prelude::*;
 
@@ -97,6 +98,13 @@ pub(crate) struct Level<T> {
     wq: Vec<T>,
     bx: Box3,
     pub wb: Box3,
+    /// Runs of the level's Fluid cells (see [`grid::Runs`]): every kernel of the level
+    /// works on these only.
+    runs: Runs,
+    /// Coarse `i` runs of `t1` per fine row `(j, k)`, and of `t2` per row `(J, k)`: the
+    /// parents of the runs and their neighbours (empty on the coarsest).
+    t1r: Runs,
+    t2r: Runs,
 }
 
 impl<T: Real> Level<T> {
@@ -135,6 +143,9 @@ impl<T: Real> Level<T> {
                 lo: [1; 3],
                 hi: [1; 3],
             },
+            runs: Runs::new(),
+            t1r: Runs::new(),
+            t2r: Runs::new(),
         }
     }
 
@@ -147,8 +158,8 @@ impl<T: Real> Level<T> {
     fn set_diag(&mut self, count: impl Fn(usize) -> u8 + Sync) {
         let (sy, sz) = (self.lay.sy(), self.lay.sz());
         let wb = self.wb;
+        let sp = Span::new(&self.lay, wb, &self.runs);
         let (k0, k1) = (wb.lo[2], wb.hi[2]);
-        let n = wb.hi[0] + 1 - wb.lo[0];
         let par = self.par();
         // `(diag, inv)` by count (at most 6): a table instead of a division per cell.
         let table: [(T, T); 8] = std::array::from_fn(|c| match c {
@@ -158,7 +169,10 @@ impl<T: Real> Level<T> {
         let f = |(d, (dg, iv)): (usize, (&mut [T], &mut [T]))| {
             let k = k0 + d;
             for j in wb.lo[1]..=wb.hi[1] {
-                let l = wb.lo[0] + sy * j;
+                let Some((i0, n)) = sp.row(j, k) else {
+                    continue;
+                };
+                let l = i0 + sy * j;
                 let c = l + sz * k;
                 for (t, (dg, iv)) in dg[l..l + n].iter_mut().zip(&mut iv[l..l + n]).enumerate() {
                     (*dg, *iv) = table[count(c + t) as usize & 7];
@@ -181,24 +195,27 @@ impl<T: Real> Level<T> {
     }
 }
 
-/// First half-sweep from a zero guess, over all of `wb`: red cells get `b / diag` (their
-/// black neighbours are 0), every other cell 0. This also clears what the previous cycle
-/// left.
+/// First half-sweep from a zero guess, over all of the runs: red cells get `b / diag`
+/// (their black neighbours are 0), every other cell 0. This also clears what the previous
+/// cycle left.
 fn init_red<T: Real>(lv: &mut Level<T>) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = lv.wb;
+    let sp = Span::new(&lay, wb, &lv.runs);
     let (inv, b) = (&lv.inv, &lv.b);
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
-    let n = wb.hi[0] + 1 - wb.lo[0];
     let f = |(d, x): (usize, &mut [T])| {
         let k = k0 + d;
         for j in wb.lo[1]..=wb.hi[1] {
-            let l = wb.lo[0] + sy * j;
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let l = i0 + sy * j;
             let c = l + sz * k;
             let (bb, iv, out) = (&b[c..c + n], &inv[c..c + n], &mut x[l..l + n]);
             // Red cells of this row are those at even offsets when the first is red.
-            let first_red = (wb.lo[0] + j + k) & 1 == RED;
+            let first_red = (i0 + j + k) & 1 == RED;
             for t in 0..n {
                 let red = (t & 1 == 0) == first_red;
                 out[t] = if red && iv[t] > T::ZERO {
@@ -221,7 +238,7 @@ fn init_red<T: Real>(lv: &mut Level<T>) {
 /// Cells per chunk of a row in [`half_sweep`] (its stack buffer).
 const CHUNK: usize = 256;
 
-/// One Gauss-Seidel half-sweep over the cells of `color` in `bx`.
+/// One Gauss-Seidel half-sweep over the cells of `color` in the runs.
 ///
 /// Each row is computed in chunks for every cell, which vectorises, and only the cells of
 /// `color` are stored: those values read only the other colour, which this sweep never
@@ -232,6 +249,7 @@ fn half_sweep<T: Real>(lv: &mut Level<T>, color: usize) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
     let bx = lv.bx;
+    let sp = Span::new(&lay, lv.wb, &lv.runs);
     let (inv, b) = (&lv.inv, &lv.b);
     let par = lv.par();
     let xp = SyncPtr::new(&mut lv.x);
@@ -239,15 +257,18 @@ fn half_sweep<T: Real>(lv: &mut Level<T>, color: usize) {
         let x = xp.get();
         let mut tmp = [T::ZERO; CHUNK];
         for j in bx.lo[1]..=bx.hi[1] {
+            let Some((i0, len)) = sp.row(j, k) else {
+                continue;
+            };
             // Offset of the first `color` cell of the row (chunks have even length).
-            let off = (bx.lo[0] + j + k + color) & 1;
+            let off = (i0 + j + k + color) & 1;
             let row = sy * j + sz * k;
-            let mut i = bx.lo[0];
-            while i <= bx.hi[0] {
-                let n = (bx.hi[0] + 1 - i).min(CHUNK);
+            let mut i = i0;
+            while i < i0 + len {
+                let n = (i0 + len - i).min(CHUNK);
                 let c = row + i;
                 let (bb, iv) = (&b[c..c + n], &inv[c..c + n]);
-                // SAFETY: every index is inside storage (`bx` is off the outermost layer).
+                // SAFETY: every index is inside storage (the runs are off the outermost layer).
                 // This task alone writes plane `k`, and no task writes planes `k +- 1` while
                 // it runs (see above); raw reads and writes, never references into `x`.
                 unsafe {
@@ -283,18 +304,21 @@ fn for_planes_step2<F: Fn(usize) + Sync + Send>(k0: usize, k1: usize, par: bool,
     for_planes(0..=n - 1, par, |m| f(k0 + 2 * m));
 }
 
-/// `res = b - A x` on Fluid cells, 0 elsewhere, over `wb`.
+/// `res = b - A x` on Fluid cells, 0 elsewhere, over the runs.
 fn residual<T: Real>(lv: &mut Level<T>) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = lv.wb;
+    let sp = Span::new(&lay, wb, &lv.runs);
     let (inv, diag, x, b) = (&lv.inv, &lv.diag, &lv.x, &lv.b);
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
-    let n = wb.hi[0] + 1 - wb.lo[0];
     let f = |(d, res): (usize, &mut [T])| {
         let k = k0 + d;
         for j in wb.lo[1]..=wb.hi[1] {
-            let l = wb.lo[0] + sy * j;
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let l = i0 + sy * j;
             let c = l + sz * k;
             let [xc, xw, xe, xs, xn, xd, xu] = grid::stencil_rows(x, c, n, sy, sz);
             let (bb, dg, iv) = (&b[c..c + n], &diag[c..c + n], &inv[c..c + n]);
@@ -367,6 +391,59 @@ fn window(lo: usize, hi: usize, s: usize) -> std::ops::RangeInclusive<usize> {
 // the four fine cells `2C-2 ..= 2C+1` (padded) get weights
 // `w_Q[l(C)], w_P[l(C-1)], w_P[l(C+1)], w_Q[l(C)]`.
 
+/// `f.t1r` and `f.t2r` from the runs of `f`: fine row `(j, k)` covers coarse `i` from the
+/// parent of its first cell minus 1 to that of its last plus 1 (every coarse cell whose
+/// window of fine cells `2i - 2 ..= 2i + 1` reaches the run, and every one that
+/// `prolong_add` reads for it); row `(J, k)` the union of the fine rows `2J - 2 ..= 2J + 1`.
+fn transfer_runs<T: Real>(f: &mut Level<T>, c: &Level<T>) {
+    let (fs1, fs2) = (f.lay.s[1], f.lay.s[2]);
+    let cs1 = c.lay.s[1];
+    let par = f.par();
+    let runs = &f.runs;
+    f.t1r.clear();
+    f.t1r.resize(fs1 * fs2, [0, 0]);
+    let g = |(r, out): (usize, &mut [u32; 2])| {
+        let [lo, hi] = runs[r];
+        if lo < hi {
+            let p = |i: u32| (i - 1) / 2 + 1;
+            *out = [p(lo) - 1, p(hi - 1) + 2];
+        }
+    };
+    if par {
+        f.t1r.par_iter_mut().enumerate().for_each(g);
+    } else {
+        f.t1r.iter_mut().enumerate().for_each(g);
+    }
+    let t1r = &f.t1r;
+    f.t2r.clear();
+    f.t2r.resize(cs1 * fs2, [0, 0]);
+    let g = |(r, out): (usize, &mut [u32; 2])| {
+        let (jc, k) = (r % cs1, r / cs1);
+        let (mut lo, mut hi) = (u32::MAX, 0);
+        for j in (2 * jc).saturating_sub(2)..(2 * jc + 2).min(fs1) {
+            let [l, h] = t1r[j + fs1 * k];
+            if l < h {
+                (lo, hi) = (lo.min(l), hi.max(h));
+            }
+        }
+        if lo < hi {
+            *out = [lo, hi];
+        }
+    };
+    if par {
+        f.t2r.par_iter_mut().enumerate().for_each(g);
+    } else {
+        f.t2r.iter_mut().enumerate().for_each(g);
+    }
+}
+
+/// The run `r` clipped to `lo..=hi`, as (first, length).
+#[inline]
+fn clip(r: [u32; 2], lo: usize, hi: usize) -> Option<(usize, usize)> {
+    let (a, b) = ((r[0] as usize).max(lo), (r[1] as usize).min(hi + 1));
+    (a < b).then_some((a, b - a))
+}
+
 /// `c.b = R f.res = P^T f.res / 2` on coarse Fluid cells of `c.bx`. The 1/2 accounts for the
 /// unscaled operator: `P^T A P` is about twice the re-discretised coarse operator.
 fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
@@ -374,11 +451,14 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
     let (fsy, fsz) = (fl.sy(), fl.sz());
     let (csy, csz) = (cl.sy(), cl.sz());
     let cs0 = cl.s[0];
+    let (fs1, cs1) = (fl.s[1], cl.s[1]);
     let bx = c.bx;
-    let (i0, n) = (bx.lo[0], bx.hi[0] + 1 - bx.lo[0]);
+    let (ilo, ihi) = (bx.lo[0], bx.hi[0]);
     let (wp, wq) = (&c.wp, &c.wq);
-    // The weights of coarse row (j, k) for targets `i0..`, and of the rows shifted by `d`.
-    let wrow = |j: usize, k: usize| csy * j + csz * k + i0;
+    // The weights of coarse row (j, k) from `i0`.
+    let wrow = |j: usize, k: usize, i0: usize| csy * j + csz * k + i0;
+    let (t1r, t2r) = (&f.t1r, &f.t2r);
+    let sp = Span::new(&c.lay, c.wb, &c.runs);
     let jw = window(bx.lo[1], bx.hi[1], fl.s[1]);
     let kw = window(bx.lo[2], bx.hi[2], fl.s[2]);
     let par = fl.par(f.wb.cells());
@@ -390,7 +470,10 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
             let k = kw.start() + d;
             let pk = parents(k).0;
             for j in jw.clone() {
-                let w0 = wrow(parents(j).0, pk);
+                let Some((i0, n)) = clip(t1r[j + fs1 * k], ilo, ihi) else {
+                    continue;
+                };
+                let w0 = wrow(parents(j).0, pk, i0);
                 let (wq0, wpm, wpp) = (
                     &wq[w0..w0 + n],
                     &wp[w0 - 1..w0 - 1 + n],
@@ -420,7 +503,10 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
             let k = kw.start() + d;
             let pk = parents(k).0;
             for j in bx.lo[1]..=bx.hi[1] {
-                let (w0, wm, wpl) = (wrow(j, pk), wrow(j - 1, pk), wrow(j + 1, pk));
+                let Some((i0, n)) = clip(t2r[j + cs1 * k], ilo, ihi) else {
+                    continue;
+                };
+                let (w0, wm, wpl) = (wrow(j, pk, i0), wrow(j - 1, pk, i0), wrow(j + 1, pk, i0));
                 let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
                 let r = |dj: usize| &t1[cs0 * (2 * j - 2 + dj) + t1_plane * k + i0..][..n];
                 let (a, b, c, e) = (r(0), r(1), r(2), r(3));
@@ -444,7 +530,10 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
         let g = |(d, b): (usize, &mut [T])| {
             let k = bx.lo[2] + d;
             for j in bx.lo[1]..=bx.hi[1] {
-                let (w0, wm, wpl) = (wrow(j, k), wrow(j, k - 1), wrow(j, k + 1));
+                let Some((i0, n)) = sp.row(j, k) else {
+                    continue;
+                };
+                let (w0, wm, wpl) = (wrow(j, k, i0), wrow(j, k - 1, i0), wrow(j, k + 1, i0));
                 let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
                 let r = |dk: usize| &t2[cs0 * j + t2_plane * (2 * k - 2 + dk) + i0..][..n];
                 let (a, bb, cc, e) = (r(0), r(1), r(2), r(3));
@@ -468,7 +557,8 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
 /// Coarse cells per chunk of a row in the last pass of [`prolong_add`] (its stack buffer).
 const PAIRS: usize = 128;
 
-/// `f.x += P c.x` on the Fluid cells of `f.bx`: the transpose of [`restrict`] (without the 1/2).
+/// `f.x += P c.x` on the Fluid cells of `f`'s runs: the transpose of [`restrict`] (without
+/// the 1/2).
 fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
     let (fl, cl) = (f.lay, c.lay);
     let (fsy, fsz) = (fl.sy(), fl.sz());
@@ -480,9 +570,12 @@ fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
         lo: fb.parents().lo.map(|p| p - 1),
         hi: fb.parents().hi.map(|p| p + 1),
     };
-    let (ci0, cn) = (cb.lo[0], cb.hi[0] + 1 - cb.lo[0]);
+    let (clo, chi) = (cb.lo[0], cb.hi[0]);
+    let (fs1, cs1) = (fl.s[1], cl.s[1]);
+    let (t1r, t2r) = (&f.t1r, &f.t2r);
+    let sp = Span::new(&f.lay, f.wb, &f.runs);
     let (wp, wq) = (&c.wp, &c.wq);
-    let crow = |j: usize, k: usize| csy * j + csz * k + ci0;
+    let crow = |j: usize, k: usize, ci0: usize| csy * j + csz * k + ci0;
     let par = fl.par(f.wb.cells());
     let (t1_plane, t2_plane) = (cs0 * fl.s[1], cs0 * cl.s[1]);
     // t2[I, J, k] from z.
@@ -492,7 +585,10 @@ fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
             let k = fb.lo[2] + d;
             let (kp, kq) = parents(k);
             for j in cb.lo[1]..=cb.hi[1] {
-                let (rp, rq) = (crow(j, kp), crow(j, kq));
+                let Some((ci0, cn)) = clip(t2r[j + cs1 * k], clo, chi) else {
+                    continue;
+                };
+                let (rp, rq) = (crow(j, kp, ci0), crow(j, kq, ci0));
                 let (wpq, wqq) = (&wp[rq..rq + cn], &wq[rq..rq + cn]);
                 let (xp, xq) = (&cx[rp..rp + cn], &cx[rq..rq + cn]);
                 let out = &mut t2[cs0 * j + ci0..][..cn];
@@ -515,8 +611,11 @@ fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
             let k = fb.lo[2] + d;
             let kp = parents(k).0;
             for j in fb.lo[1]..=fb.hi[1] {
+                let Some((ci0, cn)) = clip(t1r[j + fs1 * k], clo, chi) else {
+                    continue;
+                };
                 let (jp, jq) = parents(j);
-                let w = crow(jq, kp);
+                let w = crow(jq, kp, ci0);
                 let (wpq, wqq) = (&wp[w..w + cn], &wq[w..w + cn]);
                 let a = &t2[cs0 * jp + t2_plane * k + ci0..][..cn];
                 let b = &t2[cs0 * jq + t2_plane * k + ci0..][..cn];
@@ -536,13 +635,16 @@ fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
     // x += from x, masked.
     {
         let (t1, inv) = (&f.t1, &f.inv);
-        let (i_lo, i_hi) = (fb.lo[0], fb.hi[0]);
-        let (q_lo, q_hi) = (parents(i_lo).0, parents(i_hi).0);
         let g = |(d, x): (usize, &mut [T])| {
             let k = fb.lo[2] + d;
             let kp = parents(k).0;
             let mut tmp = [T::ZERO; 2 * PAIRS];
             for j in fb.lo[1]..=fb.hi[1] {
+                let Some((i_lo, n)) = sp.row(j, k) else {
+                    continue;
+                };
+                let i_hi = i_lo + n - 1;
+                let (q_lo, q_hi) = (parents(i_lo).0, parents(i_hi).0);
                 let w = csy * parents(j).0 + csz * kp;
                 let (wpr, wqr) = (&wp[w..w + cs0], &wq[w..w + cs0]);
                 let tr = &t1[cs0 * j + t1_plane * k..][..cs0];
@@ -614,10 +716,34 @@ impl<T: Real> Multigrid<T> {
 
     /// Rebuilds labels, diagonals and boxes for new fine labels (`diag0` as built by
     /// [`grid::diag_codes`] on `bx0` grown by 2).
-    pub fn setup(&mut self, fine_labels: &[Cell], diag0: &[u8], bx0: Box3, boundary: &[Cell; 6]) {
+    pub fn setup(
+        &mut self,
+        fine_labels: &[Cell],
+        diag0: &[u8],
+        bx0: Box3,
+        runs0: &[[u32; 2]],
+        boundary: &[Cell; 6],
+    ) {
+        // What the last setup's runs hold (see `grid::Runs`).
+        let nl = self.levels.len();
+        for l in 0..nl {
+            let (head, tail) = self.levels.split_at_mut(l + 1);
+            let lv = &mut head[l];
+            let (s0, s1) = (lv.lay.s[0], lv.lay.s[1]);
+            for v in [&mut lv.x, &mut lv.b, &mut lv.res, &mut lv.diag, &mut lv.inv] {
+                grid::zero_runs(&lv.runs, s0, s1, v, T::ZERO);
+            }
+            if let Some(c) = tail.first() {
+                let cs0 = c.lay.s[0];
+                grid::zero_runs(&lv.t1r, cs0, s1, &mut lv.t1, T::ZERO);
+                grid::zero_runs(&lv.t2r, cs0, c.lay.s[1], &mut lv.t2, T::ZERO);
+            }
+        }
         let l0 = &mut self.levels[0];
         l0.bx = bx0;
         l0.wb = bx0.grow(2, &l0.lay);
+        l0.runs.clear();
+        l0.runs.extend_from_slice(runs0);
         // The code of a cell that is not Fluid is 0.
         l0.set_diag(|c| diag0[c] & COUNT_MASK);
         for l in 1..self.levels.len() {
@@ -627,6 +753,7 @@ impl<T: Real> Multigrid<T> {
             grid::coarse_labels(&f.lay, fl, &c.lay, boundary, &mut c.labels);
             c.bx = f.bx.parents();
             c.wb = c.bx.grow(2, &c.lay);
+            grid::fluid_runs(&c.lay, &c.labels, &c.bx, &mut c.runs);
             let (sy, sz) = (c.lay.sy(), c.lay.sz());
             let labels = std::mem::take(&mut c.labels);
             c.set_diag(|i| {
@@ -653,6 +780,10 @@ impl<T: Real> Multigrid<T> {
                     .for_each(weights);
             }
             c.labels = labels;
+        }
+        for l in 0..nl - 1 {
+            let (head, tail) = self.levels.split_at_mut(l + 1);
+            transfer_runs(&mut head[l], &tail[0]);
         }
     }
 
@@ -689,12 +820,15 @@ fn to_level<T: Real>(r: &[f64], lv: &mut Level<T>) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = lv.wb;
+    let sp = Span::new(&lay, wb, &lv.runs);
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
-    let n = wb.hi[0] + 1 - wb.lo[0];
     let f = |(d, b): (usize, &mut [T])| {
         let k = k0 + d;
         for j in wb.lo[1]..=wb.hi[1] {
-            let l = wb.lo[0] + sy * j;
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let l = i0 + sy * j;
             let c = l + sz * k;
             for (b, r) in b[l..l + n].iter_mut().zip(&r[c..c + n]) {
                 *b = T::from_f64(*r);

@@ -536,3 +536,43 @@ fn degenerate_inputs() {
         assert!(st.converged);
     }
 }
+
+/// The kernels work on the runs of the Fluid cells and leave the rest of their buffers as
+/// they were, trusting it to be 0: a solver that solved a larger, different region first
+/// must give the bits of a fresh one.
+#[test]
+fn a_reused_solver_gives_the_bits_of_a_fresh_one() {
+    let d = [24, 20, 18];
+    let big = irregular(d);
+    // A sparse set elsewhere: two blobs on the floor and a column, far from `big`'s box edges.
+    let mut small = vec![Cell::Air; len(d)];
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 0..d[0] {
+                let blob = j < 3 && ((2..6).contains(&i) || (15..22).contains(&i)) && k < 9;
+                let column = (10..12).contains(&i) && (7..9).contains(&k);
+                if blob || column {
+                    small[idx(d, i, j, k)] = Cell::Fluid;
+                }
+            }
+        }
+    }
+    for pc in ALL {
+        let mut used = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+        let mut x = vec![0.0; len(d)];
+        used.solve(&big, &random_rhs(&big, 3), &mut x, 1e-8, 200);
+        let b = random_rhs(&small, 4);
+        let mut again = vec![0.0; len(d)];
+        let st = used.solve(&small, &b, &mut again, 1e-8, 200);
+        let (fresh, st_fresh) = solve(d, WALLS_OPEN_TOP, pc, &small, &b, 1e-8);
+        assert_eq!(st, st_fresh, "{pc:?}");
+        assert!(
+            again
+                .iter()
+                .zip(&fresh)
+                .all(|(a, f)| a.to_bits() == f.to_bits()),
+            "{pc:?}: a reused solver differs from a fresh one"
+        );
+        assert!(check_residual(d, WALLS_OPEN_TOP, &small, &b, &again) <= 1e-8);
+    }
+}
