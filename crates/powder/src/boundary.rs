@@ -257,7 +257,7 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
     // Per Material cell: the factor on each tangential component, and the velocity of the
     // solid it slides on (friction acts on the velocity relative to the solid); 1 and 0
     // for every other cell.
-    let factors = |ijk: [usize; 3]| {
+    let factor = |ijk: [usize; 3]| {
         let mut fac = [1.0f32; 3];
         let mut solid_v = Vec3::ZERO;
         let c = g.cell(ijk[0], ijk[1], ijk[2]);
@@ -303,6 +303,32 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         }
         (fac, solid_v)
     };
+    // The factors of the cells of the Material runs, run after run.
+    let fluid = material(g);
+    let ny = n[1];
+    let rows = n[1] * n[2];
+    let mut start = vec![0usize; rows + 1];
+    for r in 0..rows {
+        let (lo, hi) = fluid.row(None, r % ny, r / ny);
+        start[r + 1] = start[r] + (hi - lo);
+    }
+    let factors: Vec<([f32; 3], Vec3)> = (0..rows)
+        .into_par_iter()
+        .flat_map_iter(|r| {
+            let (j, k) = (r % ny, r / ny);
+            let (lo, hi) = fluid.row(None, j, k);
+            (lo..hi).map(move |i| factor([i, j, k]))
+        })
+        .collect();
+    let factors = |c: [usize; 3]| {
+        let r = c[1] + ny * c[2];
+        let (lo, hi) = fluid.row(None, c[1], c[2]);
+        if (lo..hi).contains(&c[0]) {
+            factors[start[r] + c[0] - lo]
+        } else {
+            ([1.0; 3], Vec3::ZERO)
+        }
+    };
     // Per face: the smaller factor of the two cells it separates, with that cell's solid.
     let face_factor = |a: usize, f: [usize; 3]| {
         let mut best = (1.0f32, 0.0f32);
@@ -325,7 +351,6 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
     // Only faces of Material cells have a factor below 1. Faces of rigid groups had their
     // friction as bodies (`granular`).
     // The factors read the velocities before friction: all changes are found, then made.
-    let fluid = material(g);
     let changes: [Vec<(usize, f32)>; 3] = [0, 1, 2].map(|a| {
         let vel = &g.vel[a];
         fluid
@@ -384,44 +409,39 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
     // Only faces next to the particles' cells can have a valid neighbour that moves: every
     // other face and its neighbours are at rest.
     let near = near_particles(grid);
+    let mut wide = RowSpans::new(grid.n);
+    wide.dilate_from(&near);
     for a in 0..3 {
         let g = &*grid;
         let dims = g.vel[a].dims;
         let faces = g.active_faces(a);
         // A face is valid when it has a Material or a Solid side. Outside the active
-        // faces nothing moves: those count as not valid.
-        let valid = |f: [usize; 3]| {
-            (0..3).all(|d| f[d] >= faces.lo[d] && f[d] < faces.hi[d]) && {
-                let (lo, hi) = g.face_sides(a, f);
-                lo != Label::Air || hi != Label::Air
-            }
-        };
+        // faces nothing moves: those count as not valid. Needed on the faces of `near`
+        // and their neighbours, which `wide` covers.
+        let mut valid = vec![false; g.vel[a].data.len()];
+        wide.for_each(&mut valid, Some(a), dims, faces, |_, f, v| {
+            let (lo, hi) = g.face_sides(a, f);
+            *v = lo != Label::Air || hi != Label::Air;
+        });
+        let valid = &valid;
         let src = &g.vel[a];
         let strides = [1, dims[0], dims[0] * dims[1]];
         // A face that changes is not valid and reads only valid ones: found, then made.
         let changes: Vec<(usize, f32)> = near
             .nodes(Some(a), faces)
             .filter_map(|f| {
-                if valid(f) {
+                let idx = src.idx(f[0], f[1], f[2]);
+                if valid[idx] {
                     return None;
                 }
-                let idx = src.idx(f[0], f[1], f[2]);
                 let mut sum = 0.0;
                 let mut count = 0;
                 for d in 0..3 {
-                    let mut n = f;
-                    if f[d] > 0 && {
-                        n[d] -= 1;
-                        valid(n)
-                    } {
+                    if f[d] > 0 && valid[idx - strides[d]] {
                         sum += src.data[idx - strides[d]];
                         count += 1;
                     }
-                    let mut n = f;
-                    if f[d] + 1 < dims[d] && {
-                        n[d] += 1;
-                        valid(n)
-                    } {
+                    if f[d] + 1 < dims[d] && valid[idx + strides[d]] {
                         sum += src.data[idx + strides[d]];
                         count += 1;
                     }
