@@ -7,7 +7,8 @@
 //! slab in block order. The result does not depend on the thread count.
 
 use crate::grid::kernel::{gather8, trilinear, MacKernel, MacStencil};
-use crate::grid::{FaceField, MacGrid};
+use crate::grid::region::RowSpans;
+use crate::grid::{FaceField, MacGrid, Region};
 use crate::params::{Solver, TransferKind};
 use crate::particles::Particles;
 use glam::{Mat3, Vec3, Vec3A};
@@ -93,6 +94,12 @@ pub struct BlockBuffer {
 #[derive(Clone, Debug, Default)]
 pub struct P2gScratch {
     blocks: Vec<BlockBuffer>,
+    /// Runs of the cells within one cell of a particle's cell, of this transfer and the
+    /// last (`None` before the first): a particle reaches only their faces, and every
+    /// stage after the transfer changes faces of Material cells only, or sets faces to 0.
+    near: Option<RowSpans>,
+    last: Option<RowSpans>,
+    occupied: Option<RowSpans>,
 }
 
 impl P2gScratch {
@@ -114,7 +121,10 @@ impl P2gScratch {
                 buf
             })
             .collect();
-        Self { blocks }
+        Self {
+            blocks,
+            ..Self::default()
+        }
     }
 }
 
@@ -131,6 +141,22 @@ pub fn particles_to_grid(
 ) {
     grid.set_active(&particles.x);
     let n = grid.n;
+    // The faces the particles reach; those of the last step's are cleared below.
+    let mut occupied = scratch.occupied.take().unwrap_or_else(|| RowSpans::new(n));
+    occupied.exact_where(grid.active, |c| cell_start[c + 1] > cell_start[c]);
+    let mut near = scratch.last.take().unwrap_or_else(|| RowSpans::new(n));
+    near.dilate_from(&occupied);
+    scratch.occupied = Some(occupied);
+    let last = scratch.near.replace(near);
+    let near = scratch.near.as_ref().expect("set above");
+    // The first time, every active row (the grid may hold anything).
+    let row_of = |a: usize, j: usize, k: usize, r: &Region| match &last {
+        Some(_) => {
+            let (lo, hi) = near.row(Some(a), j, k);
+            (lo.max(r.lo[0]), hi.min(r.hi[0]).max(lo.max(r.lo[0])))
+        }
+        None => (r.lo[0], r.hi[0]),
+    };
     let dx = grid.dx;
     let inv_dx = 1.0 / dx;
     let slab_cells = n[0] * n[1];
@@ -139,6 +165,14 @@ pub fn particles_to_grid(
     let faces = [0, 1, 2].map(|a| grid.active_faces(a));
     let kernel = MacKernel::new(inv_dx, dims);
 
+    if let Some(last) = &last {
+        for a in 0..3 {
+            let (dims, all) = (grid.vel[a].dims, Region::all(n).faces(a));
+            for f in [&mut grid.vel[a], &mut grid.mass[a], &mut grid.vel_old[a]] {
+                last.for_each(&mut f.data, Some(a), dims, all, |_, _, u| *u = 0.0);
+            }
+        }
+    }
     scratch
         .blocks
         .par_iter_mut()
@@ -162,7 +196,8 @@ pub fn particles_to_grid(
                     }
                     for j in r.lo[1]..r.hi[1] {
                         let row = (s * d[1] + j) * d[0];
-                        buf.mm[a][row + r.lo[0]..row + r.hi[0]].fill([0.0; 2]);
+                        let (lo, hi) = row_of(a, j, k, &r);
+                        buf.mm[a][row + lo..row + hi].fill([0.0; 2]);
                     }
                 }
             }
@@ -208,6 +243,17 @@ pub fn particles_to_grid(
             }
         });
 
+    scratch.last = last;
+    let near = scratch.near.as_ref().expect("set above");
+    let first = scratch.last.is_none();
+    let row_of = |a: usize, j: usize, k: usize, r: &Region| {
+        if first {
+            (r.lo[0], r.hi[0])
+        } else {
+            let (lo, hi) = near.row(Some(a), j, k);
+            (lo.max(r.lo[0]), hi.min(r.hi[0]).max(lo.max(r.lo[0])))
+        }
+    };
     let blocks = &scratch.blocks;
     for a in 0..3 {
         let d = dims[a];
@@ -225,7 +271,8 @@ pub fn particles_to_grid(
                 let b_lo = (s + 1).saturating_sub(BLOCK + 1) / BLOCK;
                 let b_hi = ((s + 1) / BLOCK).min(blocks.len().saturating_sub(1));
                 for j in r.lo[1]..r.hi[1] {
-                    let row = j * d[0] + r.lo[0]..j * d[0] + r.hi[0];
+                    let (lo, hi) = row_of(a, j, s, &r);
+                    let row = j * d[0] + lo..j * d[0] + hi;
                     vel[row.clone()].fill(0.0);
                     mass[row.clone()].fill(0.0);
                     for buf in &blocks[b_lo..=b_hi] {
