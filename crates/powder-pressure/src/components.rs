@@ -9,7 +9,7 @@
 //! in parallel, then a sequential union-find joins runs that overlap the row below (`j - 1`)
 //! or behind (`k - 1`).
 
-use crate::grid::{Box3, Layout, SyncPtr, AIR_BIT, FLUID_BIT};
+use crate::grid::{Box3, Layout, Span, SyncPtr, AIR_BIT, FLUID_BIT};
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Default)]
@@ -73,13 +73,18 @@ impl Components {
 
     /// Finds the sealed components among the Fluid cells in `bx` (codes from
     /// [`crate::grid::diag_codes`]).
-    pub fn analyze(&mut self, lay: &Layout, bx: &Box3, codes: &[u8]) {
+    /// Only the runs of `sp` are scanned (they hold every Fluid cell).
+    pub fn analyze(&mut self, lay: &Layout, bx: &Box3, codes: &[u8], sp: &Span) {
         let (sy, sz) = (lay.sy(), lay.sz());
         let nj = bx.hi[1] + 1 - bx.lo[1];
         let nk = bx.hi[2] + 1 - bx.lo[2];
         let nrows = nj * nk;
         let row_base = |r: usize| sy * (bx.lo[1] + r % nj) + sz * (bx.lo[2] + r / nj);
-        let (i0, i1) = (bx.lo[0], bx.hi[0]);
+        // The row's run as an inclusive range (empty: `1..=0`).
+        let range = |r: usize| match sp.row(bx.lo[1] + r % nj, bx.lo[2] + r / nj) {
+            Some((i0, n)) => (i0, i0 + n - 1),
+            None => (1, 0),
+        };
         let fluid = |c: usize| codes[c] & FLUID_BIT != 0;
 
         // Count runs per row, then place them.
@@ -88,6 +93,7 @@ impl Components {
         let par = lay.par(bx.cells());
         let count = |(r, n): (usize, &mut u32)| {
             let base = row_base(r);
+            let (i0, i1) = range(r);
             let mut prev = false;
             let mut runs = 0;
             for i in i0..=i1 {
@@ -115,6 +121,7 @@ impl Components {
         let row_start = &self.row_start;
         let fill = |r: usize| {
             let base = row_base(r);
+            let (i0, i1) = range(r);
             let mut at = row_start[r] as usize;
             let mut i = i0;
             while i <= i1 {

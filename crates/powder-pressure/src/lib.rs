@@ -360,7 +360,8 @@ impl PoissonSolver {
         self.wb = bx.grow(2, &lay);
         grid::fluid_runs(&lay, &self.labels, &bx, &mut self.runs);
         grid::diag_codes(&lay, &self.labels, &span!(self), &mut self.codes);
-        self.comps.analyze(&lay, &self.bx, &self.codes);
+        self.comps
+            .analyze(&lay, &self.bx, &self.codes, &span!(self));
         if let Some(mg) = &mut self.mg32 {
             mg.setup(&self.labels, &self.codes, bx, &self.runs, &self.boundary);
         }
