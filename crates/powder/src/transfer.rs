@@ -167,9 +167,9 @@ pub fn particles_to_grid(
 
     if let Some(last) = &last {
         for a in 0..3 {
-            let (dims, all) = (grid.vel[a].dims, Region::all(n).faces(a));
+            let r = faces[a];
             for f in [&mut grid.vel[a], &mut grid.mass[a], &mut grid.vel_old[a]] {
-                last.for_each(&mut f.data, Some(a), dims, all, |_, _, u| *u = 0.0);
+                clear_left(&mut f.data, f.dims, a, last, near, r);
             }
         }
     }
@@ -294,6 +294,39 @@ pub fn particles_to_grid(
                 }
             });
     }
+}
+
+/// Sets to 0 the faces of lattice `a` in the runs of `last` that the merge of this transfer
+/// does not write (those of `near` within `r`).
+fn clear_left(
+    data: &mut [f32],
+    d: [usize; 3],
+    a: usize,
+    last: &RowSpans,
+    near: &RowSpans,
+    r: Region,
+) {
+    let slab = d[0] * d[1];
+    data.par_chunks_mut(slab)
+        .enumerate()
+        .for_each(|(k, plane)| {
+            for j in 0..d[1] {
+                let (l0, l1) = last.row(Some(a), j, k);
+                if l0 >= l1 {
+                    continue;
+                }
+                let inside = (r.lo[1]..r.hi[1]).contains(&j) && (r.lo[2]..r.hi[2]).contains(&k);
+                let (c0, c1) = near.row(Some(a), j, k);
+                let (c0, c1) = (c0.max(r.lo[0]), c1.min(r.hi[0]));
+                let row = &mut plane[j * d[0]..(j + 1) * d[0]];
+                if !inside || c0 >= c1 {
+                    row[l0..l1].fill(0.0);
+                } else {
+                    row[l0..l1.min(c0).max(l0)].fill(0.0);
+                    row[c1.max(l0).min(l1)..l1].fill(0.0);
+                }
+            }
+        });
 }
 
 /// Eq. 5-6: particle velocities (and for APIC the affine `C`) from the grid. FLIP adds the
