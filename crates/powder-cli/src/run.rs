@@ -32,11 +32,13 @@ fn machine_memory() -> Option<u64> {
 }
 
 pub fn run(args: &RunArgs) -> Result<(), Failure> {
+    // Before anything that may use rayon: loading a mesh builds its SDF in parallel, and
+    // that would start the global pool with every core.
+    set_threads(args.threads)?;
     let (mut scene, label) = load(args.scene.as_deref())?;
     if let Some(n) = args.frames {
         scene.frames = n;
     }
-    set_threads(args.threads)?;
     let stop = StopSignal::install(args.quiet)?;
 
     let particles = scene.particles();

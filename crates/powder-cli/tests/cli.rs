@@ -121,6 +121,35 @@ fn frames_on_the_command_line_override_the_scene() {
     assert_eq!(frames_in(&dir.join("o")), ["0001.ply"]);
 }
 
+/// A mesh's SDF is built in parallel when the scene loads: `--threads` must still work.
+#[test]
+fn threads_apply_to_scenes_with_meshes() {
+    let dir = scratch("mesh-threads");
+    let torus = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/meshes/torus.obj");
+    std::fs::copy(torus, dir.join("torus.obj")).unwrap();
+    let scene = format!(
+        "{TINY}[[collider]]\nshape = {{ type = \"mesh\", path = \"torus.obj\", scale = 0.04, translate = [0.08, 0.1, 0.08] }}\n"
+    );
+    std::fs::write(dir.join("mesh.toml"), scene).unwrap();
+    for threads in ["1", "2"] {
+        let o = powder(
+            &[
+                "run",
+                "mesh.toml",
+                "--frames",
+                "1",
+                "--threads",
+                threads,
+                "-q",
+                "--out",
+                "o",
+            ],
+            &dir,
+        );
+        assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    }
+}
+
 #[test]
 fn bad_scenes_exit_2_with_one_located_line() {
     let dir = scratch("bad");
