@@ -248,23 +248,45 @@ pub fn smog_to_dust(
         Dissipate,
     }
     // Only the cells that act, in cell order.
-    let actions: Vec<(usize, Action)> = (0..smog.rho.len())
+    let act = |c: usize, speed: f32| {
+        let rho = smog.rho[c];
+        let whole = (rho * vol / m_dust as f64).floor() as u32;
+        if (rho > rho_thres && speed < t.u_min) || (speed < t.u_stop && rho > t.rho_dis as f64) {
+            (whole > 0).then_some(Action::Condense(whole))
+        } else if speed < t.u_stop {
+            Some(Action::Dissipate)
+        } else {
+            None
+        }
+    };
+    // Row by row (smog's `cell_velocity` by offsets); quiet smog anywhere takes part.
+    let (n, [u, v, w]) = (smog.n, [0, 1, 2].map(|a| &smog.vel[a]));
+    let (sv, sw) = (v.dims[0], w.dims[0] * w.dims[1]);
+    let actions: Vec<(usize, Action)> = (0..n[2])
         .into_par_iter()
-        .filter_map(|c| {
-            let rho = smog.rho[c];
-            if rho <= 0.0 || grid.label[c] == Label::Solid {
-                return None;
+        .flat_map_iter(|k| {
+            let mut acts = Vec::new();
+            for j in 0..n[1] {
+                let c0 = n[0] * (j + n[1] * k);
+                let (iu, iv, iw) = (u.idx(0, j, k), v.idx(0, j, k), w.idx(0, j, k));
+                for i in 0..n[0] {
+                    let c = c0 + i;
+                    if smog.rho[c] <= 0.0 || grid.label[c] == Label::Solid {
+                        continue;
+                    }
+                    let (iu, iv, iw) = (iu + i, iv + i, iw + i);
+                    let vel = 0.5
+                        * Vec3::new(
+                            u.data[iu] + u.data[iu + 1],
+                            v.data[iv] + v.data[iv + sv],
+                            w.data[iw] + w.data[iw + sw],
+                        );
+                    if let Some(a) = act(c, vel.length()) {
+                        acts.push((c, a));
+                    }
+                }
             }
-            let speed = smog.cell_velocity(c).length();
-            let whole = (rho * vol / m_dust as f64).floor() as u32;
-            if (rho > rho_thres && speed < t.u_min) || (speed < t.u_stop && rho > t.rho_dis as f64)
-            {
-                (whole > 0).then_some((c, Action::Condense(whole)))
-            } else if speed < t.u_stop {
-                Some((c, Action::Dissipate))
-            } else {
-                None
-            }
+            acts
         })
         .collect();
     for (c, action) in actions {
