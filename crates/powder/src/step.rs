@@ -126,11 +126,7 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
     timed(&mut t.forces, || {
         forces::apply_gravity(particles, params.gravity, dt);
         if params.winds.iter().any(|w| w.active(time)) {
-            let exposed: Vec<bool> = particles
-                .x
-                .par_iter()
-                .map(|&x| transition::at_surface(grid, x))
-                .collect();
+            let exposed = transition::at_surface_each(grid, &particles.x);
             forces::apply_wind(particles, &params.winds, &exposed, time, dt);
         }
         forces::apply_explosions(particles, &params.explosions, time, dt);

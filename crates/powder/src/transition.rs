@@ -65,6 +65,23 @@ pub fn at_surface(grid: &MacGrid, x: Vec3) -> bool {
     cell_at_surface(grid, grid.cell_of(x))
 }
 
+/// `at_surface` of every particle. Particles come mostly in cell order, so the last cell's
+/// test is remembered (a pure memo: the result does not depend on how rayon splits).
+pub fn at_surface_each(grid: &MacGrid, x: &[Vec3]) -> Vec<bool> {
+    x.par_iter()
+        .map_init(
+            || (usize::MAX, false),
+            |memo, &x| {
+                let c = grid.cell_of(x);
+                if memo.0 != c {
+                    *memo = (c, cell_at_surface(grid, c));
+                }
+                memo.1
+            },
+        )
+        .collect()
+}
+
 /// `at_surface` of the particles in cell `c`.
 fn cell_at_surface(grid: &MacGrid, c: usize) -> bool {
     let [i, j, k] = grid.cell_coords(c);
