@@ -345,7 +345,7 @@ impl SmogField {
     fn max_face_speed(&self, a: usize) -> f32 {
         let (rho, n, f, spans) = (&self.rho, self.n, &self.vel[a], &self.spans);
         let r = self.region.faces(a);
-        let cs = [1, n[0], n[0] * n[1]][a];
+        let cs = cell_stride(n, a);
         r.slabs()
             .into_par_iter()
             .map(|k| {
@@ -373,13 +373,11 @@ impl SmogField {
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (band, n) = (&self.band, self.n);
-            let cs = [1, n[0], n[0] * n[1]][a];
             for_each_row_in(&mut self.vel[a].data, dims, old.faces(a), |_, f0, row| {
                 let h0 = f0[0] + n[0] * (f0[1] + n[1] * f0[2]);
                 for (q, u) in row.iter_mut().enumerate() {
                     let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
-                    // Not `face_in_band`, by offsets.
-                    if !((fa < n[a] && band[h]) || (fa > 0 && band[h - cs])) {
+                    if !face_in_band_at(band, n, a, fa, h) {
                         *u = 0.0;
                     }
                 }
@@ -410,11 +408,10 @@ impl SmogField {
             let (base, w) = st.lattice(b);
             (gather8(&src[b].data, src[b].dims, base), w)
         };
-        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+        let lin = |c: [usize; 3]| cell_index(n, c);
         for a in 0..3 {
             let dims = src[a].dims;
             let off = face_offset(a);
-            let cs = [1, n[0], n[0] * n[1]][a];
             spans.for_each_row(
                 &mut self.vel[a].data,
                 Some(a),
@@ -424,8 +421,7 @@ impl SmogField {
                     let h0 = lin(f0);
                     for (q, o) in row.iter_mut().enumerate() {
                         let (f, h) = ([f0[0] + q, f0[1], f0[2]], h0 + q);
-                        // `face_in_band`, by offsets.
-                        if !((f[a] < n[a] && band[h]) || (f[a] > 0 && band[h - cs])) {
+                        if !face_in_band_at(band, n, a, f[a], h) {
                             continue;
                         }
                         let u = velocity_on_face(&src, a, f);
@@ -474,11 +470,10 @@ impl SmogField {
     fn update_faces(&mut self, f: impl Fn(usize, Vec3, &mut f32) + Sync) {
         let dx = self.dx;
         let (band, n, spans) = (&self.band, self.n, &self.spans);
-        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+        let lin = |c: [usize; 3]| cell_index(n, c);
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let off = face_offset(a);
-            let cs = [1, n[0], n[0] * n[1]][a];
             spans.for_each_row(
                 &mut self.vel[a].data,
                 Some(a),
@@ -488,7 +483,7 @@ impl SmogField {
                     let h0 = lin(f0);
                     for (q, u) in row.iter_mut().enumerate() {
                         let (c, h) = ([f0[0] + q, f0[1], f0[2]], h0 + q);
-                        if (c[a] < n[a] && band[h]) || (c[a] > 0 && band[h - cs]) {
+                        if face_in_band_at(band, n, a, c[a], h) {
                             let x = Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32);
                             f(a, (x + off) * dx, u);
                         }
@@ -534,11 +529,11 @@ impl SmogField {
             };
         });
         // Faces touching a solid are at rest; faces touching sand take the grains' velocity.
-        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+        let lin = |c: [usize; 3]| cell_index(n, c);
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (cells, open) = (&self.cells, self.open);
-            let cs = [1, n[0], n[0] * n[1]][a];
+            let cs = cell_stride(n, a);
             let grain = &grid.vel[a].data;
             spans.for_each_row(
                 &mut self.vel[a].data,
@@ -604,7 +599,7 @@ impl SmogField {
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (cells, p, open) = (&self.cells, &self.p, self.open);
-            let cs = [1, n[0], n[0] * n[1]][a];
+            let cs = cell_stride(n, a);
             // A wall is a solid; an open side is air at `p = 0`.
             let side = |open: bool| (if open { Cell::Air } else { Cell::Solid }, 0.0);
             spans.for_each_row(
@@ -693,12 +688,12 @@ impl SmogField {
         let (n, dx, open, region) = (self.n, self.dx, self.open, self.region);
         let spans = &self.spans;
         let label = &grid.label;
-        let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+        let lin = |c: [usize; 3]| cell_index(n, c);
         let dims = self.vel[a].dims;
         let fidx = |f: [usize; 3]| f[0] + dims[0] * (f[1] + dims[1] * f[2]);
         let faces = region.faces(a);
         // Along `a`, the cell `d` cells past a face's high side is `d * cs` further on.
-        let cs = [1, n[0], n[0] * n[1]][a];
+        let cs = cell_stride(n, a);
         let fs = [1, dims[0], dims[0] * dims[1]][a];
         let settle = if a == 1 { settling } else { 0.0 };
         // Fluxes through each face, in density units (kg/m^3 moved into the high side).
@@ -711,8 +706,7 @@ impl SmogField {
                     *fl = 0.0;
                     let fa = f0[a] + if a == 0 { q } else { 0 };
                     let h = h0 + q;
-                    // `face_in_band`, by offsets.
-                    if !((fa < n[a] && band[h]) || (fa > 0 && band[h - cs])) {
+                    if !face_in_band_at(band, n, a, fa, h) {
                         continue;
                     }
                     let u = vel[idx + q] - settle;
@@ -992,13 +986,26 @@ fn divergence(vel: &[FaceField; 3], c: [usize; 3], dx: f32) -> f32 {
 /// Whether face `f` of lattice `a` touches a cell of `band`.
 #[inline]
 fn face_in_band(band: &[bool], n: [usize; 3], a: usize, f: [usize; 3]) -> bool {
-    let lin = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
-    (f[a] < n[a] && band[lin(f)])
-        || (f[a] > 0 && {
-            let mut c = f;
-            c[a] -= 1;
-            band[lin(c)]
-        })
+    face_in_band_at(band, n, a, f[a], cell_index(n, f))
+}
+
+/// `face_in_band` of the face at `fa` along `a` whose high-side cell has index `h`.
+#[inline(always)]
+fn face_in_band_at(band: &[bool], n: [usize; 3], a: usize, fa: usize, h: usize) -> bool {
+    (fa < n[a] && band[h]) || (fa > 0 && band[h - cell_stride(n, a)])
+}
+
+/// Index of cell `c`; for a face's high-side cell it may lie past the domain, so read it
+/// only where `c[a] < n[a]`.
+#[inline(always)]
+fn cell_index(n: [usize; 3], c: [usize; 3]) -> usize {
+    c[0] + n[0] * (c[1] + n[1] * c[2])
+}
+
+/// Index step between neighbouring cells along `a`.
+#[inline(always)]
+fn cell_stride(n: [usize; 3], a: usize) -> usize {
+    [1, n[0], n[0] * n[1]][a]
 }
 
 /// The velocity at face `f` of lattice `a`: its own component, and the mean of the four
