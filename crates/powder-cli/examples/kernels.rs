@@ -69,6 +69,14 @@ fn main() -> Result<(), Box<dyn Error>> {
     base.update_band();
     base.rest_outside_band();
     let smog = || base.clone();
+    let count = |f: &dyn Fn(usize) -> bool| (0..base.rho.len()).filter(|&c| f(c)).count();
+    println!(
+        "{} particles; smog: {} cells in the band, {} above the quiet density, region {:?}",
+        sim.particles.len(),
+        count(&|c| base.band[c]),
+        count(&|c| base.rho[c] > powder::smog::QUIET_DENSITY),
+        base.region
+    );
     let mut solver = powder_pressure::PoissonSolver::new(grid.n, grid.pressure_boundary());
     type Kernel<'a> = Box<dyn FnMut() -> f64 + 'a>;
     let mut kernels: Vec<(&str, Kernel)> = vec![
