@@ -140,7 +140,14 @@ pub fn particles_to_grid(
     transfer: TransferKind,
     scratch: &mut P2gScratch,
 ) {
+    let old_active = grid.active;
     grid.set_active(&particles.x);
+    // After the first call, every nonzero face lies in the runs of `last`, which
+    // `clear_left` clears below: no stage between transfers writes a nonzero outside the
+    // faces of a Material cell and their lattice neighbours (the extrapolation).
+    if scratch.near.is_none() {
+        grid.clear_outside_active(old_active);
+    }
     let n = grid.n;
     // The faces the particles reach; those of the last step's are cleared below.
     let mut occupied = scratch.occupied.take().unwrap_or_else(|| RowSpans::new(n));

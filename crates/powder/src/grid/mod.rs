@@ -198,12 +198,10 @@ impl MacGrid {
         self.active.faces(a)
     }
 
-    /// Sets `active` to the cells within `ACTIVE_MARGIN` of the particles at `x`, and
-    /// clears the velocities and masses of the faces of the old region outside the new one
-    /// (the transfer to the grid writes every face of the new one).
+    /// Sets `active` to the cells within `ACTIVE_MARGIN` of the particles at `x`. Clears
+    /// nothing: the transfer to the grid does (`clear_outside_active` on its first call).
     pub fn set_active(&mut self, x: &[Vec3]) {
         use rayon::prelude::*;
-        let old = self.active;
         // `cell_of` is monotone in each coordinate, so the box of the particles' cells is
         // that of the extreme coordinates (`max(0.0)` sends NaN to 0, as `cell_of` does).
         let inv = 1.0 / self.dx;
@@ -230,6 +228,10 @@ impl MacGrid {
             }
         };
         self.active = bounds.grown(ACTIVE_MARGIN, self.n);
+    }
+
+    /// Clears the velocities and masses of the faces of `old` outside `active`.
+    pub fn clear_outside_active(&mut self, old: Region) {
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (faces, keep) = (old.faces(a), self.active.faces(a));
