@@ -201,31 +201,14 @@ pub fn push_out_of_solids(
         });
 }
 
-/// Runs of the cells within one cell of a Material or Solid cell (which hold every
-/// particle): a face outside their faces has no mass, so the transfer left it at rest.
-fn near_particles(g: &MacGrid) -> RowSpans {
-    let mut exact = RowSpans::new(g.n);
-    exact.exact_where(g.active, |c| g.label[c] != Label::Air);
-    let mut near = RowSpans::new(g.n);
-    near.dilate_from(&exact);
-    near
-}
-
-/// Runs of the Material cells.
-fn material(g: &MacGrid) -> RowSpans {
-    let mut s = RowSpans::new(g.n);
-    s.exact_where(g.active, |c| g.label[c] == Label::Fluid);
-    s
-}
-
 /// Sets every face with a Solid side to the solid's velocity (zero for the walls and static
 /// colliders, the collider's own for moving ones): `u . n = u_solid . n`.
 pub fn enforce_solid_faces(grid: &mut MacGrid) {
-    let near = near_particles(grid);
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
-        near.for_each(
+        // A face outside the faces of `near` has no mass, so the transfer left it at rest.
+        g.near.for_each(
             &mut vel,
             Some(a),
             g.vel[a].dims,
@@ -304,7 +287,7 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         (fac, solid_v)
     };
     // The factors of the cells of the Material runs, run after run.
-    let fluid = material(g);
+    let fluid = &g.material;
     let ny = n[1];
     let rows = n[1] * n[2];
     let mut start = vec![0usize; rows + 1];
@@ -408,11 +391,11 @@ pub fn cell_centre(g: &MacGrid, axis: usize, c: [usize; 3]) -> f32 {
 pub fn extrapolate_velocity(grid: &mut MacGrid) {
     // Only faces next to the particles' cells can have a valid neighbour that moves: every
     // other face and its neighbours are at rest.
-    let near = near_particles(grid);
     let mut wide = RowSpans::new(grid.n);
-    wide.dilate_from(&near);
+    wide.dilate_from(&grid.near);
     for a in 0..3 {
         let g = &*grid;
+        let near = &g.near;
         let dims = g.vel[a].dims;
         let faces = g.active_faces(a);
         // A face is valid when it has a Material or a Solid side. Outside the active

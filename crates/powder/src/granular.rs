@@ -125,10 +125,7 @@ pub fn apply(
         Some(last) => last.for_each_cell(&mut scratch.group, |_, g| *g = NO_GROUP),
         None => scratch.group.par_iter_mut().for_each(|g| *g = NO_GROUP),
     }
-    {
-        let g = &*grid;
-        fluid.exact_where(g.active, |c| g.label[c] == Label::Fluid);
-    }
+    fluid.copy_from(&grid.material);
     scratch.last = scratch.fluid.replace(fluid);
     let fluid = scratch.fluid.as_ref().expect("set above");
 

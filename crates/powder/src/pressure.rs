@@ -1,7 +1,6 @@
 //! Pressure projection (Alg. 1 line 4): make the grid velocity divergence-free on Material
 //! cells, with `p = 0` in Air and the solid's velocity on solid faces.
 
-use crate::grid::region::RowSpans;
 use crate::grid::{Label, MacGrid};
 use powder_pressure::{PoissonSolver, SolveStats};
 use rayon::prelude::*;
@@ -13,9 +12,6 @@ pub struct Projection {
     p: Vec<f64>,
     /// The labels the solve sees: Material cells that would be pulled are freed (Air).
     cells: Vec<Label>,
-    /// Runs of the Material cells: the only cells (and their faces) the projection reads
-    /// or changes.
-    fluid: RowSpans,
 }
 
 impl Projection {
@@ -26,7 +22,6 @@ impl Projection {
             rhs: vec![0.0; cells],
             p: vec![0.0; cells],
             cells: vec![Label::Air; cells],
-            fluid: RowSpans::new(grid.n),
         }
     }
 }
@@ -56,17 +51,16 @@ pub fn project(
     let rest_mass = density * grid.dx.powi(3);
     {
         let g = &*grid;
-        proj.fluid
-            .exact_where(g.active, |c| g.label[c] == Label::Fluid);
-        // The solver reads `b` and the start only on Material cells.
-        proj.fluid.for_each_cell(&mut proj.rhs, |c, b| {
+        // The runs of the Material cells hold the only cells (and their faces) the
+        // projection reads or changes. The solver reads `b` and the start only there.
+        g.material.for_each_cell(&mut proj.rhs, |c, b| {
             if g.label[c] != Label::Fluid {
                 return;
             }
             let target = OVERFILL_RELAXATION * overfill(g, c, rest_mass) / dt;
             *b = -((divergence(g, c) - target) as f64) * scale;
         });
-        proj.fluid
+        g.material
             .for_each_cell(&mut proj.p, |c, p| *p = g.pressure[c] as f64);
     }
     // Sand resists compression but not separation: where the solve asks for tension
@@ -97,14 +91,14 @@ pub fn project(
             break;
         }
         // The solve leaves `p = 0` off the Material cells.
-        let peak = proj
-            .fluid
+        let peak = grid
+            .material
             .cells()
             .map(|c| proj.p[c].abs())
             .fold(0.0, f64::max);
         let limit = -TENSION_TOLERANCE * peak;
         let mut freed = 0usize;
-        for c in proj.fluid.cells() {
+        for c in grid.material.cells() {
             if proj.cells[c] == Label::Fluid && proj.p[c] < limit {
                 proj.cells[c] = Label::Air;
                 proj.p[c] = 0.0;
@@ -123,7 +117,7 @@ pub fn project(
         .par_iter_mut()
         .zip(proj.p.par_iter().zip(proj.cells.par_iter()))
         .for_each(|(o, (p, c))| *o = if *c == Label::Fluid { *p as f32 } else { 0.0 });
-    apply_pressure_gradient(grid, &proj.fluid, density, dt);
+    apply_pressure_gradient(grid, density, dt);
     stats
 }
 
@@ -163,33 +157,34 @@ fn overfill(g: &MacGrid, c: usize, rest_mass: f32) -> f32 {
 }
 
 /// `u -= dt / (rho dx) (p_hi - p_lo)` on faces with a Material side and no Solid side.
-/// Only the faces of the Material cells' runs `fluid` can have a Material side.
-fn apply_pressure_gradient(grid: &mut MacGrid, fluid: &RowSpans, density: f32, dt: f32) {
+/// Only the faces of the Material cells' runs can have a Material side.
+fn apply_pressure_gradient(grid: &mut MacGrid, density: f32, dt: f32) {
     let k = dt / (density * grid.dx);
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
         let (dims, faces) = (g.vel[a].dims, g.active_faces(a));
-        fluid.for_each(&mut vel, Some(a), dims, faces, |_, f, u| {
-            let (lo, hi) = g.face_sides(a, f);
-            if lo == Label::Solid
-                || hi == Label::Solid
-                || (lo != Label::Fluid && hi != Label::Fluid)
-            {
-                return;
-            }
-            let p_lo = if lo == Label::Fluid {
-                g.pressure[cell_below(g, a, f)]
-            } else {
-                0.0
-            };
-            let p_hi = if hi == Label::Fluid {
-                g.pressure[g.cell(f[0], f[1], f[2])]
-            } else {
-                0.0
-            };
-            *u -= k * (p_hi - p_lo);
-        });
+        g.material
+            .for_each(&mut vel, Some(a), dims, faces, |_, f, u| {
+                let (lo, hi) = g.face_sides(a, f);
+                if lo == Label::Solid
+                    || hi == Label::Solid
+                    || (lo != Label::Fluid && hi != Label::Fluid)
+                {
+                    return;
+                }
+                let p_lo = if lo == Label::Fluid {
+                    g.pressure[cell_below(g, a, f)]
+                } else {
+                    0.0
+                };
+                let p_hi = if hi == Label::Fluid {
+                    g.pressure[g.cell(f[0], f[1], f[2])]
+                } else {
+                    0.0
+                };
+                *u -= k * (p_hi - p_lo);
+            });
         grid.vel[a].data = vel;
     }
 }

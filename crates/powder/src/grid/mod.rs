@@ -10,6 +10,7 @@ pub mod kernel;
 pub mod region;
 
 pub use region::Region;
+use region::RowSpans;
 
 use crate::params::Domain;
 use crate::solids::Collider;
@@ -101,6 +102,13 @@ pub struct MacGrid {
     /// Cells within `ACTIVE_MARGIN` of a particle, set by the transfer to the grid. Faces
     /// outside have no mass and no velocity, and the grid passes skip them.
     pub active: Region,
+    /// Runs of the Material cells, set by `label_cells` (stale if `label` changes otherwise).
+    pub material: RowSpans,
+    /// Runs of the cells within one cell of a Material or Solid cell of `active`, set by
+    /// `label_cells`: they hold every particle, and a face outside their faces has no mass.
+    pub near: RowSpans,
+    /// Runs of the Material and Solid cells of `active` (what `near` grows).
+    filled: RowSpans,
 }
 
 /// Cells around the particles' box that the grid passes cover: a particle's stencil
@@ -126,6 +134,9 @@ impl MacGrid {
             wall_friction,
             open: domain.open,
             active: Region::all(n),
+            material: RowSpans::new(n),
+            near: RowSpans::new(n),
+            filled: RowSpans::new(n),
         };
         g.rasterise_solids(colliders, 0.0);
         g
@@ -366,17 +377,67 @@ impl MacGrid {
 }
 
 /// Labels every cell: Solid inside a collider, Material where a particle is, Air elsewhere.
-/// `cell_start` is the sorted-particle index of `transfer::sort_by_cell`.
+/// `cell_start` is the sorted-particle index of `transfer::sort_by_cell`. Also sets the
+/// runs `material` and `near`, which the grid passes of the step share.
 pub fn label_cells(grid: &mut MacGrid, cell_start: &[u32]) {
     use rayon::prelude::*;
+    let (n, r) = (grid.n, grid.active);
+    let (nx, ny) = (n[0], n[1]);
     let solid = &grid.solid;
-    grid.label.par_iter_mut().enumerate().for_each(|(c, l)| {
-        *l = if solid[c] {
-            Label::Solid
-        } else if cell_start[c + 1] > cell_start[c] {
-            Label::Fluid
-        } else {
-            Label::Air
-        };
-    });
+    // Per row, in the same pass: the exact runs within `active` of the Material cells and
+    // of the non-Air ones (`RowSpans::exact_where`'s, without a scan of its own).
+    grid.label
+        .par_chunks_mut(nx * ny)
+        .zip(grid.material.rows_mut().par_chunks_mut(ny))
+        .zip(grid.filled.rows_mut().par_chunks_mut(ny))
+        .enumerate()
+        .for_each(|(k, ((plane, material), filled))| {
+            for (j, row) in plane.chunks_mut(nx).enumerate() {
+                let base = nx * (j + ny * k);
+                for (i, l) in row.iter_mut().enumerate() {
+                    let c = base + i;
+                    *l = if solid[c] {
+                        Label::Solid
+                    } else if cell_start[c + 1] > cell_start[c] {
+                        Label::Fluid
+                    } else {
+                        Label::Air
+                    };
+                }
+                let inside = !r.is_empty()
+                    && (r.lo[1]..r.hi[1]).contains(&j)
+                    && (r.lo[2]..r.hi[2]).contains(&k);
+                (material[j], filled[j]) = if inside {
+                    let (lo, hi) = (r.lo[0], r.hi[0]);
+                    // No particle in the row: no Material cell either.
+                    let material = if cell_start[base + hi] > cell_start[base + lo] {
+                        exact_run(row, lo, hi, |l| l == Label::Fluid)
+                    } else {
+                        [0, 0]
+                    };
+                    (material, exact_run(row, lo, hi, |l| l != Label::Air))
+                } else {
+                    ([0, 0], [0, 0])
+                };
+            }
+        });
+    grid.near.dilate_from(&grid.filled);
+}
+
+/// The run of `row[lo..hi]` from the first cell where `is` to the last (`[0, 0]` for none).
+#[inline]
+fn exact_run(row: &[Label], lo: usize, hi: usize, is: impl Fn(Label) -> bool) -> [u32; 2] {
+    // Most rows of the box have no such cell: test them 16 cells at a time (an `or` the
+    // compiler vectorises, where `position` goes cell by cell).
+    const W: usize = 16;
+    let row = &row[lo..hi];
+    let Some(chunk) = row
+        .chunks(W)
+        .position(|c| c.iter().fold(false, |any, &l| any | is(l)))
+    else {
+        return [0, 0];
+    };
+    let a = chunk * W + row[chunk * W..].iter().position(|&l| is(l)).unwrap();
+    let b = row.iter().rposition(|&l| is(l)).unwrap() + 1;
+    [(lo + a) as u32, (lo + b) as u32]
 }

@@ -341,6 +341,17 @@ impl RowSpans {
             });
     }
 
+    /// Copies the runs of `src` (of the same grid) without allocating.
+    pub fn copy_from(&mut self, src: &RowSpans) {
+        self.rows.copy_from_slice(&src.rows);
+    }
+
+    /// The run `[lo, hi)` of each row `j + n_y k` of cells, for passes that find the runs
+    /// of several sets at once (`grid::label_cells`).
+    pub(crate) fn rows_mut(&mut self) -> &mut [[u32; 2]] {
+        &mut self.rows
+    }
+
     /// The covered cells in increasing index order (one thread).
     pub fn cells(&self) -> impl Iterator<Item = usize> + '_ {
         let (nx, ny) = (self.n[0], self.n[1]);
