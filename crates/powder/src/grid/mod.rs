@@ -441,3 +441,54 @@ fn exact_run(row: &[Label], lo: usize, hi: usize, is: impl Fn(Label) -> bool) ->
     let b = row.iter().rposition(|&l| is(l)).unwrap() + 1;
     [(lo + a) as u32, (lo + b) as u32]
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The runs `label_cells` finds in its pass are those `exact_where` and `dilate_from`
+    /// find from the labels (rows longer than the 16-cell test and not a multiple of it).
+    #[test]
+    fn label_runs_match_exact_where() {
+        let domain = Domain {
+            resolution: [37, 9, 7],
+            cell_size: 0.1,
+            open: [false; 6],
+        };
+        let mut g = MacGrid::new(&domain, &[], 0.0);
+        let cells = g.cell_count();
+        let mut state = 12345u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 16
+        };
+        let mut cell_start = vec![0u32; cells + 1];
+        for c in 0..cells {
+            g.solid[c] = next() % 23 == 0;
+            cell_start[c + 1] = cell_start[c] + u32::from(next() % 11 == 0);
+        }
+        for active in [
+            Region::all(g.n),
+            Region {
+                lo: [3, 1, 2],
+                hi: [30, 8, 6],
+            },
+            Region::default(),
+        ] {
+            g.active = active;
+            label_cells(&mut g, &cell_start);
+            let mut material = RowSpans::new(g.n);
+            material.exact_where(active, |c| g.label[c] == Label::Fluid);
+            let mut filled = RowSpans::new(g.n);
+            filled.exact_where(active, |c| g.label[c] != Label::Air);
+            let mut near = RowSpans::new(g.n);
+            near.dilate_from(&filled);
+            for k in 0..g.n[2] {
+                for j in 0..g.n[1] {
+                    assert_eq!(g.material.row(None, j, k), material.row(None, j, k));
+                    assert_eq!(g.near.row(None, j, k), near.row(None, j, k));
+                }
+            }
+        }
+    }
+}
