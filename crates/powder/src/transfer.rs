@@ -151,7 +151,7 @@ pub fn particles_to_grid(
     let n = grid.n;
     // The faces the particles reach; those of the last step's are cleared below.
     let mut occupied = scratch.occupied.take().unwrap_or_else(|| RowSpans::new(n));
-    occupied.exact_where(grid.active, |c| cell_start[c + 1] > cell_start[c]);
+    occupied.exact_occupied(grid.active, cell_start);
     let mut near = scratch.last.take().unwrap_or_else(|| RowSpans::new(n));
     near.dilate_from(&occupied);
     scratch.occupied = Some(occupied);

@@ -447,9 +447,10 @@ mod tests {
     use super::*;
 
     /// The runs `label_cells` finds in its pass are those `exact_where` and `dilate_from`
-    /// find from the labels (rows longer than the 16-cell test and not a multiple of it).
+    /// find from the labels (rows longer than the 16-cell test and not a multiple of it),
+    /// and `exact_occupied`'s those of `exact_where` on `cell_start`.
     #[test]
-    fn label_runs_match_exact_where() {
+    fn label_and_occupied_runs_match_exact_where() {
         let domain = Domain {
             resolution: [37, 9, 7],
             cell_size: 0.1,
@@ -483,10 +484,15 @@ mod tests {
             filled.exact_where(active, |c| g.label[c] != Label::Air);
             let mut near = RowSpans::new(g.n);
             near.dilate_from(&filled);
+            let mut occupied = RowSpans::new(g.n);
+            occupied.exact_where(active, |c| cell_start[c + 1] > cell_start[c]);
+            let mut fast = RowSpans::new(g.n);
+            fast.exact_occupied(active, &cell_start);
             for k in 0..g.n[2] {
                 for j in 0..g.n[1] {
                     assert_eq!(g.material.row(None, j, k), material.row(None, j, k));
                     assert_eq!(g.near.row(None, j, k), near.row(None, j, k));
+                    assert_eq!(fast.row(None, j, k), occupied.row(None, j, k));
                 }
             }
         }

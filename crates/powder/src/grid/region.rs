@@ -311,6 +311,34 @@ impl RowSpans {
             });
     }
 
+    /// As [`RowSpans::exact_where`] on the cells that hold a particle, from `cell_start`
+    /// of `transfer::sort_by_cell` (cell `c` holds `cell_start[c]..cell_start[c + 1]`): a
+    /// row of `r` without particles is passed over in one test.
+    pub fn exact_occupied(&mut self, r: Region, cell_start: &[u32]) {
+        let n = self.n;
+        let (nx, ny) = (n[0], n[1]);
+        self.rows.par_iter_mut().for_each(|s| *s = [0, 0]);
+        if r.is_empty() {
+            return;
+        }
+        let is = |c: usize| cell_start[c + 1] > cell_start[c];
+        self.rows[r.lo[2] * ny..r.hi[2] * ny]
+            .par_chunks_mut(ny)
+            .enumerate()
+            .for_each(|(dk, rows)| {
+                let k = r.lo[2] + dk;
+                for j in r.lo[1]..r.hi[1] {
+                    let base = nx * (j + ny * k);
+                    if cell_start[base + r.hi[0]] == cell_start[base + r.lo[0]] {
+                        continue;
+                    }
+                    let lo = (r.lo[0]..r.hi[0]).find(|&i| is(base + i)).unwrap();
+                    let hi = (lo..r.hi[0]).rev().find(|&i| is(base + i)).unwrap() + 1;
+                    rows[j] = [lo as u32, hi as u32];
+                }
+            });
+    }
+
     /// The runs of `src` grown to every cell within one cell (26 neighbours) of a covered
     /// one, as [`RowSpans::dilated`] grows its exact runs.
     pub fn dilate_from(&mut self, src: &RowSpans) {
