@@ -10,6 +10,7 @@ pub mod kernel;
 pub mod region;
 
 pub use region::Region;
+use region::RowSpans;
 
 use crate::params::Domain;
 use crate::solids::Collider;
@@ -101,6 +102,13 @@ pub struct MacGrid {
     /// Cells within `ACTIVE_MARGIN` of a particle, set by the transfer to the grid. Faces
     /// outside have no mass and no velocity, and the grid passes skip them.
     pub active: Region,
+    /// Runs of the Material cells, set by `label_cells` (stale if `label` changes otherwise).
+    pub material: RowSpans,
+    /// Runs of the cells within one cell of a Material or Solid cell of `active`, set by
+    /// `label_cells`: they hold every particle, and a face outside their faces has no mass.
+    pub near: RowSpans,
+    /// Runs of the Material and Solid cells of `active` (what `near` grows).
+    filled: RowSpans,
 }
 
 /// Cells around the particles' box that the grid passes cover: a particle's stencil
@@ -126,6 +134,9 @@ impl MacGrid {
             wall_friction,
             open: domain.open,
             active: Region::all(n),
+            material: RowSpans::new(n),
+            near: RowSpans::new(n),
+            filled: RowSpans::new(n),
         };
         g.rasterise_solids(colliders, 0.0);
         g
@@ -198,12 +209,10 @@ impl MacGrid {
         self.active.faces(a)
     }
 
-    /// Sets `active` to the cells within `ACTIVE_MARGIN` of the particles at `x`, and
-    /// clears the velocities and masses of the faces of the old region outside the new one
-    /// (the transfer to the grid writes every face of the new one).
+    /// Sets `active` to the cells within `ACTIVE_MARGIN` of the particles at `x`. Clears
+    /// nothing: the transfer to the grid does (`clear_outside_active` on its first call).
     pub fn set_active(&mut self, x: &[Vec3]) {
         use rayon::prelude::*;
-        let old = self.active;
         // `cell_of` is monotone in each coordinate, so the box of the particles' cells is
         // that of the extreme coordinates (`max(0.0)` sends NaN to 0, as `cell_of` does).
         let inv = 1.0 / self.dx;
@@ -230,6 +239,10 @@ impl MacGrid {
             }
         };
         self.active = bounds.grown(ACTIVE_MARGIN, self.n);
+    }
+
+    /// Clears the velocities and masses of the faces of `old` outside `active`.
+    pub fn clear_outside_active(&mut self, old: Region) {
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (faces, keep) = (old.faces(a), self.active.faces(a));
@@ -364,17 +377,124 @@ impl MacGrid {
 }
 
 /// Labels every cell: Solid inside a collider, Material where a particle is, Air elsewhere.
-/// `cell_start` is the sorted-particle index of `transfer::sort_by_cell`.
+/// `cell_start` is the sorted-particle index of `transfer::sort_by_cell`. Also sets the
+/// runs `material` and `near`, which the grid passes of the step share.
 pub fn label_cells(grid: &mut MacGrid, cell_start: &[u32]) {
     use rayon::prelude::*;
+    let (n, r) = (grid.n, grid.active);
+    let (nx, ny) = (n[0], n[1]);
     let solid = &grid.solid;
-    grid.label.par_iter_mut().enumerate().for_each(|(c, l)| {
-        *l = if solid[c] {
-            Label::Solid
-        } else if cell_start[c + 1] > cell_start[c] {
-            Label::Fluid
-        } else {
-            Label::Air
+    // Per row, in the same pass: the exact runs within `active` of the Material cells and
+    // of the non-Air ones (`RowSpans::exact_where`'s, without a scan of its own).
+    grid.label
+        .par_chunks_mut(nx * ny)
+        .zip(grid.material.rows_mut().par_chunks_mut(ny))
+        .zip(grid.filled.rows_mut().par_chunks_mut(ny))
+        .enumerate()
+        .for_each(|(k, ((plane, material), filled))| {
+            for (j, row) in plane.chunks_mut(nx).enumerate() {
+                let base = nx * (j + ny * k);
+                for (i, l) in row.iter_mut().enumerate() {
+                    let c = base + i;
+                    *l = if solid[c] {
+                        Label::Solid
+                    } else if cell_start[c + 1] > cell_start[c] {
+                        Label::Fluid
+                    } else {
+                        Label::Air
+                    };
+                }
+                let inside = !r.is_empty()
+                    && (r.lo[1]..r.hi[1]).contains(&j)
+                    && (r.lo[2]..r.hi[2]).contains(&k);
+                (material[j], filled[j]) = if inside {
+                    let (lo, hi) = (r.lo[0], r.hi[0]);
+                    // No particle in the row: no Material cell either.
+                    let material = if cell_start[base + hi] > cell_start[base + lo] {
+                        exact_run(row, lo, hi, |l| l == Label::Fluid)
+                    } else {
+                        [0, 0]
+                    };
+                    (material, exact_run(row, lo, hi, |l| l != Label::Air))
+                } else {
+                    ([0, 0], [0, 0])
+                };
+            }
+        });
+    grid.near.dilate_from(&grid.filled);
+}
+
+/// The run of `row[lo..hi]` from the first cell where `is` to the last (`[0, 0]` for none).
+#[inline]
+fn exact_run(row: &[Label], lo: usize, hi: usize, is: impl Fn(Label) -> bool) -> [u32; 2] {
+    // Most rows of the box have no such cell: test them 16 cells at a time (an `or` the
+    // compiler vectorises, where `position` goes cell by cell).
+    const W: usize = 16;
+    let row = &row[lo..hi];
+    let Some(chunk) = row
+        .chunks(W)
+        .position(|c| c.iter().fold(false, |any, &l| any | is(l)))
+    else {
+        return [0, 0];
+    };
+    let a = chunk * W + row[chunk * W..].iter().position(|&l| is(l)).unwrap();
+    let b = row.iter().rposition(|&l| is(l)).unwrap() + 1;
+    [(lo + a) as u32, (lo + b) as u32]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The runs `label_cells` finds in its pass are those `exact_where` and `dilate_from`
+    /// find from the labels (rows longer than the 16-cell test and not a multiple of it),
+    /// and `exact_occupied`'s those of `exact_where` on `cell_start`.
+    #[test]
+    fn label_and_occupied_runs_match_exact_where() {
+        let domain = Domain {
+            resolution: [37, 9, 7],
+            cell_size: 0.1,
+            open: [false; 6],
         };
-    });
+        let mut g = MacGrid::new(&domain, &[], 0.0);
+        let cells = g.cell_count();
+        let mut state = 12345u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 16
+        };
+        let mut cell_start = vec![0u32; cells + 1];
+        for c in 0..cells {
+            g.solid[c] = next() % 23 == 0;
+            cell_start[c + 1] = cell_start[c] + u32::from(next() % 11 == 0);
+        }
+        for active in [
+            Region::all(g.n),
+            Region {
+                lo: [3, 1, 2],
+                hi: [30, 8, 6],
+            },
+            Region::default(),
+        ] {
+            g.active = active;
+            label_cells(&mut g, &cell_start);
+            let mut material = RowSpans::new(g.n);
+            material.exact_where(active, |c| g.label[c] == Label::Fluid);
+            let mut filled = RowSpans::new(g.n);
+            filled.exact_where(active, |c| g.label[c] != Label::Air);
+            let mut near = RowSpans::new(g.n);
+            near.dilate_from(&filled);
+            let mut occupied = RowSpans::new(g.n);
+            occupied.exact_where(active, |c| cell_start[c + 1] > cell_start[c]);
+            let mut fast = RowSpans::new(g.n);
+            fast.exact_occupied(active, &cell_start);
+            for k in 0..g.n[2] {
+                for j in 0..g.n[1] {
+                    assert_eq!(g.material.row(None, j, k), material.row(None, j, k));
+                    assert_eq!(g.near.row(None, j, k), near.row(None, j, k));
+                    assert_eq!(fast.row(None, j, k), occupied.row(None, j, k));
+                }
+            }
+        }
+    }
 }
