@@ -69,39 +69,24 @@ impl Particles {
         filter(&mut self.id, keep);
     }
 
-    /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one
-    /// (`order` is a permutation). In place, cycle by cycle: a gather into spare buffers
-    /// held a second copy of the store (17 MB at Throwing's size). The cycles are listed
-    /// once in `cycles` (any buffer; its allocation is reused), so that each attribute's
-    /// moves have their addresses known ahead instead of chasing `order`; the attributes
-    /// are moved in parallel with each other.
-    pub fn permute(&mut self, order: &[u32], cycles: &mut Vec<u32>) {
-        list_cycles(order, cycles);
-        let cycles = &cycles[..];
-        let Particles {
-            x,
-            v,
-            c,
-            m,
-            kind,
-            id,
-        } = self;
-        rayon::join(
-            || rotate_cycles(c, cycles),
-            || {
-                rayon::join(
-                    || {
-                        rotate_cycles(x, cycles);
-                        rotate_cycles(v, cycles);
-                    },
-                    || {
-                        rotate_cycles(m, cycles);
-                        rotate_cycles(kind, cycles);
-                        rotate_cycles(id, cycles);
-                    },
-                )
-            },
-        );
+    /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one,
+    /// gathering into `spare`'s buffers and swapping them in, so that no allocation is made
+    /// once `spare` has grown to the store's size. (Permuting in place by cycles saves that
+    /// second copy, 69 B a particle, but its scattered moves made the sort 1.4x slower at
+    /// 240k particles and 5x at 1.45M.)
+    pub fn permute_into(&mut self, order: &[u32], spare: &mut Particles) {
+        fn gather<T: Copy + Send + Sync>(v: &mut Vec<T>, out: &mut Vec<T>, order: &[u32]) {
+            use rayon::prelude::*;
+            out.clear();
+            out.par_extend(order.par_iter().map(|&i| v[i as usize]));
+            std::mem::swap(v, out);
+        }
+        gather(&mut self.x, &mut spare.x, order);
+        gather(&mut self.v, &mut spare.v, order);
+        gather(&mut self.c, &mut spare.c, order);
+        gather(&mut self.m, &mut spare.m, order);
+        gather(&mut self.kind, &mut spare.kind, order);
+        gather(&mut self.id, &mut spare.id, order);
     }
 
     /// `self = src`, copied in parallel into the buffers `self` already has (the retry
@@ -155,73 +140,14 @@ pub fn copy_into<T: Copy + Send + Sync>(dst: &mut Vec<T>, src: &[T]) {
     dst.par_iter_mut().zip(src).for_each(|(d, s)| *d = *s);
 }
 
-/// Marks the last slot of a cycle in `list_cycles`' list.
-const CYCLE_END: u32 = 1 << 31;
-
-/// The cycles of the permutation `order` of length 2 or more, each as its slots `j`,
-/// `order[j]`, `order[order[j]]`, ..., the last marked with `CYCLE_END`.
-fn list_cycles(order: &[u32], cycles: &mut Vec<u32>) {
-    assert!(
-        order.len() < CYCLE_END as usize,
-        "too many particles to sort"
-    );
-    cycles.clear();
-    // One bit per slot already listed.
-    let mut done = vec![0u64; order.len().div_ceil(64)];
-    let is_done = |done: &[u64], i: usize| done[i / 64] >> (i % 64) & 1 != 0;
-    for start in 0..order.len() {
-        if order[start] as usize == start || is_done(&done, start) {
-            continue;
-        }
-        let mut j = start;
-        loop {
-            done[j / 64] |= 1 << (j % 64);
-            let k = order[j] as usize;
-            // `k` listed already means `order` is no permutation: stop rather than go
-            // round for ever.
-            if k == start || is_done(&done, k) {
-                debug_assert_eq!(k, start, "not a permutation");
-                cycles.push(j as u32 | CYCLE_END);
-                break;
-            }
-            cycles.push(j as u32);
-            j = k;
-        }
-    }
-}
-
-/// `v[j] = old v[order[j]]` along the cycles of `list_cycles`.
-fn rotate_cycles<T: Copy>(v: &mut [T], cycles: &[u32]) {
-    let mut i = 0;
-    while i < cycles.len() {
-        let j0 = cycles[i];
-        i += 1;
-        if j0 & CYCLE_END != 0 {
-            continue;
-        }
-        let first = v[j0 as usize];
-        let mut prev = j0 as usize;
-        while let Some(&e) = cycles.get(i) {
-            i += 1;
-            let j = (e & !CYCLE_END) as usize;
-            v[prev] = v[j];
-            prev = j;
-            if e & CYCLE_END != 0 {
-                break;
-            }
-        }
-        v[prev] = first;
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// `permute` in place equals a gather into a fresh store, for a permutation with long
-    /// cycles, short ones and fixed points.
+    /// `permute_into` through a reused spare equals a gather into a fresh store, for a
+    /// permutation with long cycles, short ones and fixed points.
     #[test]
-    fn permute_in_place_is_a_gather() {
+    fn permute_into_a_spare_is_a_gather() {
         let n = 1000u32;
         let mut p = Particles::default();
         for i in 0..n {
@@ -255,7 +181,9 @@ mod tests {
             kind: order.iter().map(|&i| p.kind[i as usize]).collect(),
             id: order.iter().map(|&i| p.id[i as usize]).collect(),
         };
-        p.permute(&order, &mut Vec::new());
+        let mut spare = Particles::default();
+        spare.push(Vec3::ZERO, Vec3::ZERO, 1.0, Kind::Dust, 7);
+        p.permute_into(&order, &mut spare);
         assert_eq!(p, expected);
     }
 }

@@ -29,6 +29,8 @@ pub fn sort_by_cell(particles: &mut Particles, grid: &MacGrid, cell_start: &mut 
 pub struct SortScratch {
     keys: Vec<u32>,
     order: Vec<u32>,
+    /// The permuted store is gathered here, then swapped in.
+    spare: Particles,
 }
 
 /// `sort_by_cell` with buffers that live across steps. When no particle changed its place
@@ -67,8 +69,7 @@ pub fn sort_by_cell_with(
     }
     cell_start.copy_within(1..=cells, 0);
     cell_start[cells] = s.keys.len() as u32;
-    // The keys are spent: their buffer holds the permutation's cycles.
-    particles.permute(&s.order, &mut s.keys);
+    particles.permute_into(&s.order, &mut s.spare);
 }
 
 /// `face_offset` per axis, one lane per lattice.
