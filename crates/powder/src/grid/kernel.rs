@@ -130,8 +130,7 @@ impl MacKernel {
         (base, w)
     }
 
-    /// The trilinear interpolation of the three lattices at `x` (as `Stencil` per lattice),
-    /// the lattices in the lanes of a `Vec3A` (lane `a` does lattice `a`'s arithmetic).
+    /// The trilinear interpolation of the three lattices at `x` (as `Stencil` per lattice).
     #[inline(always)]
     pub fn interpolate(&self, vel: &[FaceField; 3], x: Vec3) -> Vec3 {
         let st = self.stencil(x);
