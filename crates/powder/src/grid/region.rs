@@ -169,49 +169,9 @@ impl RowSpans {
     /// Spans of the cells within one cell (26 neighbours) of a `true` cell of `mask`,
     /// looking only inside `r` (which must hold every `true` cell).
     pub fn dilated(&mut self, mask: &[bool], r: Region) {
-        let n = self.n;
-        let (nx, ny) = (n[0], n[1]);
-        // Exact runs of each row first (rows outside `r` have none).
-        let mut exact = vec![[0u32; 2]; ny * n[2]];
-        if !r.is_empty() {
-            exact[r.lo[2] * ny..r.hi[2] * ny]
-                .par_chunks_mut(ny)
-                .enumerate()
-                .for_each(|(dk, rows)| {
-                    let k = r.lo[2] + dk;
-                    for j in r.lo[1]..r.hi[1] {
-                        let row = &mask[nx * (j + ny * k)..][..nx];
-                        let lo = (r.lo[0]..r.hi[0]).find(|&i| row[i]);
-                        if let Some(lo) = lo {
-                            let hi = (lo..r.hi[0]).rev().find(|&i| row[i]).unwrap() + 1;
-                            rows[j] = [lo as u32, hi as u32];
-                        }
-                    }
-                });
-        }
-        let exact = &exact;
-        self.rows
-            .par_chunks_mut(ny)
-            .enumerate()
-            .for_each(|(k, rows)| {
-                for (j, out) in rows.iter_mut().enumerate() {
-                    let (mut lo, mut hi) = (u32::MAX, 0u32);
-                    for kk in k.saturating_sub(1)..(k + 2).min(n[2]) {
-                        for jj in j.saturating_sub(1)..(j + 2).min(ny) {
-                            let [l, h] = exact[jj + ny * kk];
-                            if l < h {
-                                lo = lo.min(l);
-                                hi = hi.max(h);
-                            }
-                        }
-                    }
-                    *out = if lo < hi {
-                        [lo.saturating_sub(1), (hi + 1).min(nx as u32)]
-                    } else {
-                        [0, 0]
-                    };
-                }
-            });
+        let mut exact = RowSpans::new(self.n);
+        exact.exact_where(r, |c| mask[c]);
+        self.dilate_from(&exact);
     }
 
     /// The run of row `(j, k)` of lattice `a` (`None`: cells): on a face lattice, the
@@ -290,6 +250,28 @@ impl RowSpans {
     /// Exact runs of the cells of `r` where `is(cell index)`: per row, from the first such
     /// cell to the last (rows outside `r` have none).
     pub fn exact_where(&mut self, r: Region, is: impl Fn(usize) -> bool + Sync) {
+        self.exact_rows(r, |_| false, is);
+    }
+
+    /// As [`RowSpans::exact_where`] on the cells that hold a particle, from `cell_start`
+    /// of `transfer::sort_by_cell` (cell `c` holds `cell_start[c]..cell_start[c + 1]`): a
+    /// row of `r` without particles is passed over in one test.
+    pub fn exact_occupied(&mut self, r: Region, cell_start: &[u32]) {
+        self.exact_rows(
+            r,
+            |base| cell_start[base + r.hi[0]] == cell_start[base + r.lo[0]],
+            |c| cell_start[c + 1] > cell_start[c],
+        );
+    }
+
+    /// `exact_where`, passing over the rows (by their first cell's index) that `empty` rules
+    /// out at once.
+    fn exact_rows(
+        &mut self,
+        r: Region,
+        empty: impl Fn(usize) -> bool + Sync,
+        is: impl Fn(usize) -> bool + Sync,
+    ) {
         let n = self.n;
         let (nx, ny) = (n[0], n[1]);
         self.rows.par_iter_mut().for_each(|s| *s = [0, 0]);
@@ -303,6 +285,9 @@ impl RowSpans {
                 let k = r.lo[2] + dk;
                 for j in r.lo[1]..r.hi[1] {
                     let base = nx * (j + ny * k);
+                    if empty(base) {
+                        continue;
+                    }
                     if let Some(lo) = (r.lo[0]..r.hi[0]).find(|&i| is(base + i)) {
                         let hi = (lo..r.hi[0]).rev().find(|&i| is(base + i)).unwrap() + 1;
                         rows[j] = [lo as u32, hi as u32];
@@ -311,36 +296,8 @@ impl RowSpans {
             });
     }
 
-    /// As [`RowSpans::exact_where`] on the cells that hold a particle, from `cell_start`
-    /// of `transfer::sort_by_cell` (cell `c` holds `cell_start[c]..cell_start[c + 1]`): a
-    /// row of `r` without particles is passed over in one test.
-    pub fn exact_occupied(&mut self, r: Region, cell_start: &[u32]) {
-        let n = self.n;
-        let (nx, ny) = (n[0], n[1]);
-        self.rows.par_iter_mut().for_each(|s| *s = [0, 0]);
-        if r.is_empty() {
-            return;
-        }
-        let is = |c: usize| cell_start[c + 1] > cell_start[c];
-        self.rows[r.lo[2] * ny..r.hi[2] * ny]
-            .par_chunks_mut(ny)
-            .enumerate()
-            .for_each(|(dk, rows)| {
-                let k = r.lo[2] + dk;
-                for j in r.lo[1]..r.hi[1] {
-                    let base = nx * (j + ny * k);
-                    if cell_start[base + r.hi[0]] == cell_start[base + r.lo[0]] {
-                        continue;
-                    }
-                    let lo = (r.lo[0]..r.hi[0]).find(|&i| is(base + i)).unwrap();
-                    let hi = (lo..r.hi[0]).rev().find(|&i| is(base + i)).unwrap() + 1;
-                    rows[j] = [lo as u32, hi as u32];
-                }
-            });
-    }
-
     /// The runs of `src` grown to every cell within one cell (26 neighbours) of a covered
-    /// one, as [`RowSpans::dilated`] grows its exact runs.
+    /// one.
     pub fn dilate_from(&mut self, src: &RowSpans) {
         let n = self.n;
         let ny = n[1];
