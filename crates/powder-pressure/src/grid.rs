@@ -160,6 +160,27 @@ where
     partial.iter().sum()
 }
 
+/// Like [`reduce_planes`] with nothing written: the sum of `f(k)` over the planes of `bx`.
+pub(crate) fn sum_planes<F>(lay: &Layout, bx: &Box3, partial: &mut [f64], f: F) -> f64
+where
+    F: Fn(usize) -> f64 + Sync + Send,
+{
+    let (k0, k1) = (bx.lo[2], bx.hi[2]);
+    let partial = &mut partial[k0..=k1];
+    if lay.par(bx.cells()) {
+        partial
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(d, s)| *s = f(k0 + d));
+    } else {
+        partial
+            .iter_mut()
+            .enumerate()
+            .for_each(|(d, s)| *s = f(k0 + d));
+    }
+    partial.iter().sum()
+}
+
 /// Like [`reduce_planes`] with two outputs.
 pub(crate) fn reduce_planes2<F>(
     lay: &Layout,

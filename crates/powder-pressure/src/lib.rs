@@ -498,9 +498,7 @@ fn copy_out(lay: &Layout, wb: &Box3, src: &[f64], dst: &mut [f64]) {
 fn dot(lay: &Layout, sp: &Span, a: &[f64], b: &[f64], partial: &mut [f64]) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = sp.wb;
-    let (k0, k1) = (wb.lo[2], wb.hi[2]);
-    let f = |(d, s): (usize, &mut f64)| {
-        let k = k0 + d;
+    grid::sum_planes(lay, &wb, partial, |k| {
         let mut acc = 0.0;
         for j in wb.lo[1]..=wb.hi[1] {
             let Some((i0, n)) = sp.row(j, k) else {
@@ -510,15 +508,8 @@ fn dot(lay: &Layout, sp: &Span, a: &[f64], b: &[f64], partial: &mut [f64]) -> f6
             let (a, b) = (&a[row..row + n], &b[row..row + n]);
             acc += a.iter().zip(b).map(|(a, b)| a * b).sum::<f64>();
         }
-        *s = acc;
-    };
-    let partial = &mut partial[k0..=k1];
-    if lay.par(wb.cells()) {
-        partial.par_iter_mut().enumerate().for_each(f);
-    } else {
-        partial.iter_mut().enumerate().for_each(f);
-    }
-    partial.iter().sum()
+        acc
+    })
 }
 
 /// `out = A v` along one row of `n` cells from padded index `c` (`base` is added to the
@@ -791,9 +782,7 @@ fn from_cycle<T: Real>(
     let wb = sp.wb;
     let Some(z) = z else {
         // The same sums in the same order as below.
-        let (k0, k1) = (wb.lo[2], wb.hi[2]);
-        let f = |(d, s): (usize, &mut f64)| {
-            let k = k0 + d;
+        return grid::sum_planes(lay, &wb, partial, |k| {
             let mut acc = 0.0;
             for j in wb.lo[1]..=wb.hi[1] {
                 let Some((i0, n)) = sp.row(j, k) else {
@@ -804,15 +793,8 @@ fn from_cycle<T: Real>(
                     acc += r * x.to_f64();
                 }
             }
-            *s = acc;
-        };
-        let partial = &mut partial[k0..=k1];
-        if lay.par(wb.cells()) {
-            partial.par_iter_mut().enumerate().for_each(f);
-        } else {
-            partial.iter_mut().enumerate().for_each(f);
-        }
-        return partial.iter().sum();
+            acc
+        });
     };
     grid::reduce_planes(lay, &wb, z, partial, |k, z| {
         let mut acc = 0.0;
