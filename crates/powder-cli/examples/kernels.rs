@@ -9,8 +9,10 @@
 //! ```
 //!
 //! Prints the best of 10 runs of each kernel (or of `KERNEL` alone), in CPU ms. The smog
-//! kernels start from the checkpoint's state each time; `decide` and `g2p` run after one
-//! substep, so that the grid holds that substep's velocities.
+//! kernels start from the checkpoint's state each time; the grain stages (`sort`, `p2g`,
+//! `pressure`, `granular`, `decide`, `g2p`) run after one substep, so that the grid holds
+//! that substep's velocities. `pressure` starts each run from a fresh solver, as a
+//! substep whose cells changed does.
 
 use powder::smog::SmogField;
 use powder::Simulation;
@@ -112,29 +114,88 @@ fn main() -> Result<(), Box<dyn Error>> {
         }
     }
     drop(kernels);
-    if only.is_none_or(|o| o == "decide" || o == "g2p") {
+    let grain_kernels = ["decide", "g2p", "sort", "p2g", "pressure", "granular"];
+    if only.is_none_or(|o| grain_kernels.contains(&o)) {
         powder::step::substep(&mut sim, dt);
-        let rules = sim.params.transition.clone();
-        let grain_mass = sim.params.material.grain_mass(sim.grid.dx);
-        let (particles, grid, solver) = (&sim.particles, &sim.grid, &sim.params.solver);
-        if only.is_none_or(|o| o == "decide") {
-            let t = best(
-                || (),
-                |_| {
-                    std::hint::black_box(powder::transition::decide(
-                        particles, grid, &rules, grain_mass,
-                    ));
-                },
-            );
-            println!("{:>16}: {t:8.2} ms", "decide");
-        }
-        if only.is_none_or(|o| o == "g2p") {
-            let t = best(
-                || particles.clone(),
-                |p| powder::transfer::grid_to_particles(p, grid, solver),
-            );
-            println!("{:>16}: {t:8.2} ms", "g2p");
-        }
+        grain_stages(&sim, dt, only);
     }
     Ok(())
+}
+
+/// The grain stages of one substep, each from the state the stage before it left.
+fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
+    use powder::transfer::{self, P2gScratch, SortScratch};
+    let want = |k: &str| only.is_none_or(|o| o == k);
+    let report = |k: &str, t: f64| println!("{k:>16}: {t:8.2} ms");
+    let mut particles = sim.particles.clone();
+    let mut grid = sim.grid.clone();
+    let (mut cell_start, mut sort) = (Vec::new(), SortScratch::default());
+    if want("sort") {
+        // From the substep's order each time: a sorted store would skip the permutation.
+        let t = best(
+            || sim.particles.clone(),
+            |p| transfer::sort_by_cell_with(p, &grid, &mut cell_start, &mut sort),
+        );
+        report("sort", t);
+    }
+    transfer::sort_by_cell_with(&mut particles, &grid, &mut cell_start, &mut sort);
+    let kind = sim.params.solver.transfer;
+    let mut p2g = P2gScratch::new(&grid);
+    transfer::particles_to_grid(&particles, &mut grid, &cell_start, kind, &mut p2g);
+    if want("p2g") {
+        let t = best(
+            || (),
+            |_| transfer::particles_to_grid(&particles, &mut grid, &cell_start, kind, &mut p2g),
+        );
+        report("p2g", t);
+    }
+    powder::grid::label_cells(&mut grid, &cell_start);
+    powder::boundary::enforce_solid_faces(&mut grid);
+    let (rho, s) = (sim.params.material.density, &sim.params.solver);
+    let project = |g: &mut powder::grid::MacGrid| {
+        let mut proj = powder::pressure::Projection::new(g);
+        let tol = (s.pressure_tolerance, s.pressure_max_iterations);
+        powder::pressure::project(g, &mut proj, rho, dt, tol.0, tol.1)
+    };
+    if want("pressure") {
+        let t = best(
+            || grid.clone(),
+            |g| {
+                std::hint::black_box(project(g));
+            },
+        );
+        report("pressure", t);
+    }
+    project(&mut grid);
+    if want("granular") {
+        let material = &sim.params.material;
+        let t = best(
+            || (grid.clone(), powder::granular::GranularScratch::default()),
+            |(g, scratch)| {
+                std::hint::black_box(powder::granular::apply(g, scratch, material, dt));
+            },
+        );
+        report("granular", t);
+    }
+    let rules = sim.params.transition.clone();
+    let grain_mass = sim.params.material.grain_mass(sim.grid.dx);
+    let (particles, grid, solver) = (&sim.particles, &sim.grid, &sim.params.solver);
+    if want("decide") {
+        let t = best(
+            || (),
+            |_| {
+                std::hint::black_box(powder::transition::decide(
+                    particles, grid, &rules, grain_mass,
+                ));
+            },
+        );
+        report("decide", t);
+    }
+    if want("g2p") {
+        let t = best(
+            || particles.clone(),
+            |p| powder::transfer::grid_to_particles(p, grid, solver),
+        );
+        report("g2p", t);
+    }
 }
