@@ -59,10 +59,10 @@ fn main() -> Result<(), Box<dyn Error>> {
         scene.colliders.clone(),
         scene.particles(),
     )?;
-    // The hash `powder run` gives a checkpoint: the resolved scene without its length.
+    // The hash `powder run` gives a checkpoint (its `scene_hash`).
     let mut resolved = scene.clone();
     resolved.frames = 0;
-    let hash = powder::checkpoint::hash64(resolved.resolved_toml().as_bytes());
+    let hash = powder::checkpoint::hash64(resolved.identity_toml().as_bytes());
     sim.restore_checkpoint(&std::fs::read(checkpoint)?, hash)?;
     let dt = powder::step::cfl_dt(&sim);
     let sp = sim.params.smog.clone();

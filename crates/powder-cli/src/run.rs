@@ -177,11 +177,12 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
 }
 
 /// The hash a checkpoint is tied to: the resolved scene without its frame count, so that a
-/// finished run can be extended with `--frames` and `--resume`.
+/// finished run can be extended with `--frames` and `--resume`, and with its meshes by
+/// content (`Scene::identity_toml`).
 fn scene_hash(scene: &Scene) -> u64 {
     let mut s = scene.clone();
     s.frames = 0;
-    powder::checkpoint::hash64(s.resolved_toml().as_bytes())
+    powder::checkpoint::hash64(s.identity_toml().as_bytes())
 }
 
 /// Loads the checkpoint at `path` into `sim`.

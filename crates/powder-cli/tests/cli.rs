@@ -150,6 +150,42 @@ fn threads_apply_to_scenes_with_meshes() {
     }
 }
 
+/// The resolved scene names meshes by absolute path, but a checkpoint is tied to their
+/// content: a run folder moved with its scene and mesh resumes; an edited mesh does not.
+#[test]
+fn a_moved_run_with_a_mesh_resumes() {
+    let dir = scratch("mesh-moved");
+    let (before, after) = (dir.join("before"), dir.join("after"));
+    std::fs::create_dir_all(&before).unwrap();
+    let torus = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/meshes/torus.obj");
+    std::fs::copy(torus, before.join("torus.obj")).unwrap();
+    let scene = format!(
+        "{TINY}[[collider]]\nshape = {{ type = \"mesh\", path = \"torus.obj\", scale = 0.04, translate = [0.08, 0.1, 0.08] }}\n"
+    );
+    std::fs::write(before.join("mesh.toml"), scene).unwrap();
+    let run = |cwd: &Path, frames: &str| {
+        let args = ["run", "mesh.toml", "--frames", frames, "-q", "--out", "o"];
+        powder(&[&args[..], &["--resume"]].concat()[..], cwd)
+    };
+    let o = powder(
+        &["run", "mesh.toml", "--frames", "1", "-q", "--out", "o"],
+        &before,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    std::fs::rename(&before, &after).unwrap();
+    let o = run(&after, "2");
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    assert_eq!(frames_in(&after.join("o")), ["0001.ply", "0002.ply"]);
+    // The same path with other bytes is another scene.
+    let obj = after.join("torus.obj");
+    let edited = std::fs::read_to_string(&obj).unwrap() + "\n# edited\n";
+    std::fs::write(&obj, edited).unwrap();
+    let o = run(&after, "3");
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("different scene"), "{err}");
+}
+
 #[test]
 fn bad_scenes_exit_2_with_one_located_line() {
     let dir = scratch("bad");

@@ -346,6 +346,29 @@ impl Scene {
         }
     }
 
+    /// The resolved scene as a checkpoint is tied to it: `resolved_toml`, but with each
+    /// mesh's path replaced by its file name and a digest of its bytes. The resolved
+    /// scene writes paths absolute; a run folder moved with its meshes must still resume,
+    /// and a mesh edited in place must not.
+    pub fn identity_toml(&self) -> String {
+        fn by_content(t: &mut ShapeTable) {
+            if let Some(path) = &t.path {
+                let p = Path::new(path);
+                if let Ok(bytes) = std::fs::read(p) {
+                    let name = p
+                        .file_name()
+                        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+                    let digest = powder::checkpoint::hash64(&bytes);
+                    t.path = Some(format!("{name}#{digest:016x}"));
+                }
+            }
+            t.parts.iter_mut().flatten().for_each(by_content);
+        }
+        let mut s = self.clone();
+        s.written_shapes.iter_mut().for_each(|(_, t)| by_content(t));
+        s.resolved_toml()
+    }
+
     /// The file form of `shape`: as written, where the scene was read from a file.
     fn shape_table(&self, shape: &powder::Shape) -> ShapeTable {
         self.written_shapes
