@@ -1567,7 +1567,7 @@ fn check_emitters(ctx: &Ctx, scene: &Scene) -> Result<()> {
                 &KeyPath::root().key("emitter").index(i).key("rate"),
                 Some(e.rate.to_string()),
                 format!(
-                    "the emitters up to here add about {emitted:.3e} grains of {m:.3e} kg in the run's {end} s, about {} with the rest; the limit is {}",
+                    "the emitters up to here add about {emitted:.3e} grains of {m:.3e} kg in the run's {end:.3} s, about {} with the rest; the limit is {}",
                     bytes(total),
                     bytes(ctx.max_memory as f64)
                 ),
