@@ -8,7 +8,7 @@
 //! changes that momentum by exactly `m` times the cell's velocity, which is what the
 //! transitions rely on.
 
-use crate::grid::kernel::{gather8, trilinear, MacKernel, MacStencil, Stencil};
+use crate::grid::kernel::{gather8, trilinear, MacKernel, Stencil};
 use crate::grid::region::{for_each_in, for_each_row_in, Region, RowSpans};
 use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
 use glam::Vec3;
@@ -52,8 +52,12 @@ pub struct SmogField {
     pub(crate) rested: Region,
     /// The band's cells and their neighbours, row by row: what the passes visit.
     spans: RowSpans,
-    /// The velocity before advection (scratch of `advect_velocity`).
+    /// The velocity before advection, and one lattice after the step back (scratch of
+    /// `advect_velocity`).
     vel_src: [FaceField; 3],
+    hat: Vec<f32>,
+    /// Per face of that lattice, the range of the values its step back interpolated.
+    bounds: Vec<[f32; 2]>,
     /// One sweep's fluxes, in density units of the upwind cell, on the faces of its axis
     /// (the sweeps of the three axes take turns in it).
     flux: Vec<f64>,
@@ -81,6 +85,8 @@ impl SmogField {
             rho: vec![0.0; cells],
             vel: [lattice(0), lattice(1), lattice(2)],
             vel_src: [lattice(0), lattice(1), lattice(2)],
+            hat: Vec::new(),
+            bounds: Vec::new(),
             open: grid.open,
             flux: vec![
                 0.0;
@@ -386,11 +392,15 @@ impl SmogField {
         self.rested = self.region;
     }
 
-    /// Eq. 13, advection of `u_d` by itself: semi-Lagrangian MacCormack, clamped to the
-    /// values around the departure point so it cannot overshoot (Selle et al. 2008).
+    /// Eq. 13, advection of `u_d` by itself: MacCormack (Selle et al. 2008). A
+    /// semi-Lagrangian step back gives `hat`, a step forward from `hat` should give the
+    /// start again, and half of what it misses is added back; clamped to the values around
+    /// the departure point so that it cannot overshoot. Second order where the flow is
+    /// smooth: a wave carried by a uniform flow keeps the amplitude that the step back
+    /// alone would smear away.
     pub fn advect_velocity(&mut self, dt: f32) {
         let dx = self.dx;
-        // Into a buffer kept for the run: a fresh copy each substep page-faulted 3 MB.
+        // Into buffers kept for the run: a fresh copy each substep page-faulted 3 MB.
         let mut src = std::mem::take(&mut self.vel_src);
         for (s, v) in src.iter_mut().zip(&self.vel) {
             if s.dims != v.dims {
@@ -402,67 +412,54 @@ impl SmogField {
                     .for_each(|(s, v)| *s = *v);
             }
         }
-        let (band, n, spans) = (&self.band, self.n, &self.spans);
+        let (mut hat, mut bounds) = (
+            std::mem::take(&mut self.hat),
+            std::mem::take(&mut self.bounds),
+        );
+        let len = src.iter().map(|s| s.data.len()).max().unwrap_or(0);
+        hat.resize(len, 0.0);
+        bounds.resize(len, [0.0; 2]);
         let kernel = MacKernel::new(1.0 / dx, [src[0].dims, src[1].dims, src[2].dims]);
-        let nodes = |st: &MacStencil, b: usize| {
-            let (base, w) = st.lattice(b);
-            (gather8(&src[b].data, src[b].dims, base), w)
+        let moving = MovingFaces {
+            vel: &src,
+            band: &self.band,
+            n: self.n,
+            spans: &self.spans,
+            region: self.region,
+            dx,
         };
-        let lin = |c: [usize; 3]| cell_index(n, c);
         for a in 0..3 {
-            let dims = src[a].dims;
-            let off = face_offset(a);
-            spans.for_each_row(
-                &mut self.vel[a].data,
-                Some(a),
-                dims,
-                self.region.faces(a),
-                |idx0, f0, row| {
-                    let h0 = lin(f0);
-                    for (q, o) in row.iter_mut().enumerate() {
-                        let (f, h) = ([f0[0] + q, f0[1], f0[2]], h0 + q);
-                        if !face_in_band_at(band, n, a, f[a], h) {
-                            continue;
-                        }
-                        let u = velocity_on_face(&src, a, f);
-                        if u == Vec3::ZERO {
-                            continue;
-                        }
-                        let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
-                        let back = x - u * dt;
-                        let st = kernel.stencil(back);
-                        let (around, w) = nodes(&st, a);
-                        let forward = trilinear(&around, &w);
-                        let (lo, hi) = around
-                            .iter()
-                            .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
-                                (l.min(v), h.max(v))
-                            });
-                        let mut u_back = Vec3::ZERO;
-                        for b in 0..3 {
-                            u_back[b] = if b == a {
-                                forward
-                            } else {
-                                let (v, w) = nodes(&st, b);
-                                trilinear(&v, &w)
-                            };
-                        }
-                        // Trace forward from the departure point and correct by half the
-                        // error.
-                        let (base, w) = kernel.lattice_stencil(back + u_back * dt, a);
-                        let again = trilinear(&gather8(&src[a].data, dims, base), &w);
-                        let corrected = forward + 0.5 * (src[a].data[idx0 + q] - again);
-                        // `lo > hi` only when the samples are NaN: leave that to the step's
-                        // check.
-                        *o = if lo <= hi {
-                            corrected.clamp(lo, hi)
-                        } else {
-                            corrected
-                        };
-                    }
-                },
-            );
+            let (phi, dims) = (&src[a].data, src[a].dims);
+            let stencil = |x: Vec3| kernel.lattice_stencil(x, a);
+            let (hat, bounds) = (&mut hat[..phi.len()], &mut bounds[..phi.len()]);
+            hat.par_iter_mut().zip(phi).for_each(|(h, p)| *h = *p);
+            // The step back, and the range of the values it interpolated.
+            moving.each2(a, hat, bounds, |_, x, u, h, b| {
+                let (base, w) = stencil(x - u * dt);
+                let around = gather8(phi, dims, base);
+                *h = trilinear(&around, &w);
+                let (lo, hi) = around
+                    .iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+                        (l.min(v), h.max(v))
+                    });
+                *b = [lo, hi];
+            });
+            let (hat, bounds) = (&*hat, &*bounds);
+            moving.each(a, &mut self.vel[a].data, |i, x, u, o| {
+                let (base, w) = stencil(x + u * dt);
+                let again = trilinear(&gather8(hat, dims, base), &w);
+                let corrected = hat[i] + 0.5 * (phi[i] - again);
+                let [lo, hi] = bounds[i];
+                // `lo > hi` only when the samples are NaN: leave that to the step's check.
+                *o = if lo <= hi {
+                    corrected.clamp(lo, hi)
+                } else {
+                    corrected
+                };
+            });
         }
+        (self.hat, self.bounds) = (hat, bounds);
         self.vel_src = src;
     }
 
@@ -981,6 +978,53 @@ fn divergence(vel: &[FaceField; 3], c: [usize; 3], dx: f32) -> f32 {
     (u.at(i + 1, j, k) - u.at(i, j, k) + v.at(i, j + 1, k) - v.at(i, j, k) + w.at(i, j, k + 1)
         - w.at(i, j, k))
         / dx
+}
+
+/// The band's faces whose velocity `vel` is not zero: what the advection of `u_d` moves.
+struct MovingFaces<'a> {
+    vel: &'a [FaceField; 3],
+    band: &'a [bool],
+    n: [usize; 3],
+    spans: &'a RowSpans,
+    region: Region,
+    dx: f32,
+}
+
+impl MovingFaces<'_> {
+    /// `visit(index, position, velocity, out[index])` on each such face of lattice `a`, in
+    /// parallel; `out` has the lattice's layout.
+    fn each(&self, a: usize, out: &mut [f32], visit: impl Fn(usize, Vec3, Vec3, &mut f32) + Sync) {
+        let mut none = vec![(); out.len()];
+        self.each2(a, out, &mut none, |i, x, u, o, _| visit(i, x, u, o));
+    }
+
+    /// As `each`, on two arrays of the lattice's layout at once.
+    fn each2<B: Send>(
+        &self,
+        a: usize,
+        out: &mut [f32],
+        aux: &mut [B],
+        visit: impl Fn(usize, Vec3, Vec3, &mut f32, &mut B) + Sync,
+    ) {
+        let (n, band, dx) = (self.n, self.band, self.dx);
+        let (dims, off) = (self.vel[a].dims, face_offset(a));
+        let faces = self.region.faces(a);
+        self.spans
+            .for_each_row2(out, aux, Some(a), dims, faces, |idx0, f0, row, aux| {
+                let h0 = cell_index(n, f0);
+                for (q, (o, b)) in row.iter_mut().zip(aux).enumerate() {
+                    let (f, h) = ([f0[0] + q, f0[1], f0[2]], h0 + q);
+                    if !face_in_band_at(band, n, a, f[a], h) {
+                        continue;
+                    }
+                    let u = velocity_on_face(self.vel, a, f);
+                    if u != Vec3::ZERO {
+                        let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
+                        visit(idx0 + q, x, u, o, b);
+                    }
+                }
+            });
+    }
 }
 
 /// Whether face `f` of lattice `a` touches a cell of `band`.

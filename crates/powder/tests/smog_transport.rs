@@ -66,6 +66,58 @@ fn rotating_blob_keeps_mass_exactly_and_most_of_its_peak() {
     );
 }
 
+/// Eq. 13: the smog's velocity is advected to second order (MacCormack), not by a plain
+/// semi-Lagrangian step. A transverse wave of 16 cells in a uniform stream keeps its
+/// amplitude; the step back alone keeps 0.982 of it per step at Courant 0.4, 0.69 after 20.
+#[test]
+fn a_wave_in_a_uniform_stream_keeps_its_amplitude() {
+    let (n, dx) = ([64, 8, 8], 0.01);
+    let mut s = sim(params(n, dx), vec![], Particles::default());
+    s.smog.rho.iter_mut().for_each(|r| *r = 1.0);
+    let (speed, amplitude) = (1.0f32, 0.01f32);
+    let k = 2.0 * std::f32::consts::PI / (16.0 * dx);
+    // v on the y faces, which sit at the cells' centres along x.
+    let wave = |x: f32| amplitude * (k * x).sin();
+    s.smog.vel[0].data.iter_mut().for_each(|u| *u = speed);
+    let v = &mut s.smog.vel[1];
+    for kk in 0..v.dims[2] {
+        for j in 0..v.dims[1] {
+            for i in 0..v.dims[0] {
+                let idx = v.idx(i, j, kk);
+                v.data[idx] = wave((i as f32 + 0.5) * dx);
+            }
+        }
+    }
+    let (dt, steps) = (0.4 * dx / speed, 20);
+    for _ in 0..steps {
+        s.smog.update_band();
+        s.smog.advect_velocity(dt);
+    }
+    // Least-squares amplitude against the exact solution, away from the inflow at x = 0
+    // (8 cells behind the wave's travel) and the walls.
+    let shift = speed * dt * steps as f32;
+    let (mut dot, mut norm) = (0.0f64, 0.0f64);
+    let v = &s.smog.vel[1];
+    for kk in 2..6 {
+        for j in 2..7 {
+            for i in 24..56 {
+                let e = wave((i as f32 + 0.5) * dx - shift) as f64 / amplitude as f64;
+                dot += v.data[v.idx(i, j, kk)] as f64 * e;
+                norm += e * e;
+            }
+        }
+    }
+    let kept = dot / norm / amplitude as f64;
+    println!("amplitude kept after {steps} steps: {kept:.4}");
+    assert!((0.9..1.02).contains(&kept), "kept {kept:.4} of the wave");
+    // The stream itself is uniform, and so stays.
+    let u = &s.smog.vel[0].data;
+    assert!(
+        u.iter().all(|&u| (u - speed).abs() < 1e-5),
+        "the stream changed"
+    );
+}
+
 #[test]
 fn still_smog_falls_at_the_settling_speed_and_ends_as_dust_on_the_floor() {
     let dx = 0.01;

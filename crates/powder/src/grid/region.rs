@@ -79,21 +79,44 @@ fn for_each_run_row<T: Send>(
     run: impl Fn(usize, usize) -> (usize, usize) + Sync,
     f: impl Fn(usize, [usize; 3], &mut [T]) + Sync,
 ) {
+    let mut none = vec![(); data.len()];
+    for_each_run_row2(data, &mut none, dims, r, run, |i, node, row, _| {
+        f(i, node, row)
+    });
+}
+
+/// As `for_each_run_row` on two arrays of the same layout at once.
+fn for_each_run_row2<A: Send, B: Send>(
+    a: &mut [A],
+    b: &mut [B],
+    dims: [usize; 3],
+    r: Region,
+    run: impl Fn(usize, usize) -> (usize, usize) + Sync,
+    f: impl Fn(usize, [usize; 3], &mut [A], &mut [B]) + Sync,
+) {
     if r.is_empty() {
         return;
     }
     let slab = dims[0] * dims[1];
-    data[r.lo[2] * slab..r.hi[2] * slab]
+    let planes = r.lo[2] * slab..r.hi[2] * slab;
+    a[planes.clone()]
         .par_chunks_mut(slab)
+        .zip(b[planes].par_chunks_mut(slab))
         .enumerate()
-        .for_each(|(dk, plane)| {
+        .for_each(|(dk, (pa, pb))| {
             let k = r.lo[2] + dk;
             for j in r.lo[1]..r.hi[1] {
                 let (lo, hi) = run(j, k);
                 let (lo, hi) = (lo.max(r.lo[0]), hi.min(r.hi[0]));
                 if lo < hi {
                     let l = lo + dims[0] * j;
-                    f(l + k * slab, [lo, j, k], &mut plane[l..l + (hi - lo)]);
+                    let span = l..l + (hi - lo);
+                    f(
+                        l + k * slab,
+                        [lo, j, k],
+                        &mut pa[span.clone()],
+                        &mut pb[span],
+                    );
                 }
             }
         });
@@ -234,6 +257,19 @@ impl RowSpans {
         f: impl Fn(usize, [usize; 3], &mut [T]) + Sync,
     ) {
         for_each_run_row(data, dims, r, |j, k| self.row(lattice, j, k), f);
+    }
+
+    /// As [`RowSpans::for_each_row`] on two arrays of the same layout at once.
+    pub fn for_each_row2<A: Send, B: Send>(
+        &self,
+        a: &mut [A],
+        b: &mut [B],
+        lattice: Option<usize>,
+        dims: [usize; 3],
+        r: Region,
+        f: impl Fn(usize, [usize; 3], &mut [A], &mut [B]) + Sync,
+    ) {
+        for_each_run_row2(a, b, dims, r, |j, k| self.row(lattice, j, k), f);
     }
 
     /// The nodes of `r` on lattice `lattice` within the runs, in parallel.
