@@ -107,7 +107,14 @@ impl Simulation {
     }
 
     /// Advances one output frame of `1 / fps` seconds; a frame is a whole number of substeps.
+    ///
+    /// Runs on a rayon worker: called from outside the pool, each of the step's hundreds of
+    /// parallel loops would be injected into it and waited for across threads.
     pub fn step_frame(&mut self) -> FrameReport {
+        rayon::scope(|_| self.step_frame_on_worker())
+    }
+
+    fn step_frame_on_worker(&mut self) -> FrameReport {
         let frame_dt = 1.0 / self.params.time.fps as f64;
         let end = (self.frame as f64 + 1.0) * frame_dt;
         let mut report = FrameReport {
