@@ -182,7 +182,22 @@ impl PoissonSolver {
     /// (see the crate docs). A non-finite `b` gives `x = 0` and an infinite residual.
     ///
     /// Allocates nothing once the first call has sized the sealed-region bookkeeping.
+    ///
+    /// Runs on a rayon worker: called from outside the pool, every parallel kernel would
+    /// otherwise be injected into it and waited for across threads, some 50 wake-ups per
+    /// iteration (a third of the solve's CPU time at one thread on a 64^3 grid).
     pub fn solve(
+        &mut self,
+        cells: &[Cell],
+        b: &[f64],
+        x: &mut [f64],
+        tolerance: f64,
+        max_iterations: u32,
+    ) -> SolveStats {
+        rayon::scope(|_| self.solve_on_worker(cells, b, x, tolerance, max_iterations))
+    }
+
+    fn solve_on_worker(
         &mut self,
         cells: &[Cell],
         b: &[f64],

@@ -39,7 +39,21 @@ pub fn divergence(grid: &MacGrid, c: usize) -> f32 {
 /// is `dx^2` times the negative of the usual one) and subtracts `dt / rho grad p` from
 /// every face that has a Material side and no Solid side. Warm-starts from the last
 /// pressure. `density` is the continuum's density, kg/m^3.
+///
+/// Runs on a rayon worker, so that its parallel loops (and the solver's) are not each
+/// injected into the pool from outside and waited for across threads.
 pub fn project(
+    grid: &mut MacGrid,
+    proj: &mut Projection,
+    density: f32,
+    dt: f32,
+    tolerance: f64,
+    max_iterations: u32,
+) -> SolveStats {
+    rayon::scope(|_| project_on_worker(grid, proj, density, dt, tolerance, max_iterations))
+}
+
+fn project_on_worker(
     grid: &mut MacGrid,
     proj: &mut Projection,
     density: f32,
