@@ -1055,7 +1055,7 @@ fn cell_stride(n: [usize; 3], a: usize) -> usize {
 /// The velocity at face `f` of lattice `a`: its own component, and the mean of the four
 /// nearest faces of each other lattice (what trilinear interpolation gives there, with
 /// the same clamping at walls).
-#[inline]
+#[inline(always)]
 fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
     let mut out = Vec3::ZERO;
     out[a] = vel[a].at(f[0], f[1], f[2]);
