@@ -9,10 +9,10 @@
 //! ```
 //!
 //! Prints the best of 10 runs of each kernel (or of `KERNEL` alone), in CPU ms. The smog
-//! kernels start from the checkpoint's state each time; the grain stages (`sort`, `p2g`,
-//! `pressure`, `granular`, `decide`, `g2p`) run after one substep, so that the grid holds
-//! that substep's velocities. `pressure` starts each run from a fresh solver, as a
-//! substep whose cells changed does.
+//! kernels start from the checkpoint's state each time; the grain stages (`advect`, `sort`,
+//! `p2g`, `pressure`, `granular`, `friction`, `extrapolate`, `decide`, `g2p`) run after one
+//! substep, so that the grid holds that substep's velocities. `pressure` starts each run
+//! from a fresh solver, as a substep whose cells changed does.
 
 use powder::smog::SmogField;
 use powder::Simulation;
@@ -114,7 +114,17 @@ fn main() -> Result<(), Box<dyn Error>> {
         }
     }
     drop(kernels);
-    let grain_kernels = ["decide", "g2p", "sort", "p2g", "pressure", "granular"];
+    let grain_kernels = [
+        "advect",
+        "decide",
+        "g2p",
+        "sort",
+        "p2g",
+        "pressure",
+        "granular",
+        "friction",
+        "extrapolate",
+    ];
     if only.is_none_or(|o| grain_kernels.contains(&o)) {
         powder::step::substep(&mut sim, dt);
         grain_stages(&sim, dt, only);
@@ -127,6 +137,23 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
     use powder::transfer::{self, P2gScratch, SortScratch};
     let want = |k: &str| only.is_none_or(|o| o == k);
     let report = |k: &str, t: f64| println!("{k:>16}: {t:8.2} ms");
+    if want("advect") {
+        // Alg. 1 line 1 of the next substep, on this one's particles and solids.
+        let time = sim.time as f32;
+        let t = best(
+            || sim.particles.clone(),
+            |p| {
+                std::hint::black_box(powder::boundary::advect_particles(
+                    p,
+                    &sim.grid,
+                    &sim.colliders,
+                    time + dt,
+                    dt,
+                ));
+            },
+        );
+        report("advect", t);
+    }
     let mut particles = sim.particles.clone();
     let mut grid = sim.grid.clone();
     let (mut cell_start, mut sort) = (Vec::new(), SortScratch::default());
@@ -167,8 +194,8 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
         report("pressure", t);
     }
     project(&mut grid);
+    let material = &sim.params.material;
     if want("granular") {
-        let material = &sim.params.material;
         let t = best(
             || (grid.clone(), powder::granular::GranularScratch::default()),
             |(g, scratch)| {
@@ -176,6 +203,20 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
             },
         );
         report("granular", t);
+    }
+    let mut granular = powder::granular::GranularScratch::default();
+    powder::granular::apply(&mut grid, &mut granular, material, dt);
+    if want("friction") {
+        let t = best(
+            || grid.clone(),
+            |g| powder::boundary::apply_friction(g, granular.groups(), rho, dt),
+        );
+        report("friction", t);
+    }
+    powder::boundary::apply_friction(&mut grid, granular.groups(), rho, dt);
+    if want("extrapolate") {
+        let t = best(|| grid.clone(), powder::boundary::extrapolate_velocity);
+        report("extrapolate", t);
     }
     let rules = sim.params.transition.clone();
     let grain_mass = sim.params.material.grain_mass(sim.grid.dx);
