@@ -8,7 +8,7 @@
 //!     scenes/throwing.toml /tmp/ck/checkpoint.bin [KERNEL]
 //! ```
 //!
-//! Prints the best of 10 runs of each kernel (or of `KERNEL` alone), in CPU ms. The smog
+//! Prints the best of 10 runs (`KERNEL_RUNS`) of each kernel (or of `KERNEL` alone), in CPU ms. The smog
 //! kernels start from the checkpoint's state each time; the grain stages (`advect`, `sort`,
 //! `p2g`, `pressure`, `granular`, `friction`, `extrapolate`, `decide`, `g2p`) run after one
 //! substep, so that the grid holds that substep's velocities. `pressure` starts each run
@@ -20,7 +20,14 @@ use powder_scene::Scene;
 use std::error::Error;
 use std::path::Path;
 
-const RUNS: usize = 10;
+/// Runs per kernel; `KERNEL_RUNS` sets more, for a profiler to see the kernel above the
+/// setup.
+fn runs() -> usize {
+    std::env::var("KERNEL_RUNS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(10)
+}
 
 /// CPU time of the whole process, ms (all threads).
 fn cpu_ms() -> f64 {
@@ -33,9 +40,9 @@ fn cpu_ms() -> f64 {
     t.tv_sec as f64 * 1e3 + t.tv_nsec as f64 * 1e-6
 }
 
-/// Best CPU time of `RUNS` calls of `f`, each on a fresh `setup()`.
+/// Best CPU time of `runs()` calls of `f`, each on a fresh `setup()`.
 fn best<S>(setup: impl Fn() -> S, mut f: impl FnMut(&mut S)) -> f64 {
-    (0..RUNS)
+    (0..runs())
         .map(|_| {
             let mut s = setup();
             let t0 = cpu_ms();
@@ -195,16 +202,19 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
     }
     project(&mut grid);
     let material = &sim.params.material;
+    // The scratch as a substep finds it: sized, and set by the last substep (here this
+    // one's cells) for `apply` to clear.
+    let mut granular = powder::granular::GranularScratch::default();
+    powder::granular::apply(&mut grid.clone(), &mut granular, material, dt);
     if want("granular") {
         let t = best(
-            || (grid.clone(), powder::granular::GranularScratch::default()),
+            || (grid.clone(), granular.clone()),
             |(g, scratch)| {
                 std::hint::black_box(powder::granular::apply(g, scratch, material, dt));
             },
         );
         report("granular", t);
     }
-    let mut granular = powder::granular::GranularScratch::default();
     powder::granular::apply(&mut grid, &mut granular, material, dt);
     if want("friction") {
         let t = best(

@@ -34,7 +34,7 @@ pub fn frobenius(s: &Sym) -> f32 {
 pub const NO_GROUP: u32 = u32::MAX;
 
 /// Buffers reused across steps.
-#[derive(Default)]
+#[derive(Clone, Default)]
 pub struct GranularScratch {
     rigid: Vec<bool>,
     sigma: Vec<Sym>,
