@@ -3,7 +3,7 @@
 //! 6-connected rigid cells move as rigid bodies, the rest feel the frictional stress.
 
 use crate::grid::region::RowSpans;
-use crate::grid::{Label, MacGrid};
+use crate::grid::{face_dims, Label, MacGrid};
 use crate::params::Material;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -60,34 +60,62 @@ pub struct GranularReport {
     pub groups: u32,
 }
 
+/// Strides of the cells and of the face lattices: the kernels find neighbours by offsets,
+/// not by coordinates.
+#[derive(Clone, Copy)]
+struct Strides {
+    /// Of the cells along x, y, z.
+    cell: [usize; 3],
+    /// `face[a][b]`: of lattice `a` along axis `b`.
+    face: [[usize; 3]; 3],
+}
+
+impl Strides {
+    fn new(n: [usize; 3]) -> Self {
+        let face = [0, 1, 2].map(|a| {
+            let d = face_dims(n, a);
+            [1, d[0], d[0] * d[1]]
+        });
+        Self {
+            cell: [1, n[0], n[0] * n[1]],
+            face,
+        }
+    }
+}
+
 /// Eq. 7: `D = (grad u + grad u^T) / 2` at the centre of cell `c`, by central differences
 /// over Material neighbours (one-sided where a neighbour is not Material, so the free
 /// surface and the walls add no false shear).
 pub fn strain_rate(g: &MacGrid, c: [usize; 3]) -> Sym {
+    let faces = [0, 1, 2].map(|a| g.vel[a].idx(c[0], c[1], c[2]));
+    strain_rate_at(g, &Strides::new(g.n), g.cell(c[0], c[1], c[2]), c, faces)
+}
+
+/// [`strain_rate`] of the cell of index `c` and coordinates `ijk`, whose low face on
+/// lattice `a` is node `faces[a]`.
+#[inline]
+fn strain_rate_at(g: &MacGrid, st: &Strides, c: usize, ijk: [usize; 3], faces: [usize; 3]) -> Sym {
     let inv_dx = 1.0 / g.dx;
+    // Whether the neighbours below and above along each axis are Material.
+    let material = [0, 1, 2].map(|b| {
+        let lo = ijk[b] > 0 && g.label[c - st.cell[b]] == Label::Fluid;
+        let up = ijk[b] + 1 < g.n[b] && g.label[c + st.cell[b]] == Label::Fluid;
+        (lo, up)
+    });
     let mut grad = [[0.0f32; 3]; 3]; // grad[a][b] = d u_a / d x_b
     for a in 0..3 {
-        let f = &g.vel[a];
-        let mut hi = c;
-        hi[a] += 1;
-        grad[a][a] = (f.at(hi[0], hi[1], hi[2]) - f.at(c[0], c[1], c[2])) * inv_dx;
-        for b in (0..3).filter(|&b| b != a) {
-            let centre = |q: [usize; 3]| crate::boundary::cell_centre(g, a, q);
-            let material = |q: [usize; 3]| g.label[g.cell(q[0], q[1], q[2])] == Label::Fluid;
-            let mut lo = c;
-            let mut up = c;
-            let has_lo = c[b] > 0 && {
-                lo[b] -= 1;
-                material(lo)
-            };
-            let has_up = c[b] + 1 < g.n[b] && {
-                up[b] += 1;
-                material(up)
-            };
-            grad[a][b] = match (has_lo, has_up) {
-                (true, true) => (centre(up) - centre(lo)) * 0.5 * inv_dx,
-                (true, false) => (centre(c) - centre(lo)) * inv_dx,
-                (false, true) => (centre(up) - centre(c)) * inv_dx,
+        let (u, s, f) = (&g.vel[a].data, st.face[a], faces[a]);
+        grad[a][a] = (u[f + s[a]] - u[f]) * inv_dx;
+        // Component `a` at the centre of the cell whose low face is node `q`.
+        let centre = |q: usize| 0.5 * (u[q] + u[q + s[a]]);
+        for b in 0..3 {
+            if b == a {
+                continue;
+            }
+            grad[a][b] = match material[b] {
+                (true, true) => (centre(f + s[b]) - centre(f - s[b])) * 0.5 * inv_dx,
+                (true, false) => (centre(f) - centre(f - s[b])) * inv_dx,
+                (false, true) => (centre(f + s[b]) - centre(f)) * inv_dx,
                 (false, false) => 0.0,
             };
         }
@@ -132,26 +160,33 @@ pub fn apply(
     // Eq. 8-10: frictional and rigid stress, and the yield test.
     {
         let g = &*grid;
+        let st = Strides::new(g.n);
         let (rigid, sigma) = (&mut scratch.rigid, &mut scratch.sigma);
-        fluid.for_each_cell2(rigid, sigma, |c, rigid, sigma| {
-            if g.label[c] != Label::Fluid {
-                return;
-            }
-            let d = strain_rate(g, g.cell_coords(c));
-            let norm_d = frobenius(&d);
-            let p = g.pressure[c].max(0.0);
-            // |sigma_rigid|_F = rho |D|_F dx^2 / dt; friction supplies up to sqrt(3) sin(phi) p + c.
-            let rigid_scale = rho * dx * dx / dt;
-            // Signs: Eq. 12 adds `dt / rho div(sigma)`, and for that to resist deformation
-            // (as friction must) the stress points along +D. The paper's minus signs in
-            // Eq. 8-9 belong to Zhu and Bridson's opposite stress convention; taken with
-            // Eq. 12 as printed they would speed shear up. Only magnitudes enter Eq. 10.
-            if rigid_scale * norm_d <= 3f32.sqrt() * sin_phi * p + material.cohesion {
-                *rigid = true;
-                *sigma = d.map(|x| rigid_scale * x);
-            } else if norm_d > 0.0 && p > 0.0 {
-                let s = sin_phi * p / (norm_d * (1.0f32 / 3.0).sqrt());
-                *sigma = d.map(|x| s * x);
+        fluid.for_each_cell_row2(rigid, sigma, |c0, [i0, j, k], rigid, sigma| {
+            let faces0 = [0, 1, 2].map(|a| g.vel[a].idx(i0, j, k));
+            for (q, (rigid, sigma)) in rigid.iter_mut().zip(sigma).enumerate() {
+                let c = c0 + q;
+                if g.label[c] != Label::Fluid {
+                    continue;
+                }
+                let d = strain_rate_at(g, &st, c, [i0 + q, j, k], faces0.map(|f| f + q));
+                let norm_d = frobenius(&d);
+                let p = g.pressure[c].max(0.0);
+                // |sigma_rigid|_F = rho |D|_F dx^2 / dt; friction supplies up to
+                // sqrt(3) sin(phi) p + c.
+                let rigid_scale = rho * dx * dx / dt;
+                // Signs: Eq. 12 adds `dt / rho div(sigma)`, and for that to resist
+                // deformation (as friction must) the stress points along +D. The paper's
+                // minus signs in Eq. 8-9 belong to Zhu and Bridson's opposite stress
+                // convention; taken with Eq. 12 as printed they would speed shear up. Only
+                // magnitudes enter Eq. 10.
+                if rigid_scale * norm_d <= 3f32.sqrt() * sin_phi * p + material.cohesion {
+                    *rigid = true;
+                    *sigma = d.map(|x| rigid_scale * x);
+                } else if norm_d > 0.0 && p > 0.0 {
+                    let s = sin_phi * p / (norm_d * (1.0f32 / 3.0).sqrt());
+                    *sigma = d.map(|x| s * x);
+                }
             }
         });
     }

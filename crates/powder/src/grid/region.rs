@@ -363,6 +363,22 @@ impl RowSpans {
         b: &mut [B],
         f: impl Fn(usize, &mut A, &mut B) + Sync,
     ) {
+        self.for_each_cell_row2(a, b, |c, _, ra, rb| {
+            for (q, (va, vb)) in ra.iter_mut().zip(rb).enumerate() {
+                f(c + q, va, vb);
+            }
+        });
+    }
+
+    /// As [`RowSpans::for_each_cell2`], but `f(index, cell, run_a, run_b)` takes each
+    /// row's run at once (`run_a[q]` is the cell `q` after `cell` along x, at `index + q`):
+    /// for kernels that find neighbours by offsets.
+    pub fn for_each_cell_row2<A: Send, B: Send>(
+        &self,
+        a: &mut [A],
+        b: &mut [B],
+        f: impl Fn(usize, [usize; 3], &mut [A], &mut [B]) + Sync,
+    ) {
         let (nx, ny) = (self.n[0], self.n[1]);
         a.par_chunks_mut(nx * ny)
             .zip(b.par_chunks_mut(nx * ny))
@@ -370,9 +386,10 @@ impl RowSpans {
             .enumerate()
             .for_each(|(k, ((pa, pb), rows))| {
                 for (j, &[lo, hi]) in rows.iter().enumerate() {
-                    let l = nx * j;
-                    for i in lo as usize..hi as usize {
-                        f(l + i + nx * ny * k, &mut pa[l + i], &mut pb[l + i]);
+                    let (l, h) = (nx * j + lo as usize, nx * j + hi as usize);
+                    if l < h {
+                        let (ra, rb) = (&mut pa[l..h], &mut pb[l..h]);
+                        f(l + nx * ny * k, [lo as usize, j, k], ra, rb);
                     }
                 }
             });
