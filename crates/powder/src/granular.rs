@@ -256,34 +256,94 @@ fn flood_fill(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
 /// solid (whose velocity it keeps).
 #[inline]
 pub fn face_group(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3]) -> u32 {
-    let ids = side_groups(g, group, a, f);
-    // Most faces have no rigid side: no need for their labels.
-    if ids == [NO_GROUP; 2] {
-        return NO_GROUP;
+    FaceRow::new(g, a, f[1], f[2]).group(g, group, f[0])
+}
+
+/// The cells either side of the faces `i` of row `(j, k)` of lattice `a`, by offsets: the
+/// cell above face `i` is `base + i`, the one below `base + i - step`, where inside.
+#[derive(Clone, Copy)]
+pub(crate) struct FaceRow {
+    a: usize,
+    base: usize,
+    step: usize,
+    /// The row's coordinate along `a` (unused for `a = 0`, where it is `i`).
+    along: usize,
+    n_a: usize,
+    /// Beyond the grid below and above along `a`: Solid for a wall, Air for an open side.
+    beyond: [Label; 2],
+}
+
+impl FaceRow {
+    #[inline]
+    pub(crate) fn new(g: &MacGrid, a: usize, j: usize, k: usize) -> Self {
+        let n = g.n;
+        let beyond = |side: usize| {
+            if g.open[side] {
+                Label::Air
+            } else {
+                Label::Solid
+            }
+        };
+        Self {
+            a,
+            base: n[0] * (j + n[1] * k),
+            step: [1, n[0], n[0] * n[1]][a],
+            along: [0, j, k][a],
+            n_a: n[a],
+            beyond: [beyond(2 * a), beyond(2 * a + 1)],
+        }
     }
-    let (lo, hi) = g.face_sides(a, f);
-    face_group_of(ids, lo, hi)
+
+    #[inline]
+    fn along(&self, i: usize) -> usize {
+        if self.a == 0 {
+            i
+        } else {
+            self.along
+        }
+    }
+
+    /// The cell above face `i`, if inside the grid.
+    #[inline]
+    pub(crate) fn above(&self, i: usize) -> Option<usize> {
+        (self.along(i) < self.n_a).then_some(self.base + i)
+    }
+
+    /// The cell below face `i`, if inside the grid.
+    #[inline]
+    pub(crate) fn below(&self, i: usize) -> Option<usize> {
+        (self.along(i) > 0).then(|| self.base + i - self.step)
+    }
+
+    /// [`MacGrid::face_sides`] of face `i`.
+    #[inline]
+    pub(crate) fn sides(&self, label: &[Label], i: usize) -> (Label, Label) {
+        let lo = self.below(i).map_or(self.beyond[0], |c| label[c]);
+        let hi = self.above(i).map_or(self.beyond[1], |c| label[c]);
+        (lo, hi)
+    }
+
+    /// Groups of the cells above and below face `i` (`NO_GROUP` beyond the grid).
+    #[inline]
+    fn groups(&self, group: &[u32], i: usize) -> [u32; 2] {
+        let side = |c: Option<usize>| c.map_or(NO_GROUP, |c| group[c]);
+        [side(self.above(i)), side(self.below(i))]
+    }
+
+    /// [`face_group`] of face `i`.
+    #[inline]
+    pub(crate) fn group(&self, g: &MacGrid, group: &[u32], i: usize) -> u32 {
+        let ids = self.groups(group, i);
+        // Most faces have no rigid side: no need for their labels.
+        if ids == [NO_GROUP; 2] {
+            return NO_GROUP;
+        }
+        let (lo, hi) = self.sides(&g.label, i);
+        face_group_of(ids, lo, hi)
+    }
 }
 
-/// Groups of the cells above and below face `f` of lattice `a` (`NO_GROUP` beyond the grid).
-#[inline]
-fn side_groups(g: &MacGrid, group: &[u32], a: usize, f: [usize; 3]) -> [u32; 2] {
-    let above = if f[a] < g.n[a] {
-        group[g.cell(f[0], f[1], f[2])]
-    } else {
-        NO_GROUP
-    };
-    let below = if f[a] > 0 {
-        let mut c = f;
-        c[a] -= 1;
-        group[g.cell(c[0], c[1], c[2])]
-    } else {
-        NO_GROUP
-    };
-    [above, below]
-}
-
-/// [`face_group`] from the face's [`side_groups`] and its sides `lo`, `hi`.
+/// [`face_group`] from the face's [`FaceRow::groups`] and its sides `lo`, `hi`.
 #[inline]
 fn face_group_of([above, below]: [u32; 2], lo: Label, hi: Label) -> u32 {
     if lo == Label::Solid || hi == Label::Solid {
@@ -322,6 +382,14 @@ struct Contact {
     pinned: f64,
     /// Normal velocity of the solid at the face, m/s (moving colliders).
     solid_u: f32,
+}
+
+/// A face of a rigid group, found by the sums for the projection to set.
+struct RigidFace {
+    idx: usize,
+    group: u32,
+    /// Offset from the group's reference point, m.
+    r: Vec3,
 }
 
 /// z-slabs per block of the group sums.
@@ -365,7 +433,7 @@ impl GroupSums {
 }
 
 /// The sums over the faces of lattice `a` in z-slabs `k0..k1` (only faces of the runs
-/// `fluid` of the Material cells can have a rigid side).
+/// `fluid` of the Material cells can have a rigid side), and the faces of the groups there.
 #[allow(clippy::too_many_arguments)]
 fn sum_faces(
     grid: &MacGrid,
@@ -376,24 +444,27 @@ fn sum_faces(
     a: usize,
     k0: usize,
     k1: usize,
-) -> GroupSums {
+) -> (GroupSums, Vec<RigidFace>) {
     let mut out = GroupSums::new(ng);
+    let mut faces = Vec::new();
     let off = crate::grid::face_offset(a);
     let r = grid.active_faces(a);
     for k in k0.max(r.lo[2])..k1.min(r.hi[2]) {
         for j in r.lo[1]..r.hi[1] {
             let (lo, hi) = fluid.row(Some(a), j, k);
+            let row = FaceRow::new(grid, a, j, k);
+            let row_idx = grid.vel[a].idx(0, j, k);
             for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
-                let f = [i, j, k];
-                let pos = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx;
-                let idx = grid.vel[a].idx(i, j, k);
-                let m = grid.mass[a].data[idx] as f64;
                 // A face with no rigid side is neither in a group nor a contact.
-                let ids = side_groups(grid, group, a, f);
+                let ids = row.groups(group, i);
                 if ids == [NO_GROUP; 2] {
                     continue;
                 }
-                let (lo, hi) = grid.face_sides(a, f);
+                let f = [i, j, k];
+                let pos = (Vec3::new(i as f32, j as f32, k as f32) + off) * grid.dx;
+                let idx = row_idx + i;
+                let m = grid.mass[a].data[idx] as f64;
+                let (lo, hi) = row.sides(&grid.label, i);
                 let id = face_group_of(ids, lo, hi);
                 if id == NO_GROUP {
                     // Only a face between Material and a solid can be a contact.
@@ -413,10 +484,12 @@ fn sum_faces(
                     }
                     continue;
                 }
+                let r = pos - refs[id as usize];
+                faces.push(RigidFace { idx, group: id, r });
                 if m == 0.0 {
                     continue;
                 }
-                let phi = basis(a, pos - refs[id as usize]);
+                let phi = basis(a, r);
                 let u = grid.vel[a].data[idx] as f64;
                 out.old_momentum[id as usize][a] += m * grid.vel_old[a].data[idx] as f64;
                 let (gm, rh) = (&mut out.gram[id as usize], &mut out.rhs[id as usize]);
@@ -432,7 +505,7 @@ fn sum_faces(
             }
         }
     }
-    out
+    (out, faces)
 }
 
 /// Eq. 11: each group's face velocities become the rigid motion `u_bar + omega x (x - x_bar)`
@@ -466,18 +539,21 @@ fn project_rigid_groups(
                 .map(move |b| (a, b * SUM_BLOCK, ((b + 1) * SUM_BLOCK).min(nz)))
         })
         .collect();
-    let sums: Vec<GroupSums> = if ng <= DENSE_GROUPS {
-        blocks
-            .par_iter()
-            .map(|&(a, k0, k1)| sum_faces(grid, fluid, group, refs, ng, a, k0, k1))
-            .collect()
+    let sum =
+        |&(a, k0, k1): &(usize, usize, usize)| sum_faces(grid, fluid, group, refs, ng, a, k0, k1);
+    let (sums, faces): (Vec<GroupSums>, Vec<Vec<RigidFace>>) = if ng <= DENSE_GROUPS {
+        blocks.par_iter().map(sum).unzip()
     } else {
-        vec![blocks
+        let mut acc = GroupSums::new(ng);
+        let faces = blocks
             .iter()
-            .fold(GroupSums::new(ng), |mut acc, &(a, k0, k1)| {
-                acc.add(sum_faces(grid, fluid, group, refs, ng, a, k0, k1));
-                acc
-            })]
+            .map(|b| {
+                let (s, faces) = sum(b);
+                acc.add(s);
+                faces
+            })
+            .collect();
+        (vec![acc], faces)
     };
     let mut total = GroupSums::new(ng);
     for s in sums {
@@ -568,24 +644,29 @@ fn project_rigid_groups(
         }
     }
 
+    // The groups' faces, block by block (`blocks` are in lattice order, and each lattice's
+    // are its consecutive chunks of `SUM_BLOCK` slabs).
+    let mut faces = faces.iter();
     for a in 0..3 {
-        let dims = grid.vel[a].dims;
-        let off = crate::grid::face_offset(a);
-        let mut vel = std::mem::take(&mut grid.vel[a].data);
-        let g = &*grid;
+        let field = &mut grid.vel[a];
+        let chunk = SUM_BLOCK * field.slab();
+        let lists: Vec<_> = faces
+            .by_ref()
+            .take(field.dims[2].div_ceil(SUM_BLOCK))
+            .collect();
         let motion = &motion;
-        fluid.for_each(&mut vel, Some(a), dims, g.active_faces(a), |_, f, u| {
-            let id = face_group(g, group, a, f);
-            if id == NO_GROUP {
-                return;
-            }
-            let [i, j, k] = f;
-            let r = (Vec3::new(i as f32, j as f32, k as f32) + off) * g.dx - refs[id as usize];
-            let phi = basis(a, r);
-            let sol = &motion[id as usize];
-            *u = (0..6).map(|p| phi[p] * sol[p]).sum::<f64>() as f32;
-        });
-        grid.vel[a].data = vel;
+        field
+            .data
+            .par_chunks_mut(chunk)
+            .zip(lists)
+            .enumerate()
+            .for_each(|(b, (vel, list))| {
+                for f in list {
+                    let phi = basis(a, f.r);
+                    let sol = &motion[f.group as usize];
+                    vel[f.idx - b * chunk] = (0..6).map(|p| phi[p] * sol[p]).sum::<f64>() as f32;
+                }
+            });
     }
 }
 
@@ -719,15 +800,15 @@ fn apply_frictional_stress(
                 0.0
             }
         };
-        fluid.for_each(&mut vel, Some(a), dims, g.active_faces(a), |_, f, u| {
-            let (lo, hi) = g.face_sides(a, f);
+        let stress = |f: [usize; 3], row: &FaceRow, u: &mut f32| {
+            let (lo, hi) = row.sides(&g.label, f[0]);
             if lo == Label::Solid
                 || hi == Label::Solid
                 || (lo != Label::Fluid && hi != Label::Fluid)
             {
                 return;
             }
-            if face_group_of(side_groups(g, group, a, f), lo, hi) != NO_GROUP {
+            if face_group_of(row.groups(group, f[0]), lo, hi) != NO_GROUP {
                 return;
             }
             // The cells above (`h`, at `f`) and below (`l`) the face; on lattice `a` the
@@ -751,6 +832,12 @@ fn apply_frictional_stress(
                 div += (up - down) * inv_dx;
             }
             *u += k * div;
+        };
+        fluid.for_each_row(&mut vel, Some(a), dims, g.active_faces(a), |_, f, us| {
+            let row = FaceRow::new(g, a, f[1], f[2]);
+            for (q, u) in us.iter_mut().enumerate() {
+                stress([f[0] + q, f[1], f[2]], &row, u);
+            }
         });
         grid.vel[a].data = vel;
     }
