@@ -1,7 +1,7 @@
 //! Boundary conditions: particles kept out of solids and inside the walls, material that
 //! leaves through open sides, solid faces, and the Coulomb friction of Eq. 18.
 
-use crate::granular::{face_group, NO_GROUP};
+use crate::granular::{FaceRow, NO_GROUP};
 use crate::grid::region::RowSpans;
 use crate::grid::{Label, MacGrid};
 use crate::particles::Particles;
@@ -286,74 +286,92 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         }
         (fac, solid_v)
     };
-    // The factors of the cells of the Material runs, run after run.
+    // The factors of the cells of the Material runs, plane by plane and run after run,
+    // with where each row's run starts in its plane's.
     let fluid = &g.material;
     let ny = n[1];
-    let rows = n[1] * n[2];
-    let mut start = vec![0usize; rows + 1];
-    for r in 0..rows {
-        let (lo, hi) = fluid.row(None, r % ny, r / ny);
-        start[r + 1] = start[r] + (hi - lo);
-    }
-    let factors: Vec<([f32; 3], Vec3)> = (0..rows)
+    let planes: Vec<Vec<([f32; 3], Vec3)>> = (0..n[2])
         .into_par_iter()
-        .flat_map_iter(|r| {
-            let (j, k) = (r % ny, r / ny);
-            let (lo, hi) = fluid.row(None, j, k);
-            (lo..hi).map(move |i| factor([i, j, k]))
+        .map(|k| {
+            let mut plane = Vec::new();
+            for j in 0..ny {
+                let (lo, hi) = fluid.row(None, j, k);
+                plane.extend((lo..hi).map(|i| factor([i, j, k])));
+            }
+            plane
         })
         .collect();
-    let factors = |c: [usize; 3]| {
-        let r = c[1] + ny * c[2];
-        let (lo, hi) = fluid.row(None, c[1], c[2]);
-        if (lo..hi).contains(&c[0]) {
-            factors[start[r] + c[0] - lo]
-        } else {
-            ([1.0; 3], Vec3::ZERO)
+    let mut start = vec![0usize; ny * n[2]];
+    for k in 0..n[2] {
+        let mut s = 0;
+        for j in 0..ny {
+            start[j + ny * k] = s;
+            let (lo, hi) = fluid.row(None, j, k);
+            s += hi - lo;
         }
+    }
+    // The factors of row `(j, k)` of cells, the first being that of cell `lo`.
+    let cell_row = |fluid: &RowSpans, j: usize, k: usize| {
+        let (lo, hi) = fluid.row(None, j, k);
+        let s = start[j + ny * k];
+        (lo, s..s + (hi - lo))
     };
-    // Per face: the smaller factor of the two cells it separates, with that cell's solid.
-    let face_factor = |a: usize, f: [usize; 3]| {
-        let mut best = (1.0f32, 0.0f32);
-        let mut consider = |c: [usize; 3]| {
-            let (fac, us) = factors(c);
-            if fac[a] < best.0 {
-                best = (fac[a], us[a]);
-            }
-        };
-        if f[a] > 0 {
-            let mut lo = f;
-            lo[a] -= 1;
-            consider(lo);
-        }
-        if f[a] < n[a] {
-            consider(f);
-        }
-        best
-    };
+    type Run<'a> = (usize, &'a [([f32; 3], Vec3)]);
     // Only faces of Material cells have a factor below 1. Faces of rigid groups had their
-    // friction as bodies (`granular`).
-    // The factors read the velocities before friction: all changes are found, then made.
-    let changes: [Vec<(usize, f32)>; 3] = [0, 1, 2].map(|a| {
-        let vel = &g.vel[a];
-        fluid
-            .nodes(Some(a), g.active_faces(a))
-            .filter_map(|f| {
-                // The group lookup only where friction acts.
-                let (s, us) = face_factor(a, f);
-                if s < 1.0 && face_group(g, group, a, f) == NO_GROUP {
-                    let idx = vel.idx(f[0], f[1], f[2]);
-                    Some((idx, us + (vel.data[idx] - us) * s))
+    // friction as bodies (`granular`). The factors were found from the velocities before
+    // friction, and a face reads only its own: each changes in place.
+    for a in 0..3 {
+        let dims = grid.vel[a].dims;
+        let mut vel = std::mem::take(&mut grid.vel[a].data);
+        let g = &*grid;
+        g.material
+            .for_each_row(&mut vel, Some(a), dims, g.active_faces(a), |_, f, us| {
+                let [i0, j, k] = f;
+                // The cell rows below and above the faces, with the shift in x of the
+                // one below (for `a = 0`, the faces' own `i` tells where there is none).
+                let along = if a == 0 { 1 } else { f[a] };
+                let run = |j: usize, k: usize| -> Run {
+                    let (lo, r) = cell_row(&g.material, j, k);
+                    (lo, &planes[k][r])
+                };
+                let below = match a {
+                    _ if along == 0 => (0, &[][..]),
+                    0 => run(j, k),
+                    1 => run(j - 1, k),
+                    _ => run(j, k - 1),
+                };
+                let above = if a == 0 || along < n[a] {
+                    run(j, k)
                 } else {
-                    None
+                    (0, &[][..])
+                };
+                let shift = usize::from(a == 0);
+                let row = FaceRow::new(g, a, j, k);
+                for (q, u) in us.iter_mut().enumerate() {
+                    let i = i0 + q;
+                    // The smaller factor of the two cells the face separates (the one
+                    // below on a tie), with that cell's solid; cells outside the runs
+                    // have 1.
+                    let mut best = (1.0f32, 0.0f32);
+                    let mut consider = |(lo, run): Run, c: usize| {
+                        if let Some((fac, us)) = c.checked_sub(lo).and_then(|q| run.get(q)) {
+                            if fac[a] < best.0 {
+                                best = (fac[a], us[a]);
+                            }
+                        }
+                    };
+                    if a != 0 || i > 0 {
+                        consider(below, i.wrapping_sub(shift));
+                    }
+                    consider(above, i);
+                    let (s, us) = best;
+                    // The group lookup only where friction acts.
+                    if s < 1.0 && row.group(g, group, i) == NO_GROUP {
+                        *u = us + (*u - us) * s;
+                    }
                 }
-            })
-            .collect()
-    });
-    for (a, changes) in changes.into_iter().enumerate() {
-        for (idx, u) in changes {
-            grid.vel[a].data[idx] = u;
-        }
+            });
+        grid.vel[a].data = vel;
     }
 }
 
