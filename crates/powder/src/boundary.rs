@@ -420,38 +420,63 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
         // faces nothing moves: those count as not valid. Needed on the faces of `near`
         // and their neighbours, which `wide` covers.
         let mut valid = vec![false; g.vel[a].data.len()];
-        wide.for_each(&mut valid, Some(a), dims, faces, |_, f, v| {
-            let (lo, hi) = g.face_sides(a, f);
-            *v = lo != Label::Air || hi != Label::Air;
+        wide.for_each_row(&mut valid, Some(a), dims, faces, |_, [i0, j, k], run| {
+            let row = FaceRow::new(g, a, j, k);
+            for (q, v) in run.iter_mut().enumerate() {
+                let (lo, hi) = row.sides(&g.label, i0 + q);
+                *v = lo != Label::Air || hi != Label::Air;
+            }
         });
         let valid = &valid;
         let src = &g.vel[a];
         let strides = [1, dims[0], dims[0] * dims[1]];
-        // A face that changes is not valid and reads only valid ones: found, then made.
-        let changes: Vec<(usize, f32)> = near
-            .nodes(Some(a), faces)
-            .filter_map(|f| {
-                let idx = src.idx(f[0], f[1], f[2]);
-                if valid[idx] {
-                    return None;
-                }
-                let mut sum = 0.0;
-                let mut count = 0;
-                for d in 0..3 {
-                    if f[d] > 0 && valid[idx - strides[d]] {
-                        sum += src.data[idx - strides[d]];
-                        count += 1;
+        // A face that changes is not valid and reads only valid ones: found (slab by slab),
+        // then made.
+        let changes: Vec<Vec<(usize, f32)>> = faces
+            .slabs()
+            .into_par_iter()
+            .map(|k| {
+                let mut out = Vec::new();
+                for j in faces.lo[1]..faces.hi[1] {
+                    let (lo, hi) = near.row(Some(a), j, k);
+                    let row = src.idx(0, j, k);
+                    for i in lo.max(faces.lo[0])..hi.min(faces.hi[0]) {
+                        let idx = row + i;
+                        if valid[idx] {
+                            continue;
+                        }
+                        let f = [i, j, k];
+                        let mut sum = 0.0;
+                        let mut count = 0;
+                        for d in 0..3 {
+                            if f[d] > 0 && valid[idx - strides[d]] {
+                                sum += src.data[idx - strides[d]];
+                                count += 1;
+                            }
+                            if f[d] + 1 < dims[d] && valid[idx + strides[d]] {
+                                sum += src.data[idx + strides[d]];
+                                count += 1;
+                            }
+                        }
+                        if count > 0 {
+                            out.push((idx, sum / count as f32));
+                        }
                     }
-                    if f[d] + 1 < dims[d] && valid[idx + strides[d]] {
-                        sum += src.data[idx + strides[d]];
-                        count += 1;
-                    }
                 }
-                (count > 0).then(|| (idx, sum / count as f32))
+                out
             })
             .collect();
-        for (idx, u) in changes {
-            grid.vel[a].data[idx] = u;
-        }
+        let slab = strides[2];
+        let slabs = faces.slabs();
+        grid.vel[a].data[slabs.start * slab..slabs.end * slab]
+            .par_chunks_mut(slab)
+            .zip(changes)
+            .enumerate()
+            .for_each(|(dk, (plane, changes))| {
+                let first = (slabs.start + dk) * slab;
+                for (idx, u) in changes {
+                    plane[idx - first] = u;
+                }
+            });
     }
 }
