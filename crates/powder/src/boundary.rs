@@ -327,23 +327,22 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         g.material
             .for_each_row(&mut vel, Some(a), dims, g.active_faces(a), |_, f, us| {
                 let [i0, j, k] = f;
-                // The cell rows below and above the faces, with the shift in x of the
-                // one below (for `a = 0`, the faces' own `i` tells where there is none).
-                let along = if a == 0 { 1 } else { f[a] };
                 let run = |j: usize, k: usize| -> Run {
                     let (lo, r) = cell_row(&g.material, j, k);
                     (lo, &planes[k][r])
                 };
-                let below = match a {
-                    _ if along == 0 => (0, &[][..]),
-                    0 => run(j, k),
-                    1 => run(j - 1, k),
-                    _ => run(j, k - 1),
-                };
-                let above = if a == 0 || along < n[a] {
-                    run(j, k)
-                } else {
-                    (0, &[][..])
+                // The cell rows below and above the faces (`None` beyond the grid); on
+                // lattice 0 both are row `(j, k)`, the one below one cell back in x.
+                let (below, above) = match a {
+                    0 => (Some(run(j, k)), Some(run(j, k))),
+                    1 => (
+                        (j > 0).then(|| run(j - 1, k)),
+                        (j < n[1]).then(|| run(j, k)),
+                    ),
+                    _ => (
+                        (k > 0).then(|| run(j, k - 1)),
+                        (k < n[2]).then(|| run(j, k)),
+                    ),
                 };
                 let shift = usize::from(a == 0);
                 let row = FaceRow::new(g, a, j, k);
@@ -353,17 +352,18 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
                     // below on a tie), with that cell's solid; cells outside the runs
                     // have 1.
                     let mut best = (1.0f32, 0.0f32);
-                    let mut consider = |(lo, run): Run, c: usize| {
+                    let mut consider = |run: Option<Run>, c: Option<usize>| {
+                        let Some(((lo, run), c)) = run.zip(c) else {
+                            return;
+                        };
                         if let Some((fac, us)) = c.checked_sub(lo).and_then(|q| run.get(q)) {
                             if fac[a] < best.0 {
                                 best = (fac[a], us[a]);
                             }
                         }
                     };
-                    if a != 0 || i > 0 {
-                        consider(below, i.wrapping_sub(shift));
-                    }
-                    consider(above, i);
+                    consider(below, i.checked_sub(shift));
+                    consider(above, Some(i));
                     let (s, us) = best;
                     // The group lookup only where friction acts.
                     if s < 1.0 && row.group(g, group, i) == NO_GROUP {
