@@ -8,11 +8,11 @@
 //!     scenes/throwing.toml /tmp/ck/checkpoint.bin [KERNEL]
 //! ```
 //!
-//! Prints the best of 10 runs of each kernel (or of `KERNEL` alone), in CPU ms. The smog
-//! kernels start from the checkpoint's state each time; the grain stages (`sort`, `p2g`,
-//! `pressure`, `granular`, `decide`, `g2p`) run after one substep, so that the grid holds
-//! that substep's velocities. `pressure` starts each run from a fresh solver, as a
-//! substep whose cells changed does.
+//! Prints the best of 10 runs (`KERNEL_RUNS`) of each kernel (or of `KERNEL` alone), in CPU ms. The smog
+//! kernels start from the checkpoint's state each time; the grain stages (`advect`, `sort`,
+//! `p2g`, `pressure`, `granular`, `friction`, `extrapolate`, `decide`, `g2p`) run after one
+//! substep, so that the grid holds that substep's velocities. `pressure` starts each run
+//! from a fresh solver, as a substep whose cells changed does.
 
 use powder::smog::SmogField;
 use powder::Simulation;
@@ -20,7 +20,14 @@ use powder_scene::Scene;
 use std::error::Error;
 use std::path::Path;
 
-const RUNS: usize = 10;
+/// Runs per kernel; `KERNEL_RUNS` sets more, for a profiler to see the kernel above the
+/// setup.
+fn runs() -> usize {
+    std::env::var("KERNEL_RUNS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(10)
+}
 
 /// CPU time of the whole process, ms (all threads).
 fn cpu_ms() -> f64 {
@@ -33,9 +40,9 @@ fn cpu_ms() -> f64 {
     t.tv_sec as f64 * 1e3 + t.tv_nsec as f64 * 1e-6
 }
 
-/// Best CPU time of `RUNS` calls of `f`, each on a fresh `setup()`.
+/// Best CPU time of `runs()` calls of `f`, each on a fresh `setup()`.
 fn best<S>(setup: impl Fn() -> S, mut f: impl FnMut(&mut S)) -> f64 {
-    (0..RUNS)
+    (0..runs())
         .map(|_| {
             let mut s = setup();
             let t0 = cpu_ms();
@@ -114,7 +121,17 @@ fn main() -> Result<(), Box<dyn Error>> {
         }
     }
     drop(kernels);
-    let grain_kernels = ["decide", "g2p", "sort", "p2g", "pressure", "granular"];
+    let grain_kernels = [
+        "advect",
+        "decide",
+        "g2p",
+        "sort",
+        "p2g",
+        "pressure",
+        "granular",
+        "friction",
+        "extrapolate",
+    ];
     if only.is_none_or(|o| grain_kernels.contains(&o)) {
         powder::step::substep(&mut sim, dt);
         grain_stages(&sim, dt, only);
@@ -127,6 +144,23 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
     use powder::transfer::{self, P2gScratch, SortScratch};
     let want = |k: &str| only.is_none_or(|o| o == k);
     let report = |k: &str, t: f64| println!("{k:>16}: {t:8.2} ms");
+    if want("advect") {
+        // Alg. 1 line 1 of the next substep, on this one's particles and solids.
+        let time = sim.time as f32;
+        let t = best(
+            || sim.particles.clone(),
+            |p| {
+                std::hint::black_box(powder::boundary::advect_particles(
+                    p,
+                    &sim.grid,
+                    &sim.colliders,
+                    time + dt,
+                    dt,
+                ));
+            },
+        );
+        report("advect", t);
+    }
     let mut particles = sim.particles.clone();
     let mut grid = sim.grid.clone();
     let (mut cell_start, mut sort) = (Vec::new(), SortScratch::default());
@@ -167,15 +201,32 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
         report("pressure", t);
     }
     project(&mut grid);
+    let material = &sim.params.material;
+    // The scratch as a substep finds it: sized, and set by the last substep (here this
+    // one's cells) for `apply` to clear.
+    let mut granular = powder::granular::GranularScratch::default();
+    powder::granular::apply(&mut grid.clone(), &mut granular, material, dt);
     if want("granular") {
-        let material = &sim.params.material;
         let t = best(
-            || (grid.clone(), powder::granular::GranularScratch::default()),
+            || (grid.clone(), granular.clone()),
             |(g, scratch)| {
                 std::hint::black_box(powder::granular::apply(g, scratch, material, dt));
             },
         );
         report("granular", t);
+    }
+    powder::granular::apply(&mut grid, &mut granular, material, dt);
+    if want("friction") {
+        let t = best(
+            || grid.clone(),
+            |g| powder::boundary::apply_friction(g, granular.groups(), rho, dt),
+        );
+        report("friction", t);
+    }
+    powder::boundary::apply_friction(&mut grid, granular.groups(), rho, dt);
+    if want("extrapolate") {
+        let t = best(|| grid.clone(), powder::boundary::extrapolate_velocity);
+        report("extrapolate", t);
     }
     let rules = sim.params.transition.clone();
     let grain_mass = sim.params.material.grain_mass(sim.grid.dx);
