@@ -74,9 +74,27 @@ impl Stencil {
 #[inline(always)]
 fn axis_stencil(s: f32, hi: f32) -> (usize, f32) {
     // `s.max(0.0)` is never NaN and the clamp keeps it below 2^31: the i32 conversion is
-    // one instruction where usize's saturating one is a dozen.
-    let b = (s.max(0.0).min(hi) as i32) as f32;
-    (b as usize, (s - b).clamp(0.0, 1.0))
+    // one instruction where usize's saturating one is a dozen (so is f32 to usize).
+    let b = s.max(0.0).min(hi) as i32;
+    (b as usize, (s - b as f32).clamp(0.0, 1.0))
+}
+
+/// `axis_stencil` on three components at once, as the base node (an integer, as f32) and
+/// the fraction. The same values lane by lane: SSE's `max(a, b)` is `b` unless `a > b`, so
+/// `max(s, 0)` is `+0` for NaN and for `-0` as `f32::max` then `as i32` make it, and
+/// `min(1, max(0, f))` keeps a NaN or `-0` fraction as `f32::clamp` does.
+#[inline(always)]
+fn axis_stencils(s: Vec3A, hi: Vec3A) -> (Vec3A, Vec3A) {
+    // Below 2^23, `trunc` is the i32 round trip.
+    let b = s.max(Vec3A::ZERO).min(hi).trunc();
+    (b, Vec3A::ONE.min(Vec3A::ZERO.max(s - b)))
+}
+
+/// An integer-valued f32 in [0, 2^23) as usize, without a float conversion: adding 2^23
+/// puts it in the mantissa exactly.
+#[inline(always)]
+fn to_index(b: f32) -> usize {
+    ((b + 8_388_608.0).to_bits() - 0x4b00_0000) as usize
 }
 
 /// What `MacStencil::new` needs of the grid, computed once per pass.
@@ -85,31 +103,35 @@ pub struct MacKernel {
     inv_dx: f32,
     /// Per axis, `dims - 2` (as `Stencil`) of the lattice on nodes and of those on centres.
     hi: [[f32; 2]; 3],
+    /// The same, one lane per axis: `[on nodes, on centres]`.
+    hi_lanes: [Vec3A; 2],
 }
 
 impl MacKernel {
     /// `dims` are the three lattices' node dims (`FaceField::dims`).
     pub fn new(inv_dx: f32, dims: [[usize; 3]; 3]) -> Self {
         let hi = |n: usize| n.saturating_sub(2) as f32;
+        let hi: [[f32; 2]; 3] = [0, 1, 2].map(|d| [hi(dims[d][d]), hi(dims[(d + 1) % 3][d])]);
+        let lanes = |k: usize| Vec3A::new(hi[0][k], hi[1][k], hi[2][k]);
         Self {
             inv_dx,
-            hi: [0, 1, 2].map(|d| [hi(dims[d][d]), hi(dims[(d + 1) % 3][d])]),
+            hi,
+            hi_lanes: [lanes(0), lanes(1)],
         }
     }
 
-    /// The stencils of `x` on the three lattices.
+    /// The stencils of `x` on the three lattices: per axis, on nodes and on centres.
     #[inline(always)]
     pub fn stencil(&self, x: Vec3) -> MacStencil {
-        let mut base = [[0; 2]; 3];
-        let mut w = [[[0.0; 2]; 2]; 3];
-        for d in 0..3 {
-            let s = x[d] * self.inv_dx;
-            let (b0, f0) = axis_stencil(s - 0.0, self.hi[d][0]);
-            let (b1, f1) = axis_stencil(s - 0.5, self.hi[d][1]);
-            base[d] = [b0, b1];
-            w[d] = [[1.0 - f0, f0], [1.0 - f1, f1]];
+        let s = Vec3A::from(x) * self.inv_dx;
+        let (bn, fnode) = axis_stencils(s, self.hi_lanes[0]);
+        let (bc, fc) = axis_stencils(s - Vec3A::splat(0.5), self.hi_lanes[1]);
+        let (gn, gc) = (Vec3A::ONE - fnode, Vec3A::ONE - fc);
+        MacStencil {
+            base: [0, 1, 2].map(|d| [to_index(bn[d]), to_index(bc[d])]),
+            base_f: [bn, bc],
+            w: [0, 1, 2].map(|d| [[gn[d], fnode[d]], [gc[d], fc[d]]]),
         }
-        MacStencil { base, w }
     }
 
     /// The stencil of `x` on lattice `a` alone: `stencil(x).lattice(a)` in half the work.
@@ -149,6 +171,8 @@ impl MacKernel {
 pub struct MacStencil {
     /// Per axis: `[on nodes, on centres]`.
     base: [[usize; 2]; 3],
+    /// `base` as f32, one lane per axis: `[on nodes, on centres]`.
+    base_f: [Vec3A; 2],
     w: [[[f32; 2]; 2]; 3],
 }
 
@@ -165,7 +189,7 @@ impl MacStencil {
     /// Base node along axis `d`, one lane per lattice, as f32 (exact below 2^24).
     #[inline(always)]
     pub fn base_lanes(&self, d: usize) -> Vec3A {
-        let b = |a: usize| self.base[d][usize::from(d != a)] as f32;
+        let b = |a: usize| self.base_f[usize::from(d != a)][d];
         Vec3A::new(b(0), b(1), b(2))
     }
 
