@@ -11,7 +11,7 @@ use crate::grid::region::RowSpans;
 use crate::grid::{FaceField, MacGrid, Region};
 use crate::params::{Solver, TransferKind};
 use crate::particles::Particles;
-use glam::{Mat3, Vec3, Vec3A};
+use glam::{Mat3, Vec3, Vec3A, Vec4};
 use rayon::prelude::*;
 
 /// z-slabs of cells per scatter block. A particle touches nodes at most one slab outside
@@ -173,6 +173,7 @@ pub fn particles_to_grid(
     let affine = transfer == TransferKind::Apic;
     let faces = [0, 1, 2].map(|a| grid.active_faces(a));
     let kernel = MacKernel::new(inv_dx, dims);
+    let stride = dims.map(|d| [d[0], d[0] * d[1]]);
 
     if let Some(last) = &last {
         for a in 0..3 {
@@ -229,23 +230,27 @@ pub fn particles_to_grid(
                 let off = |d: usize| (st.base_lanes(d) + OFFSET[d]) * dx - Vec3A::splat(x[d]);
                 let u0 = Vec3A::from(particles.v[p]) + (rx * off(0) + ry * off(1) + rz * off(2));
                 let (sx, sy, sz) = (rx * dx, ry * dx, rz * dx);
-                let at = [0, 1, 2].map(|a| {
-                    let (b, d) = (st.lattice(a).0, dims[a]);
-                    b[0] + d[0] * (b[1] + d[1] * (b[2] - first[a]))
-                });
+                let at = |a: usize| {
+                    let b = st.lattice(a).0;
+                    b[0] + stride[a][0] * b[1] + stride[a][1] * (b[2] - first[a])
+                };
+                let at = [at(0), at(1), at(2)];
                 for dk in 0..2 {
                     for dj in 0..2 {
                         let wjk = m * w1[dj] * w2[dk];
                         let ujk = u0 + sy * dj as f32 + sz * dk as f32;
-                        for di in 0..2 {
-                            let mw = wjk * w0[di];
-                            let mu = mw * (ujk + sx * di as f32);
-                            for a in 0..3 {
-                                let d = dims[a];
-                                let node = &mut buf.mm[a][at[a] + di + d[0] * (dj + d[1] * dk)];
-                                node[0] += mw[a];
-                                node[1] += mu[a];
-                            }
+                        let mw = [wjk * w0[0], wjk * w0[1]];
+                        let mu = [mw[0] * (ujk + sx * 0.0), mw[1] * (ujk + sx * 1.0)];
+                        // Nodes (0, dj, dk) and (1, dj, dk) of a lattice are side by side:
+                        // one 4-lane add for their masses and momenta.
+                        for a in 0..3 {
+                            let q = at[a] + stride[a][0] * dj + stride[a][1] * dk;
+                            let pair = <&mut [[f32; 2]; 2]>::try_from(&mut buf.mm[a][q..q + 2])
+                                .expect("two nodes");
+                            let add = Vec4::new(mw[0][a], mu[0][a], mw[1][a], mu[1][a]);
+                            let sum =
+                                Vec4::new(pair[0][0], pair[0][1], pair[1][0], pair[1][1]) + add;
+                            *pair = [[sum.x, sum.y], [sum.z, sum.w]];
                         }
                     }
                 }

@@ -126,11 +126,11 @@ impl MacKernel {
         let s = Vec3A::from(x) * self.inv_dx;
         let (bn, fnode) = axis_stencils(s, self.hi_lanes[0]);
         let (bc, fc) = axis_stencils(s - Vec3A::splat(0.5), self.hi_lanes[1]);
-        let (gn, gc) = (Vec3A::ONE - fnode, Vec3A::ONE - fc);
+        let index = |b: Vec3A| [to_index(b.x), to_index(b.y), to_index(b.z)];
         MacStencil {
-            base: [0, 1, 2].map(|d| [to_index(bn[d]), to_index(bc[d])]),
+            base: [index(bn), index(bc)],
             base_f: [bn, bc],
-            w: [0, 1, 2].map(|d| [[gn[d], fnode[d]], [gc[d], fc[d]]]),
+            w: [[Vec3A::ONE - fnode, fnode], [Vec3A::ONE - fc, fc]],
         }
     }
 
@@ -169,11 +169,12 @@ impl MacKernel {
 /// stencils serve all three: 6 computations instead of 9. Same arithmetic as `Stencil`.
 #[derive(Clone, Copy, Debug)]
 pub struct MacStencil {
-    /// Per axis: `[on nodes, on centres]`.
-    base: [[usize; 2]; 3],
-    /// `base` as f32, one lane per axis: `[on nodes, on centres]`.
+    /// Base node per axis: `[on nodes, on centres]`.
+    base: [[usize; 3]; 2],
+    /// `base` as f32, one lane per axis.
     base_f: [Vec3A; 2],
-    w: [[[f32; 2]; 2]; 3],
+    /// Weights `[k = 0, k = 1]`, one lane per axis: `[on nodes, on centres]`.
+    w: [[Vec3A; 2]; 2],
 }
 
 impl MacStencil {
@@ -181,25 +182,37 @@ impl MacStencil {
     /// lattice `a`'s `axis_weights()[d][k]`).
     #[inline(always)]
     pub fn lanes(&self, d: usize) -> [Vec3A; 2] {
-        let w = &self.w[d];
-        let v = |a: usize, k: usize| w[usize::from(d != a)][k];
-        [0, 1].map(|k| Vec3A::new(v(0, k), v(1, k), v(2, k)))
+        let ([n0, n1], [c0, c1]) = (self.w[0], self.w[1]);
+        [Self::by_lattice(d, n0, c0), Self::by_lattice(d, n1, c1)]
     }
 
     /// Base node along axis `d`, one lane per lattice, as f32 (exact below 2^24).
     #[inline(always)]
     pub fn base_lanes(&self, d: usize) -> Vec3A {
-        let b = |a: usize| self.base_f[usize::from(d != a)][d];
-        Vec3A::new(b(0), b(1), b(2))
+        Self::by_lattice(d, self.base_f[0], self.base_f[1])
+    }
+
+    /// Lane `a` is lane `d` of `n` (on nodes) where `a == d`, else of `c` (on centres).
+    #[inline(always)]
+    fn by_lattice(d: usize, n: Vec3A, c: Vec3A) -> Vec3A {
+        match d {
+            0 => Vec3A::new(n.x, c.x, c.x),
+            1 => Vec3A::new(c.y, n.y, c.y),
+            _ => Vec3A::new(c.z, c.z, n.z),
+        }
     }
 
     /// Base node and per-axis weights (as `Stencil::axis_weights`) on lattice `a`.
     #[inline(always)]
     pub fn lattice(&self, a: usize) -> ([usize; 3], [[f32; 2]; 3]) {
         let v = |d: usize| usize::from(d != a);
+        let w = |d: usize| {
+            let [w0, w1] = self.w[v(d)];
+            [w0[d], w1[d]]
+        };
         (
-            [self.base[0][v(0)], self.base[1][v(1)], self.base[2][v(2)]],
-            [self.w[0][v(0)], self.w[1][v(1)], self.w[2][v(2)]],
+            [self.base[v(0)][0], self.base[v(1)][1], self.base[v(2)][2]],
+            [w(0), w(1), w(2)],
         )
     }
 }
