@@ -407,7 +407,13 @@ fn apic_sample(
     dims: [[usize; 3]; 3],
 ) -> (Vec3A, [Vec3A; 3]) {
     const SIGN: [f32; 2] = [-1.0, 1.0];
-    let vals = [0, 1, 2].map(|a| gather8(&vel[a].data, dims[a], st.lattice(a).0));
+    // Spelled out: neither `[0, 1, 2].map(..)` nor a closure was inlined (a fifth of the
+    // pass).
+    let vals = [
+        gather8(&vel[0].data, dims[0], st.lattice(0).0),
+        gather8(&vel[1].data, dims[1], st.lattice(1).0),
+        gather8(&vel[2].data, dims[2], st.lattice(2).0),
+    ];
     let (w0, w1, w2) = (st.lanes(0), st.lanes(1), st.lanes(2));
     let mut u = Vec3A::ZERO;
     let mut grad = [Vec3A::ZERO; 3];
