@@ -287,26 +287,52 @@ pub fn particles_to_grid(
                 for j in r.lo[1]..r.hi[1] {
                     let (lo, hi) = row_of(a, j, s, &r);
                     let row = j * d[0] + lo..j * d[0] + hi;
-                    vel[row.clone()].fill(0.0);
-                    mass[row.clone()].fill(0.0);
+                    // The rows of the blocks that hold slab `s`, in block order (at most
+                    // three candidates, each slab lies in one or two).
+                    let mut src: [&[[f32; 2]]; 3] = [&[]; 3];
+                    let mut n = 0;
                     for buf in &blocks[b_lo..=b_hi] {
                         let f = buf.first_slab[a];
-                        if !buf.used || s < f || s >= f + buf.slabs[a] {
-                            continue;
-                        }
-                        let off = (s - f) * slab;
-                        for q in row.clone() {
-                            let [bm, bp] = buf.mm[a][off + q];
-                            mass[q] += bm;
-                            vel[q] += bp;
+                        if buf.used && s >= f && s < f + buf.slabs[a] {
+                            let off = (s - f) * slab;
+                            src[n] = &buf.mm[a][off + row.start..off + row.end];
+                            n += 1;
                         }
                     }
-                    for q in row {
-                        vel[q] = if mass[q] > 0.0 { vel[q] / mass[q] } else { 0.0 };
-                        old[q] = vel[q];
+                    let (vel, mass, old) =
+                        (&mut vel[row.clone()], &mut mass[row.clone()], &mut old[row]);
+                    match n {
+                        0 => merge_row([], vel, mass, old),
+                        1 => merge_row([src[0]], vel, mass, old),
+                        2 => merge_row([src[0], src[1]], vel, mass, old),
+                        _ => merge_row(src, vel, mass, old),
                     }
                 }
             });
+    }
+}
+
+/// One row of the merge, fused with Eq. 4's division: the faces' masses and velocities
+/// from the blocks' sums `src`, added from 0 in block order. Also copies the velocities to
+/// `old` (for FLIP).
+#[inline(always)]
+fn merge_row<const N: usize>(
+    src: [&[[f32; 2]]; N],
+    vel: &mut [f32],
+    mass: &mut [f32],
+    old: &mut [f32],
+) {
+    let len = vel.len();
+    let (mass, old) = (&mut mass[..len], &mut old[..len]);
+    let src = src.map(|r| &r[..len]);
+    for q in 0..len {
+        let (mut m, mut p) = (0.0f32, 0.0f32);
+        for r in &src {
+            m += r[q][0];
+            p += r[q][1];
+        }
+        let u = if m > 0.0 { p / m } else { 0.0 };
+        (mass[q], vel[q], old[q]) = (m, u, u);
     }
 }
 
