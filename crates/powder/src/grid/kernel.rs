@@ -157,10 +157,12 @@ impl MacKernel {
     pub fn interpolate(&self, vel: &[FaceField; 3], x: Vec3) -> Vec3 {
         let st = self.stencil(x);
         // One lattice at a time: measured faster than the three in the lanes of a `Vec3A`.
-        Vec3::from_array([0, 1, 2].map(|a| {
-            let (base, w) = st.lattice(a);
-            trilinear(&gather8(&vel[a].data, vel[a].dims, base), &w)
-        }))
+        // Spelled out: neither `[0, 1, 2].map(..)` nor a closure was inlined.
+        Vec3::new(
+            st.interpolate(&vel[0], 0),
+            st.interpolate(&vel[1], 1),
+            st.interpolate(&vel[2], 2),
+        )
     }
 }
 
@@ -200,6 +202,13 @@ impl MacStencil {
             1 => Vec3A::new(c.y, n.y, c.y),
             _ => Vec3A::new(c.z, c.z, n.z),
         }
+    }
+
+    /// The trilinear interpolation of `f`, lattice `a`'s field.
+    #[inline(always)]
+    pub fn interpolate(&self, f: &FaceField, a: usize) -> f32 {
+        let (base, w) = self.lattice(a);
+        trilinear(&gather8(&f.data, f.dims, base), &w)
     }
 
     /// Base node and per-axis weights (as `Stencil::axis_weights`) on lattice `a`.
