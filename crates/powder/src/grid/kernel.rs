@@ -252,3 +252,54 @@ pub fn trilinear(v: &[f32; 8], w: &[[f32; 2]; 3]) -> f32 {
     }
     u
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `MacKernel::stencil`, vectorised, gives `Stencil::new`'s bases and weights to the
+    /// bit on every lattice: inside, on nodes and cell centres, at and past the walls, at
+    /// `-0.0` (the transfers' bit-identity rests on this).
+    #[test]
+    fn mac_stencil_is_the_scalar_stencil() {
+        let n = [7, 5, 6];
+        let dims = [0, 1, 2].map(|a| {
+            let mut d = n;
+            d[a] += 1;
+            d
+        });
+        let dx = 0.1f32;
+        let kernel = MacKernel::new(1.0 / dx, dims);
+        let mut s = 7u64;
+        let mut coord = |d: usize| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let r = (s >> 40) as f32 / (1u64 << 24) as f32;
+            match (s >> 33) % 6 {
+                0 => ((s >> 36) % (n[d] as u64 + 1)) as f32 * dx,
+                1 => ((s >> 36) % n[d] as u64) as f32 * dx + 0.5 * dx,
+                2 => -0.0,
+                3 => (r - 0.5) * dx * (n[d] as f32 + 4.0),
+                _ => r * dx * n[d] as f32,
+            }
+        };
+        for _ in 0..20_000 {
+            let x = Vec3::new(coord(0), coord(1), coord(2));
+            let st = kernel.stencil(x);
+            for (a, &d) in dims.iter().enumerate() {
+                let want = Stencil::new(x, 1.0 / dx, a, d);
+                let (base, w) = st.lattice(a);
+                assert_eq!(base, want.base, "{x:?} lattice {a}");
+                let bits = |w: [[f32; 2]; 3]| w.map(|p| p.map(f32::to_bits));
+                assert_eq!(bits(w), bits(want.axis_weights()), "{x:?} lattice {a}");
+                // The lanes P2G and G2P use: lane `a` is lattice `a`'s.
+                for d in 0..3 {
+                    let lanes = st.lanes(d);
+                    assert_eq!([lanes[0][a], lanes[1][a]].map(f32::to_bits), bits(w)[d]);
+                    assert_eq!(st.base_lanes(d)[a], base[d] as f32);
+                }
+            }
+        }
+    }
+}
