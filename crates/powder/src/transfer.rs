@@ -11,7 +11,7 @@ use crate::grid::region::RowSpans;
 use crate::grid::{FaceField, MacGrid, Region};
 use crate::params::{Solver, TransferKind};
 use crate::particles::Particles;
-use glam::{Mat3, Vec3, Vec3A};
+use glam::{Mat3, Vec3, Vec3A, Vec4};
 use rayon::prelude::*;
 
 /// z-slabs of cells per scatter block. A particle touches nodes at most one slab outside
@@ -173,6 +173,7 @@ pub fn particles_to_grid(
     let affine = transfer == TransferKind::Apic;
     let faces = [0, 1, 2].map(|a| grid.active_faces(a));
     let kernel = MacKernel::new(inv_dx, dims);
+    let stride = dims.map(|d| [d[0], d[0] * d[1]]);
 
     if let Some(last) = &last {
         for a in 0..3 {
@@ -229,23 +230,27 @@ pub fn particles_to_grid(
                 let off = |d: usize| (st.base_lanes(d) + OFFSET[d]) * dx - Vec3A::splat(x[d]);
                 let u0 = Vec3A::from(particles.v[p]) + (rx * off(0) + ry * off(1) + rz * off(2));
                 let (sx, sy, sz) = (rx * dx, ry * dx, rz * dx);
-                let at = [0, 1, 2].map(|a| {
-                    let (b, d) = (st.lattice(a).0, dims[a]);
-                    b[0] + d[0] * (b[1] + d[1] * (b[2] - first[a]))
-                });
+                let at = |a: usize| {
+                    let b = st.lattice(a).0;
+                    b[0] + stride[a][0] * b[1] + stride[a][1] * (b[2] - first[a])
+                };
+                let at = [at(0), at(1), at(2)];
                 for dk in 0..2 {
                     for dj in 0..2 {
                         let wjk = m * w1[dj] * w2[dk];
                         let ujk = u0 + sy * dj as f32 + sz * dk as f32;
-                        for di in 0..2 {
-                            let mw = wjk * w0[di];
-                            let mu = mw * (ujk + sx * di as f32);
-                            for a in 0..3 {
-                                let d = dims[a];
-                                let node = &mut buf.mm[a][at[a] + di + d[0] * (dj + d[1] * dk)];
-                                node[0] += mw[a];
-                                node[1] += mu[a];
-                            }
+                        let mw = [wjk * w0[0], wjk * w0[1]];
+                        let mu = [mw[0] * (ujk + sx * 0.0), mw[1] * (ujk + sx * 1.0)];
+                        // Nodes (0, dj, dk) and (1, dj, dk) of a lattice are side by side:
+                        // one 4-lane add for their masses and momenta.
+                        for a in 0..3 {
+                            let q = at[a] + stride[a][0] * dj + stride[a][1] * dk;
+                            let pair = <&mut [[f32; 2]; 2]>::try_from(&mut buf.mm[a][q..q + 2])
+                                .expect("two nodes");
+                            let add = Vec4::new(mw[0][a], mu[0][a], mw[1][a], mu[1][a]);
+                            let sum =
+                                Vec4::new(pair[0][0], pair[0][1], pair[1][0], pair[1][1]) + add;
+                            *pair = [[sum.x, sum.y], [sum.z, sum.w]];
                         }
                     }
                 }
@@ -282,26 +287,52 @@ pub fn particles_to_grid(
                 for j in r.lo[1]..r.hi[1] {
                     let (lo, hi) = row_of(a, j, s, &r);
                     let row = j * d[0] + lo..j * d[0] + hi;
-                    vel[row.clone()].fill(0.0);
-                    mass[row.clone()].fill(0.0);
+                    // The rows of the blocks that hold slab `s`, in block order (at most
+                    // three candidates, each slab lies in one or two).
+                    let mut src: [&[[f32; 2]]; 3] = [&[]; 3];
+                    let mut n = 0;
                     for buf in &blocks[b_lo..=b_hi] {
                         let f = buf.first_slab[a];
-                        if !buf.used || s < f || s >= f + buf.slabs[a] {
-                            continue;
-                        }
-                        let off = (s - f) * slab;
-                        for q in row.clone() {
-                            let [bm, bp] = buf.mm[a][off + q];
-                            mass[q] += bm;
-                            vel[q] += bp;
+                        if buf.used && s >= f && s < f + buf.slabs[a] {
+                            let off = (s - f) * slab;
+                            src[n] = &buf.mm[a][off + row.start..off + row.end];
+                            n += 1;
                         }
                     }
-                    for q in row {
-                        vel[q] = if mass[q] > 0.0 { vel[q] / mass[q] } else { 0.0 };
-                        old[q] = vel[q];
+                    let (vel, mass, old) =
+                        (&mut vel[row.clone()], &mut mass[row.clone()], &mut old[row]);
+                    match n {
+                        0 => merge_row([], vel, mass, old),
+                        1 => merge_row([src[0]], vel, mass, old),
+                        2 => merge_row([src[0], src[1]], vel, mass, old),
+                        _ => merge_row(src, vel, mass, old),
                     }
                 }
             });
+    }
+}
+
+/// One row of the merge, fused with Eq. 4's division: the faces' masses and velocities
+/// from the blocks' sums `src`, added from 0 in block order. Also copies the velocities to
+/// `old` (for FLIP).
+#[inline(always)]
+fn merge_row<const N: usize>(
+    src: [&[[f32; 2]]; N],
+    vel: &mut [f32],
+    mass: &mut [f32],
+    old: &mut [f32],
+) {
+    let len = vel.len();
+    let (mass, old) = (&mut mass[..len], &mut old[..len]);
+    let src = src.map(|r| &r[..len]);
+    for q in 0..len {
+        let (mut m, mut p) = (0.0f32, 0.0f32);
+        for r in &src {
+            m += r[q][0];
+            p += r[q][1];
+        }
+        let u = if m > 0.0 { p / m } else { 0.0 };
+        (mass[q], vel[q], old[q]) = (m, u, u);
     }
 }
 
@@ -402,7 +433,13 @@ fn apic_sample(
     dims: [[usize; 3]; 3],
 ) -> (Vec3A, [Vec3A; 3]) {
     const SIGN: [f32; 2] = [-1.0, 1.0];
-    let vals = [0, 1, 2].map(|a| gather8(&vel[a].data, dims[a], st.lattice(a).0));
+    // Spelled out: neither `[0, 1, 2].map(..)` nor a closure was inlined (a fifth of the
+    // pass).
+    let vals = [
+        gather8(&vel[0].data, dims[0], st.lattice(0).0),
+        gather8(&vel[1].data, dims[1], st.lattice(1).0),
+        gather8(&vel[2].data, dims[2], st.lattice(2).0),
+    ];
     let (w0, w1, w2) = (st.lanes(0), st.lanes(1), st.lanes(2));
     let mut u = Vec3A::ZERO;
     let mut grad = [Vec3A::ZERO; 3];

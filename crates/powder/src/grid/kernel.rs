@@ -74,9 +74,27 @@ impl Stencil {
 #[inline(always)]
 fn axis_stencil(s: f32, hi: f32) -> (usize, f32) {
     // `s.max(0.0)` is never NaN and the clamp keeps it below 2^31: the i32 conversion is
-    // one instruction where usize's saturating one is a dozen.
-    let b = (s.max(0.0).min(hi) as i32) as f32;
-    (b as usize, (s - b).clamp(0.0, 1.0))
+    // one instruction where usize's saturating one is a dozen (so is f32 to usize).
+    let b = s.max(0.0).min(hi) as i32;
+    (b as usize, (s - b as f32).clamp(0.0, 1.0))
+}
+
+/// `axis_stencil` on three components at once, as the base node (an integer, as f32) and
+/// the fraction. The same values lane by lane: SSE's `max(a, b)` is `b` unless `a > b`, so
+/// `max(s, 0)` is `+0` for NaN and for `-0` as `f32::max` then `as i32` make it, and
+/// `min(1, max(0, f))` keeps a NaN or `-0` fraction as `f32::clamp` does.
+#[inline(always)]
+fn axis_stencils(s: Vec3A, hi: Vec3A) -> (Vec3A, Vec3A) {
+    // Below 2^23, `trunc` is the i32 round trip.
+    let b = s.max(Vec3A::ZERO).min(hi).trunc();
+    (b, Vec3A::ONE.min(Vec3A::ZERO.max(s - b)))
+}
+
+/// An integer-valued f32 in [0, 2^23) as usize, without a float conversion: adding 2^23
+/// puts it in the mantissa exactly.
+#[inline(always)]
+fn to_index(b: f32) -> usize {
+    ((b + 8_388_608.0).to_bits() - 0x4b00_0000) as usize
 }
 
 /// What `MacStencil::new` needs of the grid, computed once per pass.
@@ -85,31 +103,35 @@ pub struct MacKernel {
     inv_dx: f32,
     /// Per axis, `dims - 2` (as `Stencil`) of the lattice on nodes and of those on centres.
     hi: [[f32; 2]; 3],
+    /// The same, one lane per axis: `[on nodes, on centres]`.
+    hi_lanes: [Vec3A; 2],
 }
 
 impl MacKernel {
     /// `dims` are the three lattices' node dims (`FaceField::dims`).
     pub fn new(inv_dx: f32, dims: [[usize; 3]; 3]) -> Self {
         let hi = |n: usize| n.saturating_sub(2) as f32;
+        let hi: [[f32; 2]; 3] = [0, 1, 2].map(|d| [hi(dims[d][d]), hi(dims[(d + 1) % 3][d])]);
+        let lanes = |k: usize| Vec3A::new(hi[0][k], hi[1][k], hi[2][k]);
         Self {
             inv_dx,
-            hi: [0, 1, 2].map(|d| [hi(dims[d][d]), hi(dims[(d + 1) % 3][d])]),
+            hi,
+            hi_lanes: [lanes(0), lanes(1)],
         }
     }
 
-    /// The stencils of `x` on the three lattices.
+    /// The stencils of `x` on the three lattices: per axis, on nodes and on centres.
     #[inline(always)]
     pub fn stencil(&self, x: Vec3) -> MacStencil {
-        let mut base = [[0; 2]; 3];
-        let mut w = [[[0.0; 2]; 2]; 3];
-        for d in 0..3 {
-            let s = x[d] * self.inv_dx;
-            let (b0, f0) = axis_stencil(s - 0.0, self.hi[d][0]);
-            let (b1, f1) = axis_stencil(s - 0.5, self.hi[d][1]);
-            base[d] = [b0, b1];
-            w[d] = [[1.0 - f0, f0], [1.0 - f1, f1]];
+        let s = Vec3A::from(x) * self.inv_dx;
+        let (bn, fnode) = axis_stencils(s, self.hi_lanes[0]);
+        let (bc, fc) = axis_stencils(s - Vec3A::splat(0.5), self.hi_lanes[1]);
+        let index = |b: Vec3A| [to_index(b.x), to_index(b.y), to_index(b.z)];
+        MacStencil {
+            base: [index(bn), index(bc)],
+            base_f: [bn, bc],
+            w: [[Vec3A::ONE - fnode, fnode], [Vec3A::ONE - fc, fc]],
         }
-        MacStencil { base, w }
     }
 
     /// The stencil of `x` on lattice `a` alone: `stencil(x).lattice(a)` in half the work.
@@ -135,10 +157,12 @@ impl MacKernel {
     pub fn interpolate(&self, vel: &[FaceField; 3], x: Vec3) -> Vec3 {
         let st = self.stencil(x);
         // One lattice at a time: measured faster than the three in the lanes of a `Vec3A`.
-        Vec3::from_array([0, 1, 2].map(|a| {
-            let (base, w) = st.lattice(a);
-            trilinear(&gather8(&vel[a].data, vel[a].dims, base), &w)
-        }))
+        // Spelled out: neither `[0, 1, 2].map(..)` nor a closure was inlined.
+        Vec3::new(
+            st.interpolate(&vel[0], 0),
+            st.interpolate(&vel[1], 1),
+            st.interpolate(&vel[2], 2),
+        )
     }
 }
 
@@ -147,9 +171,12 @@ impl MacKernel {
 /// stencils serve all three: 6 computations instead of 9. Same arithmetic as `Stencil`.
 #[derive(Clone, Copy, Debug)]
 pub struct MacStencil {
-    /// Per axis: `[on nodes, on centres]`.
-    base: [[usize; 2]; 3],
-    w: [[[f32; 2]; 2]; 3],
+    /// Base node per axis: `[on nodes, on centres]`.
+    base: [[usize; 3]; 2],
+    /// `base` as f32, one lane per axis.
+    base_f: [Vec3A; 2],
+    /// Weights `[k = 0, k = 1]`, one lane per axis: `[on nodes, on centres]`.
+    w: [[Vec3A; 2]; 2],
 }
 
 impl MacStencil {
@@ -157,25 +184,44 @@ impl MacStencil {
     /// lattice `a`'s `axis_weights()[d][k]`).
     #[inline(always)]
     pub fn lanes(&self, d: usize) -> [Vec3A; 2] {
-        let w = &self.w[d];
-        let v = |a: usize, k: usize| w[usize::from(d != a)][k];
-        [0, 1].map(|k| Vec3A::new(v(0, k), v(1, k), v(2, k)))
+        let ([n0, n1], [c0, c1]) = (self.w[0], self.w[1]);
+        [Self::by_lattice(d, n0, c0), Self::by_lattice(d, n1, c1)]
     }
 
     /// Base node along axis `d`, one lane per lattice, as f32 (exact below 2^24).
     #[inline(always)]
     pub fn base_lanes(&self, d: usize) -> Vec3A {
-        let b = |a: usize| self.base[d][usize::from(d != a)] as f32;
-        Vec3A::new(b(0), b(1), b(2))
+        Self::by_lattice(d, self.base_f[0], self.base_f[1])
+    }
+
+    /// Lane `a` is lane `d` of `n` (on nodes) where `a == d`, else of `c` (on centres).
+    #[inline(always)]
+    fn by_lattice(d: usize, n: Vec3A, c: Vec3A) -> Vec3A {
+        match d {
+            0 => Vec3A::new(n.x, c.x, c.x),
+            1 => Vec3A::new(c.y, n.y, c.y),
+            _ => Vec3A::new(c.z, c.z, n.z),
+        }
+    }
+
+    /// The trilinear interpolation of `f`, lattice `a`'s field.
+    #[inline(always)]
+    pub fn interpolate(&self, f: &FaceField, a: usize) -> f32 {
+        let (base, w) = self.lattice(a);
+        trilinear(&gather8(&f.data, f.dims, base), &w)
     }
 
     /// Base node and per-axis weights (as `Stencil::axis_weights`) on lattice `a`.
     #[inline(always)]
     pub fn lattice(&self, a: usize) -> ([usize; 3], [[f32; 2]; 3]) {
         let v = |d: usize| usize::from(d != a);
+        let w = |d: usize| {
+            let [w0, w1] = self.w[v(d)];
+            [w0[d], w1[d]]
+        };
         (
-            [self.base[0][v(0)], self.base[1][v(1)], self.base[2][v(2)]],
-            [self.w[0][v(0)], self.w[1][v(1)], self.w[2][v(2)]],
+            [self.base[v(0)][0], self.base[v(1)][1], self.base[v(2)][2]],
+            [w(0), w(1), w(2)],
         )
     }
 }
@@ -205,4 +251,55 @@ pub fn trilinear(v: &[f32; 8], w: &[[f32; 2]; 3]) -> f32 {
         }
     }
     u
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `MacKernel::stencil`, vectorised, gives `Stencil::new`'s bases and weights to the
+    /// bit on every lattice: inside, on nodes and cell centres, at and past the walls, at
+    /// `-0.0` (the transfers' bit-identity rests on this).
+    #[test]
+    fn mac_stencil_is_the_scalar_stencil() {
+        let n = [7, 5, 6];
+        let dims = [0, 1, 2].map(|a| {
+            let mut d = n;
+            d[a] += 1;
+            d
+        });
+        let dx = 0.1f32;
+        let kernel = MacKernel::new(1.0 / dx, dims);
+        let mut s = 7u64;
+        let mut coord = |d: usize| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let r = (s >> 40) as f32 / (1u64 << 24) as f32;
+            match (s >> 33) % 6 {
+                0 => ((s >> 36) % (n[d] as u64 + 1)) as f32 * dx,
+                1 => ((s >> 36) % n[d] as u64) as f32 * dx + 0.5 * dx,
+                2 => -0.0,
+                3 => (r - 0.5) * dx * (n[d] as f32 + 4.0),
+                _ => r * dx * n[d] as f32,
+            }
+        };
+        for _ in 0..20_000 {
+            let x = Vec3::new(coord(0), coord(1), coord(2));
+            let st = kernel.stencil(x);
+            for (a, &d) in dims.iter().enumerate() {
+                let want = Stencil::new(x, 1.0 / dx, a, d);
+                let (base, w) = st.lattice(a);
+                assert_eq!(base, want.base, "{x:?} lattice {a}");
+                let bits = |w: [[f32; 2]; 3]| w.map(|p| p.map(f32::to_bits));
+                assert_eq!(bits(w), bits(want.axis_weights()), "{x:?} lattice {a}");
+                // The lanes P2G and G2P use: lane `a` is lattice `a`'s.
+                for d in 0..3 {
+                    let lanes = st.lanes(d);
+                    assert_eq!([lanes[0][a], lanes[1][a]].map(f32::to_bits), bits(w)[d]);
+                    assert_eq!(st.base_lanes(d)[a], base[d] as f32);
+                }
+            }
+        }
+    }
 }
