@@ -201,9 +201,9 @@ pub fn push_out_of_solids(
         });
 }
 
-/// Sets every face with a Solid side to rest, moving colliders' too: DESIGN §2 step 4 asks
-/// for the solid's velocity there, which this does not yet do. A moving collider moves sand
-/// by pushing particles out of itself (`advect_particles`) and by friction in its frame.
+/// Sets every face with a Solid side to the solid's velocity (zero for the walls and static
+/// colliders, the collider's own for moving ones): `u . n = u_solid . n`, so that the
+/// projection pushes the sand in front of a moving collider (DESIGN §2 step 4).
 pub fn enforce_solid_faces(grid: &mut MacGrid) {
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
@@ -217,7 +217,7 @@ pub fn enforce_solid_faces(grid: &mut MacGrid) {
             |_, f, u| {
                 let (lo, hi) = g.face_sides(a, f);
                 if lo == Label::Solid || hi == Label::Solid {
-                    *u = 0.0;
+                    *u = g.solid_face_velocity(a, f);
                 }
             },
         );

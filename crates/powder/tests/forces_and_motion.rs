@@ -194,6 +194,29 @@ fn oscillating_collider_moves_and_pushes_sand() {
     let parts = grains(&p, layer, Vec3::ZERO, Vec3::ZERO, 3);
     let x0 = centroid(&parts).x;
     let mut s = sim(p, vec![c], parts);
+    // Mid-stroke, the projection sees the paddle's faces move (DESIGN §2 step 4): the sand
+    // just in front of it moves with it, not only the grains it pushes out of itself.
+    run_for(&mut s, 0.1);
+    let paddle = s.colliders[0].velocity_at(Vec3::new(0.04, 0.04, 0.08), s.time as f32);
+    let ahead: Vec<f32> = (0..s.particles.len())
+        .filter(|&p| {
+            let d = s.colliders[0].sdf(s.particles.x[p], s.time as f32);
+            d > 0.0 && d < 0.01
+        })
+        .map(|p| s.particles.v[p].x)
+        .collect();
+    let mean = ahead.iter().sum::<f32>() / ahead.len().max(1) as f32;
+    println!(
+        "{} grains within a cell of the paddle move at {mean:.3} m/s, the paddle at {:.3}",
+        ahead.len(),
+        paddle.x
+    );
+    // With the paddle's faces at rest the projection held these grains back (0.05 m/s).
+    assert!(
+        paddle.x > 0.2 && mean > 0.5 * paddle.x,
+        "grains in front of the paddle at {mean} m/s, the paddle at {}",
+        paddle.x
+    );
     run_for(&mut s, 0.25);
     let x1 = centroid(&s.particles).x;
     println!("layer centroid {x0:.4} -> {x1:.4} m as the paddle advances");
