@@ -189,7 +189,8 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
     let project = |g: &mut powder::grid::MacGrid| {
         let mut proj = powder::pressure::Projection::new(g);
         let tol = (s.pressure_tolerance, s.pressure_max_iterations);
-        powder::pressure::project(g, &mut proj, rho, dt, tol.0, tol.1)
+        // On a worker, as the step runs it.
+        rayon::scope(|_| powder::pressure::project(g, &mut proj, rho, dt, tol.0, tol.1))
     };
     if want("pressure") {
         let t = best(

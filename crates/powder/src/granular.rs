@@ -141,18 +141,10 @@ pub fn apply(
     // Clear what the last step set (everything the first time), then work on the
     // Material cells only.
     let mut fluid = scratch.last.take().unwrap_or_else(|| RowSpans::new(grid.n));
-    match &scratch.fluid {
-        Some(last) => last.for_each_cell(&mut scratch.rigid, |_, r| *r = false),
-        None => scratch.rigid.par_iter_mut().for_each(|r| *r = false),
-    }
-    match &scratch.fluid {
-        Some(last) => last.for_each_cell(&mut scratch.sigma, |_, s| *s = [0.0; 6]),
-        None => scratch.sigma.par_iter_mut().for_each(|s| *s = [0.0; 6]),
-    }
-    match &scratch.fluid {
-        Some(last) => last.for_each_cell(&mut scratch.group, |_, g| *g = NO_GROUP),
-        None => scratch.group.par_iter_mut().for_each(|g| *g = NO_GROUP),
-    }
+    let last = scratch.fluid.as_ref();
+    reset(last, &mut scratch.rigid, false);
+    reset(last, &mut scratch.sigma, [0.0; 6]);
+    reset(last, &mut scratch.group, NO_GROUP);
     fluid.copy_from(&grid.material);
     scratch.last = scratch.fluid.replace(fluid);
     let fluid = scratch.fluid.as_ref().expect("set above");
@@ -198,6 +190,15 @@ pub fn apply(
     GranularReport {
         rigid_cells: fluid.cells().filter(|&c| scratch.rigid[c]).count() as u32,
         groups,
+    }
+}
+
+/// Sets `data` to `value` on the cells of `last` (where the last step wrote), everywhere
+/// without one.
+fn reset<T: Copy + Send + Sync>(last: Option<&RowSpans>, data: &mut [T], value: T) {
+    match last {
+        Some(last) => last.for_each_cell(data, |_, v| *v = value),
+        None => data.par_iter_mut().for_each(|v| *v = value),
     }
 }
 

@@ -40,20 +40,9 @@ pub fn divergence(grid: &MacGrid, c: usize) -> f32 {
 /// every face that has a Material side and no Solid side. Warm-starts from the last
 /// pressure. `density` is the continuum's density, kg/m^3.
 ///
-/// Runs on a rayon worker, so that its parallel loops (and the solver's) are not each
-/// injected into the pool from outside and waited for across threads.
+/// Call it on a rayon worker, as `Simulation::step_frame` does: from outside the pool each
+/// of its parallel loops is injected into it and waited for across threads.
 pub fn project(
-    grid: &mut MacGrid,
-    proj: &mut Projection,
-    density: f32,
-    dt: f32,
-    tolerance: f64,
-    max_iterations: u32,
-) -> SolveStats {
-    rayon::scope(|_| project_on_worker(grid, proj, density, dt, tolerance, max_iterations))
-}
-
-fn project_on_worker(
     grid: &mut MacGrid,
     proj: &mut Projection,
     density: f32,
