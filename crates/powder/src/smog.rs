@@ -1012,18 +1012,79 @@ impl MovingFaces<'_> {
         self.spans
             .for_each_row2(out, aux, Some(a), dims, faces, |idx0, f0, row, aux| {
                 let h0 = cell_index(n, f0);
-                for (q, (o, b)) in row.iter_mut().zip(aux).enumerate() {
-                    let (f, h) = ([f0[0] + q, f0[1], f0[2]], h0 + q);
-                    if !face_in_band_at(band, n, a, f[a], h) {
-                        continue;
-                    }
-                    let u = velocity_on_face(self.vel, a, f);
-                    if u != Vec3::ZERO {
-                        let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
-                        visit(idx0 + q, x, u, o, b);
+                let mut u = [[0.0; ROW_CHUNK]; 3];
+                for (c, (row, aux)) in row
+                    .chunks_mut(ROW_CHUNK)
+                    .zip(aux.chunks_mut(ROW_CHUNK))
+                    .enumerate()
+                {
+                    let q0 = c * ROW_CHUNK;
+                    velocities_along_row(
+                        self.vel,
+                        a,
+                        [f0[0] + q0, f0[1], f0[2]],
+                        &mut u,
+                        row.len(),
+                    );
+                    for (q, (o, b)) in row.iter_mut().zip(aux).enumerate() {
+                        let (f, h) = ([f0[0] + q0 + q, f0[1], f0[2]], h0 + q0 + q);
+                        if !face_in_band_at(band, n, a, f[a], h) {
+                            continue;
+                        }
+                        let u = Vec3::new(u[0][q], u[1][q], u[2][q]);
+                        if u != Vec3::ZERO {
+                            let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
+                            visit(idx0 + q0 + q, x, u, o, b);
+                        }
                     }
                 }
             });
+    }
+}
+
+/// Faces per chunk of `velocities_along_row`.
+const ROW_CHUNK: usize = 16;
+
+/// `velocity_on_face` on the `len <= ROW_CHUNK` faces of lattice `a` from `f` along x, by
+/// component into `out`: the same sums in the same order, a chunk at a time, so that they
+/// vectorise (one face at a time they took half the velocity advection).
+#[inline(always)]
+fn velocities_along_row(
+    vel: &[FaceField; 3],
+    a: usize,
+    f: [usize; 3],
+    out: &mut [[f32; ROW_CHUNK]; 3],
+    len: usize,
+) {
+    let own = &vel[a].data[vel[a].idx(f[0], f[1], f[2])..][..len];
+    out[a][..len].copy_from_slice(own);
+    for b in (0..3).filter(|&b| b != a) {
+        let (data, d) = (&vel[b].data, vel[b].dims);
+        let stride = [1, d[0], d[0] * d[1]];
+        let sb = stride[b];
+        if a == 0 {
+            // Along the row the x neighbours shift with the face: clamped at the two ends.
+            let top = d[0] - 1;
+            let row0 = d[0] * (f[1] + d[1] * f[2]);
+            for (q, o) in out[b][..len].iter_mut().enumerate() {
+                let i = f[0] + q;
+                let (lo, hi) = (i.saturating_sub(1).min(top), i.min(top));
+                let (i0, i1) = (row0 + lo, row0 + hi);
+                *o = 0.25 * (0.0 + data[i0] + data[i0 + sb] + data[i1] + data[i1 + sb]);
+            }
+        } else {
+            let top = d[a] - 1;
+            let (lo, hi) = (f[a].saturating_sub(1).min(top), f[a].min(top));
+            let mut g = f;
+            g[a] = lo;
+            let i0 = g[0] + d[0] * (g[1] + d[1] * g[2]);
+            let i1 = i0 + (hi - lo) * stride[a];
+            let r = |i: usize| &data[i..][..len];
+            let (p, q, s, t) = (r(i0), r(i0 + sb), r(i1), r(i1 + sb));
+            for (m, o) in out[b][..len].iter_mut().enumerate() {
+                *o = 0.25 * (0.0 + p[m] + q[m] + s[m] + t[m]);
+            }
+        }
     }
 }
 
@@ -1054,8 +1115,8 @@ fn cell_stride(n: [usize; 3], a: usize) -> usize {
 
 /// The velocity at face `f` of lattice `a`: its own component, and the mean of the four
 /// nearest faces of each other lattice (what trilinear interpolation gives there, with
-/// the same clamping at walls).
-#[inline(always)]
+/// the same clamping at walls). One face at a time: `velocities_along_row` is what runs.
+#[cfg(test)]
 fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
     let mut out = Vec3::ZERO;
     out[a] = vel[a].at(f[0], f[1], f[2]);
@@ -1073,4 +1134,47 @@ fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
         out[b] = 0.25 * s;
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A row at a time, the faces' velocities are `velocity_on_face`'s to the bit, on
+    /// every lattice, at the walls and across chunks.
+    #[test]
+    fn velocities_along_a_row_are_those_face_by_face() {
+        let n = [37, 5, 4];
+        let mut seed = 11u32;
+        let vel = [0, 1, 2].map(|a| {
+            let mut f = FaceField::new(face_dims(n, a));
+            for v in &mut f.data {
+                seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                *v = (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+            }
+            f
+        });
+        for (a, lattice) in vel.iter().enumerate() {
+            let d = lattice.dims;
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i0 in (0..d[0]).step_by(ROW_CHUNK) {
+                        let len = ROW_CHUNK.min(d[0] - i0);
+                        let mut out = [[0.0; ROW_CHUNK]; 3];
+                        velocities_along_row(&vel, a, [i0, j, k], &mut out, len);
+                        for q in 0..len {
+                            let want = velocity_on_face(&vel, a, [i0 + q, j, k]);
+                            let got = [out[0][q], out[1][q], out[2][q]];
+                            assert_eq!(
+                                got.map(f32::to_bits),
+                                want.to_array().map(f32::to_bits),
+                                "lattice {a}, face {:?}",
+                                [i0 + q, j, k]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
