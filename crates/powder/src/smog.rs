@@ -8,6 +8,7 @@
 //! changes that momentum by exactly `m` times the cell's velocity, which is what the
 //! transitions rely on.
 
+use crate::forces::FaceWinds;
 use crate::grid::kernel::{gather8, trilinear, MacKernel, Stencil};
 use crate::grid::region::{for_each_in, for_each_row_in, Region, RowSpans};
 use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
@@ -463,8 +464,9 @@ impl SmogField {
         self.vel_src = src;
     }
 
-    /// Calls `f(axis, face position, velocity)` on every face of the band, in parallel.
-    fn update_faces(&mut self, f: impl Fn(usize, Vec3, &mut f32) + Sync) {
+    /// Calls `f(axis, face index, face position, velocity)` on every face of the band, in
+    /// parallel.
+    fn update_faces(&mut self, f: impl Fn(usize, usize, Vec3, &mut f32) + Sync) {
         let dx = self.dx;
         let (band, n, spans) = (&self.band, self.n, &self.spans);
         let lin = |c: [usize; 3]| cell_index(n, c);
@@ -476,13 +478,13 @@ impl SmogField {
                 Some(a),
                 dims,
                 self.region.faces(a),
-                |_, f0, row| {
+                |idx0, f0, row| {
                     let h0 = lin(f0);
                     for (q, u) in row.iter_mut().enumerate() {
                         let (c, h) = ([f0[0] + q, f0[1], f0[2]], h0 + q);
                         if face_in_band_at(band, n, a, c[a], h) {
                             let x = Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32);
-                            f(a, (x + off) * dx, u);
+                            f(a, idx0 + q, (x + off) * dx, u);
                         }
                     }
                 },
@@ -490,15 +492,15 @@ impl SmogField {
         }
     }
 
-    /// Relaxes `u_d` towards the air velocity `wind(x)` at rate `k` (exact for any `dt`).
-    pub fn apply_air_drag(&mut self, k: f32, wind: impl Fn(Vec3) -> Vec3 + Sync, dt: f32) {
+    /// Relaxes `u_d` towards the air velocity `wind` at rate `k` (exact for any `dt`).
+    pub fn apply_air_drag(&mut self, k: f32, wind: &FaceWinds, dt: f32) {
         let s = 1.0 - (-k * dt).exp();
-        self.update_faces(|a, x, u| *u += (wind(x)[a] - *u) * s);
+        self.update_faces(|a, i, _, u| *u += (wind.at(a, i) - *u) * s);
     }
 
     /// Adds `kick(x)` to the smog velocity at every face (an explosion).
     pub fn kick(&mut self, kick: impl Fn(Vec3) -> Vec3 + Sync) {
-        self.update_faces(|a, x, u| *u += kick(x)[a]);
+        self.update_faces(|a, _, x, u| *u += kick(x)[a]);
     }
 
     /// Makes `u_d` divergence-free in the band: colliders and walls are still solids, open

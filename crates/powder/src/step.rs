@@ -26,6 +26,8 @@ pub struct Scratch {
     pub granular: GranularScratch,
     /// Poisson solver of the smog's own projection (Eq. 13).
     pub smog_solver: PoissonSolver,
+    /// The air velocity on the faces, for the smog's drag.
+    pub winds: forces::FaceWinds,
     pub pending: Pending,
 }
 
@@ -38,6 +40,7 @@ impl Scratch {
             projection: Projection::new(grid),
             granular: GranularScratch::default(),
             smog_solver: PoissonSolver::new(grid.n, grid.pressure_boundary()),
+            winds: forces::FaceWinds::default(),
             pending: Pending::default(),
         }
     }
@@ -206,11 +209,8 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
             smog.update_band();
             smog.rest_outside_band();
             smog.advect_velocity(dt);
-            smog.apply_air_drag(
-                sp.air_drag,
-                |x| forces::air_velocity(&params.winds, x, time),
-                dt,
-            );
+            scratch.winds.update(&params.winds, grid.n, grid.dx, time);
+            smog.apply_air_drag(sp.air_drag, &scratch.winds, dt);
             for e in params
                 .explosions
                 .iter()
