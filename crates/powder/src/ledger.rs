@@ -1,6 +1,6 @@
 //! Mass and momentum accounting (DESIGN §2, "mass conservation is exact").
 
-use crate::particles::{Kind, Particles};
+use crate::particles::Particles;
 use serde::Serialize;
 
 /// Where the mass is, kg, in f64. `grains + dust + smog + dissipated + outflow` equals
@@ -19,8 +19,7 @@ pub struct Ledger {
 
 impl Ledger {
     pub fn new(particles: &Particles) -> Self {
-        let grains = particles.mass_of(Kind::Grain);
-        let dust = particles.mass_of(Kind::Dust);
+        let [grains, dust] = particles.mass_by_kind();
         Self {
             grains,
             dust,
@@ -44,7 +43,6 @@ impl Ledger {
 
     /// Recounts the particle masses from the store (the others are flows, kept as they are).
     pub fn recount(&mut self, particles: &Particles) {
-        self.grains = particles.mass_of(Kind::Grain);
-        self.dust = particles.mass_of(Kind::Dust);
+        [self.grains, self.dust] = particles.mass_by_kind();
     }
 }

@@ -107,12 +107,31 @@ impl Particles {
 
     /// Total mass of one kind, kg.
     pub fn mass_of(&self, kind: Kind) -> f64 {
+        let [grains, dust] = self.mass_by_kind();
+        match kind {
+            Kind::Grain => grains,
+            Kind::Dust => dust,
+        }
+    }
+
+    /// Total mass of the grains and of the dust, kg, in one parallel pass. Summed by
+    /// fixed chunks in order, so the bits do not depend on the thread count.
+    pub fn mass_by_kind(&self) -> [f64; 2] {
+        use rayon::prelude::*;
+        let chunk = |(m, k): (&[f32], &[Kind])| {
+            let mut sum = [0.0f64; 2];
+            for (&m, &k) in m.iter().zip(k) {
+                sum[(k == Kind::Dust) as usize] += m as f64;
+            }
+            sum
+        };
         self.m
+            .par_chunks(4096)
+            .zip(self.kind.par_chunks(4096))
+            .map(chunk)
+            .collect::<Vec<_>>()
             .iter()
-            .zip(&self.kind)
-            .filter(|(_, k)| **k == kind)
-            .map(|(&m, _)| m as f64)
-            .sum()
+            .fold([0.0; 2], |s, c| [s[0] + c[0], s[1] + c[1]])
     }
 
     /// Total linear momentum `sum m v`, kg m/s, in f64.
