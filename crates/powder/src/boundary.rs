@@ -27,13 +27,14 @@ pub fn advect_particles(
     let open = grid.open;
     let h = 0.25 * grid.dx;
     let (lo, hi) = free_box(grid);
+    let boxes: Vec<_> = colliders.iter().map(|c| c.shape.outside_box()).collect();
     let keep: Vec<bool> = particles
         .x
         .par_iter_mut()
         .zip(particles.v.par_iter_mut())
         .map(|(x, v)| {
             *x += *v * dt;
-            let mut moved = push_out(x, v, colliders, time, margin, h);
+            let mut moved = push_out(x, v, colliders, &boxes, time, margin, h);
             for a in 0..3 {
                 if x[a] < margin {
                     if open[2 * a] && x[a] < 0.0 {
@@ -86,12 +87,18 @@ fn push_out(
     x: &mut Vec3,
     v: &mut Vec3,
     colliders: &[Collider],
+    boxes: &[Option<(Vec3, Vec3)>],
     time: f32,
     margin: f32,
     h: f32,
 ) -> bool {
     let mut pushed = false;
-    for col in colliders {
+    for (col, &bx) in colliders.iter().zip(boxes) {
+        // Far from the solid: a hand of 20 capsules cost Interaction 3 a sixth of its
+        // substep in SDFs of particles nowhere near it.
+        if !col.may_contain(bx, *x, time) {
+            continue;
+        }
         let d = col.sdf(*x, time);
         if d < 0.0 {
             pushed = true;
@@ -189,12 +196,13 @@ pub fn push_out_of_solids(
     }
     let (margin, h) = (WALL_MARGIN * grid.dx, 0.25 * grid.dx);
     let (lo, hi) = free_box(grid);
+    let boxes: Vec<_> = colliders.iter().map(|c| c.shape.outside_box()).collect();
     particles
         .x
         .par_iter_mut()
         .zip(particles.v.par_iter_mut())
         .for_each(|(x, v)| {
-            if push_out(x, v, colliders, time, margin, h) {
+            if push_out(x, v, colliders, &boxes, time, margin, h) {
                 *x = x.clamp(lo, hi);
                 escape(x, v, colliders, time, lo, hi, grid.dx);
             }

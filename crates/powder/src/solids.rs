@@ -116,6 +116,26 @@ impl Shape {
             Shape::Mesh(m) => m.bounds(),
         }
     }
+
+    /// A box outside which the SDF is positive for sure (`bounds` grown past rounding), so
+    /// that points far from the solid skip it; `None` where no such box is known (a mesh's
+    /// field is only as good as its samples).
+    pub fn outside_box(&self) -> Option<(Vec3, Vec3)> {
+        let (lo, hi) = match self {
+            Shape::Mesh(_) => return None,
+            Shape::Union(parts) => parts.iter().try_fold(
+                (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+                |(lo, hi), s| s.outside_box().map(|(a, b)| (lo.min(a), hi.max(b))),
+            )?,
+            _ => self.bounds(),
+        };
+        if !(lo.is_finite() && hi.is_finite()) {
+            return None;
+        }
+        // The SDFs' own rounding is a few ulps of the coordinates.
+        let eps = 1e-4 * (1.0 + lo.abs().max(hi.abs()).max_element());
+        Some((lo - Vec3::splat(eps), hi + Vec3::splat(eps)))
+    }
 }
 
 /// How a collider moves: its shape is given at rest, and the motion places it at time `t`
@@ -222,6 +242,22 @@ impl Collider {
         self.shape.sdf(rot.inverse() * (p - offset))
     }
 
+    /// Whether `p` may be inside at time `t`, given the shape's `outside_box`: false only
+    /// where the SDF is positive for sure.
+    #[inline]
+    pub fn may_contain(&self, outside_box: Option<(Vec3, Vec3)>, p: Vec3, t: f32) -> bool {
+        let Some((lo, hi)) = outside_box else {
+            return true;
+        };
+        let q = if self.motion.is_static() {
+            p
+        } else {
+            let (offset, rot) = self.motion.pose(t);
+            rot.inverse() * (p - offset)
+        };
+        q.cmpge(lo).all() && q.cmple(hi).all()
+    }
+
     /// Outward normal at `p` and time `t`.
     pub fn normal(&self, p: Vec3, t: f32, h: f32) -> Vec3 {
         let g = Vec3::new(
@@ -256,5 +292,76 @@ impl Collider {
         let (o, r) = self.motion.pose(t);
         let rest = r.inverse() * (p - o);
         ((o1 + r1 * rest) - (o0 + r0 * rest)) / (2.0 * VELOCITY_DT)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// No point the SDF puts inside (or on) a shape lies outside its `outside_box`, nor
+    /// for a moving collider at any time: the cull in the advection changes nothing. The
+    /// points crowd the box's faces, where a box without the radius would fail.
+    #[test]
+    fn points_outside_the_box_are_outside_the_solid() {
+        let shapes = [
+            Shape::Box {
+                min: Vec3::new(0.1, 0.2, 0.3),
+                max: Vec3::new(0.4, 0.3, 0.9),
+            },
+            Shape::Sphere {
+                center: Vec3::new(0.5, 0.5, 0.5),
+                radius: 0.2,
+            },
+            Shape::Cylinder {
+                base: Vec3::new(0.3, 0.1, 0.6),
+                radius: 0.15,
+                height: 0.4,
+            },
+            Shape::Capsule {
+                a: Vec3::new(0.2, 0.2, 0.2),
+                b: Vec3::new(0.7, 0.5, 0.3),
+                radius: 0.08,
+            },
+            Shape::hand(Vec3::new(0.35, 0.2, 0.25), 0.47, 0.3),
+        ];
+        let moving = Motion::Keyframed {
+            times: vec![0.0, 1.0],
+            positions: vec![Vec3::ZERO, Vec3::new(0.2, -0.1, 0.05)],
+            rotations: vec![Vec3::ZERO, Vec3::new(10.0, 40.0, -20.0)],
+        };
+        let mut seed = 3u64;
+        let mut unit = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for shape in shapes {
+            let bx = shape.outside_box().expect("primitives have a box");
+            let (lo, hi) = shape.bounds();
+            let mut inside = 0;
+            for motion in [Motion::Static, moving.clone()] {
+                let col = Collider {
+                    shape: shape.clone(),
+                    friction: 0.5,
+                    motion,
+                };
+                for _ in 0..40_000 {
+                    let t = unit();
+                    let (offset, rot) = col.motion.pose(t);
+                    // Mostly near the bounds' faces, in the shape's frame, then placed.
+                    let mut q = lo + (hi - lo) * Vec3::new(unit(), unit(), unit());
+                    let a = (unit() * 3.0) as usize % 3;
+                    q[a] = if unit() < 0.5 { lo[a] } else { hi[a] } + (unit() - 0.5) * 0.01;
+                    let p = offset + rot * q;
+                    if col.sdf(p, t) <= 0.0 {
+                        inside += 1;
+                        assert!(col.may_contain(Some(bx), p, t), "{shape:?} at {p:?}");
+                    }
+                }
+            }
+            assert!(inside > 100, "{shape:?}: only {inside} points inside");
+        }
     }
 }

@@ -148,28 +148,30 @@ impl MacGrid {
         use rayon::prelude::*;
         let n = self.n;
         let dx = self.dx;
-        let cells: Vec<(bool, f32, Vec3)> = (0..self.cell_count())
-            .into_par_iter()
-            .map(|c| {
+        let boxes: Vec<_> = colliders.iter().map(|c| c.shape.outside_box()).collect();
+        self.solid
+            .par_iter_mut()
+            .zip(self.solid_friction.par_iter_mut())
+            .zip(self.solid_velocity.par_iter_mut())
+            .enumerate()
+            .for_each(|(c, ((solid, mu), v))| {
                 let (i, j, k) = (c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1]));
                 let p = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
                 let mut best = (false, 0.0f32, Vec3::ZERO);
                 let mut depth = 0.0f32;
-                for col in colliders {
+                for (col, &bx) in colliders.iter().zip(&boxes) {
+                    // Only insides count, and a moving collider is rasterised every substep.
+                    if !col.may_contain(bx, p, t) {
+                        continue;
+                    }
                     let d = col.sdf(p, t);
                     if d < depth {
                         depth = d;
                         best = (true, col.friction, col.velocity_at(p, t));
                     }
                 }
-                best
-            })
-            .collect();
-        for (c, (solid, mu, v)) in cells.into_iter().enumerate() {
-            self.solid[c] = solid;
-            self.solid_friction[c] = mu;
-            self.solid_velocity[c] = v;
-        }
+                (*solid, *mu, *v) = best;
+            });
     }
 
     #[inline]
