@@ -69,6 +69,20 @@ impl Particles {
         filter(&mut self.id, keep);
     }
 
+    /// `retain_mask` in parallel, dropping the particles marked in `remove`: the kept ones
+    /// are gathered through `order` into `spare`'s buffers, which are swapped in (the serial
+    /// `retain` moved 100 MB a substep in the Explosion).
+    pub fn remove_marked(&mut self, remove: &[bool], order: &mut Vec<u32>, spare: &mut Particles) {
+        use rayon::prelude::*;
+        order.clear();
+        order.par_extend(
+            (0..remove.len() as u32)
+                .into_par_iter()
+                .filter(|&p| !remove[p as usize]),
+        );
+        self.permute_into(order, spare);
+    }
+
     /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one,
     /// gathering into `spare`'s buffers and swapping them in, so that no allocation is made
     /// once `spare` has grown to the store's size. (Permuting in place by cycles saves that
@@ -203,6 +217,27 @@ mod tests {
         let mut spare = Particles::default();
         spare.push(Vec3::ZERO, Vec3::ZERO, 1.0, Kind::Dust, 7);
         p.permute_into(&order, &mut spare);
+        assert_eq!(p, expected);
+    }
+
+    /// `remove_marked` keeps what `retain_mask` keeps, in the same order, every attribute.
+    #[test]
+    fn remove_marked_is_retain_mask() {
+        let mut p = Particles::default();
+        for i in 0..20_000u32 {
+            let f = i as f32;
+            let kind = if i % 5 == 0 { Kind::Dust } else { Kind::Grain };
+            p.push(Vec3::new(f, 1.0, -f), Vec3::splat(-f), 0.5 * f, kind, i);
+            p.c[i as usize] = Mat3::from_diagonal(Vec3::splat(f));
+        }
+        let remove: Vec<bool> = (0..20_000u64)
+            .map(|i| (i.wrapping_mul(2654435761) >> 7) % 7 < 2)
+            .collect();
+        let mut expected = p.clone();
+        expected.retain_mask(&remove.iter().map(|r| !r).collect::<Vec<_>>());
+        let (mut order, mut spare) = (Vec::new(), Particles::default());
+        p.remove_marked(&remove, &mut order, &mut spare);
+        assert!(expected.len() < 16_000 && expected.len() > 12_000);
         assert_eq!(p, expected);
     }
 }

@@ -265,15 +265,9 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         }
     }
     // The store changes only now, in particle order.
-    if scratch.pending.remove.iter().any(|&r| r) {
-        particles.retain_mask(
-            &scratch
-                .pending
-                .remove
-                .iter()
-                .map(|r| !r)
-                .collect::<Vec<_>>(),
-        );
+    if scratch.pending.remove.par_iter().any(|&r| r) {
+        let remove = &scratch.pending.remove;
+        scratch.sort.remove_marked(particles, remove);
     }
     // New dust is jittered around its source: keep it out of the solids.
     boundary::push_out_of_solids(&mut scratch.pending.spawn, grid, colliders, time + dt);

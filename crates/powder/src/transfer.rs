@@ -72,6 +72,13 @@ pub fn sort_by_cell_with(
     particles.permute_into(&s.order, &mut s.spare);
 }
 
+impl SortScratch {
+    /// `Particles::remove_marked` with the sort's buffers.
+    pub fn remove_marked(&mut self, particles: &mut Particles, remove: &[bool]) {
+        particles.remove_marked(remove, &mut self.order, &mut self.spare);
+    }
+}
+
 /// `face_offset` per axis, one lane per lattice.
 const OFFSET: [Vec3A; 3] = [
     Vec3A::new(0.0, 0.5, 0.5),

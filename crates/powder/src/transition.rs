@@ -183,9 +183,17 @@ pub fn particles_to_smog_and_dust(
     let dx = grid.dx;
     let grain_mass = material.grain_mass(dx);
     let grain_radius = material.grain_radius(dx);
-    for (p, fate) in fates.iter().enumerate() {
+    // In order, but only the particles that do anything: most stay, and a serial pass over
+    // all 1.45M of the Explosion took 15-35 ms a substep.
+    let active: Vec<usize> = fates
+        .par_iter()
+        .enumerate()
+        .filter(|(_, f)| **f != Fate::Stays)
+        .map(|(p, _)| p)
+        .collect();
+    for p in active {
         let (x, v, m) = (particles.x[p], particles.v[p], particles.m[p]);
-        let mut fate = *fate;
+        let mut fate = fates[p];
         if fate == Fate::ToSmog {
             if smog.deposit(grid, x, m, v) {
                 pending.remove[p] = true;
