@@ -89,18 +89,33 @@ impl Particles {
     /// second copy, 69 B a particle, but its scattered moves made the sort 1.4x slower at
     /// 240k particles and 5x at 1.45M.)
     pub fn permute_into(&mut self, order: &[u32], spare: &mut Particles) {
-        fn gather<T: Copy + Send + Sync>(v: &mut Vec<T>, out: &mut Vec<T>, order: &[u32]) {
+        self.permute_by(order.len(), |p| order[p] as usize, spare);
+    }
+
+    /// `permute_into` with the order given as `len` entries of `index`.
+    pub fn permute_by(
+        &mut self,
+        len: usize,
+        index: impl Fn(usize) -> usize + Sync,
+        spare: &mut Particles,
+    ) {
+        fn gather<T: Copy + Send + Sync>(
+            v: &mut Vec<T>,
+            out: &mut Vec<T>,
+            len: usize,
+            index: &(impl Fn(usize) -> usize + Sync),
+        ) {
             use rayon::prelude::*;
             out.clear();
-            out.par_extend(order.par_iter().map(|&i| v[i as usize]));
+            out.par_extend((0..len).into_par_iter().map(|p| v[index(p)]));
             std::mem::swap(v, out);
         }
-        gather(&mut self.x, &mut spare.x, order);
-        gather(&mut self.v, &mut spare.v, order);
-        gather(&mut self.c, &mut spare.c, order);
-        gather(&mut self.m, &mut spare.m, order);
-        gather(&mut self.kind, &mut spare.kind, order);
-        gather(&mut self.id, &mut spare.id, order);
+        gather(&mut self.x, &mut spare.x, len, &index);
+        gather(&mut self.v, &mut spare.v, len, &index);
+        gather(&mut self.c, &mut spare.c, len, &index);
+        gather(&mut self.m, &mut spare.m, len, &index);
+        gather(&mut self.kind, &mut spare.kind, len, &index);
+        gather(&mut self.id, &mut spare.id, len, &index);
     }
 
     /// `self = src`, copied in parallel into the buffers `self` already has (the retry

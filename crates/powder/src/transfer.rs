@@ -13,6 +13,7 @@ use crate::params::{Solver, TransferKind};
 use crate::particles::Particles;
 use glam::{Mat3, Vec3, Vec3A, Vec4};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicU32, Ordering::Relaxed};
 
 /// z-slabs of cells per scatter block. A particle touches nodes at most one slab outside
 /// its block, so a block's buffer holds `BLOCK + 2` slabs.
@@ -29,12 +30,40 @@ pub fn sort_by_cell(particles: &mut Particles, grid: &MacGrid, cell_start: &mut 
 pub struct SortScratch {
     keys: Vec<u32>,
     order: Vec<u32>,
+    /// Per chunk of the store: its smallest key and its counts per key from there.
+    parts: Vec<(u32, Vec<u32>)>,
+    /// Per chunk: where its next particle of each key goes.
+    cursors: Vec<Vec<u32>>,
+    /// The sorted order, written by the chunks in parallel (each slot once).
+    slots: Slots,
     /// The permuted store is gathered here, then swapped in.
     spare: Particles,
 }
 
+/// Atomic only so that the chunks can write their disjoint slots from safe code: every
+/// store is relaxed, which is a plain store on x86 and ARM.
+#[derive(Debug, Default)]
+struct Slots(Vec<AtomicU32>);
+
+impl Clone for Slots {
+    /// Scratch: a clone starts empty.
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+/// Particles per chunk of the parallel sort, at least (smaller chunks cost more in
+/// counts than they save).
+const SORT_CHUNK: usize = 1 << 15;
+
 /// `sort_by_cell` with buffers that live across steps. When no particle changed its place
 /// in the order (a heap at rest), the store is left as it is.
+///
+/// A stable counting sort in parallel: each chunk of the store counts its keys over the
+/// range they span (a substep moves a particle one cell at most, so that range is its
+/// cells and a slab either side), and scatters its particles after those of the same key
+/// in earlier chunks. A stable sort has one result, so the chunking, which follows the
+/// thread count, cannot change it.
 pub fn sort_by_cell_with(
     particles: &mut Particles,
     grid: &MacGrid,
@@ -42,34 +71,110 @@ pub fn sort_by_cell_with(
     s: &mut SortScratch,
 ) {
     let cells = grid.cell_count();
+    let n = particles.len();
     s.keys.clear();
     s.keys
         .par_extend(particles.x.par_iter().map(|&x| grid.cell_of(x) as u32));
+    let chunk = n
+        .div_ceil(rayon::current_num_threads().max(1))
+        .max(SORT_CHUNK);
+    let chunks = n.div_ceil(chunk);
+    s.parts.resize_with(chunks, Default::default);
+    s.parts
+        .par_iter_mut()
+        .zip(s.keys.par_chunks(chunk))
+        .for_each(|((lo, count), keys)| {
+            let (min, max) = keys
+                .iter()
+                .fold((u32::MAX, 0), |(a, b), &k| (a.min(k), b.max(k)));
+            *lo = min;
+            count.clear();
+            count.resize((max - min) as usize + 1, 0);
+            for &k in keys {
+                count[(k - min) as usize] += 1;
+            }
+        });
+    let parts = &s.parts[..chunks];
+    // The cells' counts, then their starts (`cell_start[c]` for cell `c`).
     cell_start.clear();
     cell_start.resize(cells + 1, 0);
-    for &k in &s.keys {
-        cell_start[k as usize + 1] += 1;
-    }
-    for c in 0..cells {
-        cell_start[c + 1] += cell_start[c];
-    }
+    const CELLS: usize = 1 << 14;
+    let block_sums: Vec<u32> = cell_start[1..]
+        .par_chunks_mut(CELLS)
+        .enumerate()
+        .map(|(b, out)| {
+            for (lo, count) in parts {
+                add_overlap(out, b * CELLS, *lo as usize, count);
+            }
+            let mut sum = 0;
+            for c in out.iter_mut() {
+                sum += *c;
+                *c = sum;
+            }
+            sum
+        })
+        .collect();
+    let mut offset = 0;
+    let block_offsets: Vec<u32> = block_sums
+        .iter()
+        .map(|&b| {
+            offset += b;
+            offset - b
+        })
+        .collect();
+    cell_start[1..]
+        .par_chunks_mut(CELLS)
+        .zip(block_offsets)
+        .for_each(|(out, o)| out.iter_mut().for_each(|c| *c += o));
     // A stable counting sort is the identity exactly when the keys are already in order.
     let sorted = s.keys.par_windows(2).all(|w| w[0] <= w[1]);
     if sorted {
         return;
     }
-    // Backwards, with each cell's end in `cell_start[k + 1]` as its cursor (stable, and
-    // no per-cell cursor array): it ends at the cell's start, so shift back by one.
-    s.order.clear();
-    s.order.resize(s.keys.len(), 0);
-    for (p, &k) in s.keys.iter().enumerate().rev() {
-        let end = &mut cell_start[k as usize + 1];
-        *end -= 1;
-        s.order[*end as usize] = p as u32;
+    // Each chunk's first slot per key: the key's start plus the earlier chunks' counts.
+    s.cursors.resize_with(chunks, Vec::new);
+    let starts = &cell_start[..];
+    s.cursors[..chunks]
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(p, cursor)| {
+            let (lo, count) = &parts[p];
+            cursor.clear();
+            cursor.extend_from_slice(&starts[*lo as usize..][..count.len()]);
+            for (qlo, qcount) in &parts[..p] {
+                add_overlap(cursor, *lo as usize, *qlo as usize, qcount);
+            }
+        });
+    let slots = &mut s.slots.0;
+    if slots.len() < n {
+        slots.resize_with(n, || AtomicU32::new(0));
     }
-    cell_start.copy_within(1..=cells, 0);
-    cell_start[cells] = s.keys.len() as u32;
-    particles.permute_into(&s.order, &mut s.spare);
+    let slots = &slots[..n];
+    s.cursors[..chunks]
+        .par_iter_mut()
+        .zip(s.keys.par_chunks(chunk))
+        .enumerate()
+        .for_each(|(p, (cursor, keys))| {
+            let lo = parts[p].0;
+            for (q, &k) in keys.iter().enumerate() {
+                let at = &mut cursor[(k - lo) as usize];
+                slots[*at as usize].store((p * chunk + q) as u32, Relaxed);
+                *at += 1;
+            }
+        });
+    particles.permute_by(n, |i| slots[i].load(Relaxed) as usize, &mut s.spare);
+}
+
+/// `out[c - first] += count[c - lo]` over the cells that both ranges hold.
+fn add_overlap(out: &mut [u32], first: usize, lo: usize, count: &[u32]) {
+    let from = first.max(lo);
+    let to = (first + out.len()).min(lo + count.len());
+    if from < to {
+        out[from - first..to - first]
+            .iter_mut()
+            .zip(&count[from - lo..to - lo])
+            .for_each(|(o, c)| *o += c);
+    }
 }
 
 impl SortScratch {
@@ -495,4 +600,71 @@ pub fn grid_angular_momentum(grid: &MacGrid, origin: Vec3) -> [f64; 3] {
         }
     }
     l
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Domain;
+    use crate::particles::Kind;
+
+    /// The parallel sort gives what a stable sort by cell gives, on any number of chunks:
+    /// a nearly sorted store (particles a cell from where they were) with unsorted new
+    /// particles at its end, as after a substep with splits.
+    #[test]
+    fn the_chunked_sort_is_the_stable_sort() {
+        let domain = Domain {
+            resolution: [24, 20, 16],
+            cell_size: 0.1,
+            open: [false; 6],
+        };
+        let grid = MacGrid::new(&domain, &[], 0.5);
+        let mut seed = 5u64;
+        let mut unit = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let size = grid.size();
+        let mut p = Particles::default();
+        // Sorted by cell, then jittered by up to a cell; then 20k anywhere.
+        let cells = grid.cell_count();
+        for i in 0..200_000u32 {
+            let c = i as usize * cells / 200_000;
+            let [a, b, d] = grid.cell_coords(c);
+            let centre = (Vec3::new(a as f32, b as f32, d as f32) + 0.5) * 0.1;
+            let jitter = Vec3::new(unit(), unit(), unit()) * 0.2 - 0.1;
+            p.push(centre + jitter, Vec3::splat(i as f32), 1.0, Kind::Grain, i);
+        }
+        for i in 0..20_000u32 {
+            let x = Vec3::new(unit(), unit(), unit()) * size;
+            p.push(x, Vec3::ZERO, 2.0, Kind::Dust, 200_000 + i);
+        }
+        let keys: Vec<usize> = p.x.iter().map(|&x| grid.cell_of(x)).collect();
+        let mut order: Vec<u32> = (0..p.len() as u32).collect();
+        order.sort_by_key(|&i| keys[i as usize]);
+        let mut want = p.clone();
+        want.permute_into(&order, &mut Particles::default());
+        let mut want_start = vec![0u32; cells + 1];
+        for &k in &keys {
+            want_start[k + 1] += 1;
+        }
+        for c in 0..cells {
+            want_start[c + 1] += want_start[c];
+        }
+        for threads in [1, 3, 8] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mut got = p.clone();
+            let mut start = Vec::new();
+            pool.install(|| {
+                sort_by_cell_with(&mut got, &grid, &mut start, &mut SortScratch::default())
+            });
+            assert_eq!(start, want_start, "{threads} threads");
+            assert!(got == want, "{threads} threads: not the stable order");
+        }
+    }
 }
