@@ -117,18 +117,6 @@ pub(crate) fn stencil_rows<T>(v: &[T], c: usize, n: usize, sy: usize, sz: usize)
     ]
 }
 
-/// Runs `f(k)` for every plane `k` of `ks`, in parallel when the work is large enough.
-pub(crate) fn for_planes<F>(ks: std::ops::RangeInclusive<usize>, par: bool, f: F)
-where
-    F: Fn(usize) + Sync + Send,
-{
-    if par {
-        ks.into_par_iter().for_each(f);
-    } else {
-        ks.for_each(f);
-    }
-}
-
 /// `f(k, plane k of out)` for the planes of `bx`; returns the sum of what `f` returns, added
 /// plane by plane in order so the result does not depend on the thread count.
 pub(crate) fn reduce_planes<T, F>(

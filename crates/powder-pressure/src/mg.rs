@@ -29,7 +29,7 @@
 //! Everything outside the runs is 0 (a new setup clears the old runs), which is also what a
 //! kernel over the whole box would have put there.
 
-use crate::grid::{self, for_planes, Box3, Layout, Runs, Span, SyncPtr, COUNT_MASK};
+use crate::grid::{self, Box3, Layout, Runs, Span, SyncPtr, COUNT_MASK};
 use crate::Cell;
 use rayon::prelude::*;
 
@@ -197,7 +197,8 @@ impl<T: Real> Level<T> {
 
 /// First half-sweep from a zero guess, over all of the runs: red cells get `b / diag`
 /// (their black neighbours are 0), every other cell 0. This also clears what the previous
-/// cycle left.
+/// cycle left. The reference of [`Stage::InitRed`].
+#[cfg(test)]
 fn init_red<T: Real>(lv: &mut Level<T>) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
@@ -235,7 +236,7 @@ fn init_red<T: Real>(lv: &mut Level<T>) {
     }
 }
 
-/// Cells per chunk of a row in [`half_sweep`] (its stack buffer).
+/// Cells per chunk of a row in [`Pass::plane`] (its stack buffer).
 const CHUNK: usize = 256;
 
 /// One Gauss-Seidel half-sweep over the cells of `color` in the runs.
@@ -243,15 +244,15 @@ const CHUNK: usize = 256;
 /// Each row is computed in chunks for every cell, which vectorises, and only the cells of
 /// `color` are stored: those values read only the other colour, which this sweep never
 /// writes, so the order of the stores does not matter. `(b + sum) * inv` is 0 on non-Fluid
-/// cells (`b` is finite there and `inv` 0), so no mask is needed. Even planes run (in
-/// parallel) before odd ones, so no plane is written while a neighbouring plane reads it.
+/// cells (`b` is finite there and `inv` 0), so no mask is needed. Even planes run before
+/// odd ones. The reference of [`Stage::Sweep`].
+#[cfg(test)]
 fn half_sweep<T: Real>(lv: &mut Level<T>, color: usize) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
     let bx = lv.bx;
     let sp = Span::new(&lay, lv.wb, &lv.runs);
     let (inv, b) = (&lv.inv, &lv.b);
-    let par = lv.par();
     let xp = SyncPtr::new(&mut lv.x);
     let plane = |k: usize| {
         let x = xp.get();
@@ -293,18 +294,14 @@ fn half_sweep<T: Real>(lv: &mut Level<T>, color: usize) {
     for parity in 0..2 {
         let k0 = bx.lo[2] + parity;
         if k0 <= bx.hi[2] {
-            for_planes_step2(k0, bx.hi[2], par, plane);
+            (k0..=bx.hi[2]).step_by(2).for_each(plane);
         }
     }
 }
 
-/// `f(k)` for `k = k0, k0 + 2, ... <= k1`.
-fn for_planes_step2<F: Fn(usize) + Sync + Send>(k0: usize, k1: usize, par: bool, f: F) {
-    let n = (k1 - k0) / 2 + 1;
-    for_planes(0..=n - 1, par, |m| f(k0 + 2 * m));
-}
-
-/// `res = b - A x` on Fluid cells, 0 elsewhere, over the runs.
+/// `res = b - A x` on Fluid cells, 0 elsewhere, over the runs. The reference of
+/// [`Stage::Residual`].
+#[cfg(test)]
 fn residual<T: Real>(lv: &mut Level<T>) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
@@ -846,28 +843,363 @@ fn to_level<T: Real>(r: &[f64], lv: &mut Level<T>) {
 
 /// `(R B)^nu` from a zero guess, then the residual.
 fn pre_smooth<T: Real>(lv: &mut Level<T>, nu: usize) {
-    init_red(lv);
-    half_sweep(lv, BLACK);
-    for _ in 1..nu {
-        half_sweep(lv, RED);
-        half_sweep(lv, BLACK);
-    }
-    residual(lv);
+    let ns = 2 * nu + 1;
+    pipeline(lv, ns, |s| match s {
+        0 => Stage::InitRed,
+        s if s + 1 == ns => Stage::Residual,
+        s => Stage::Sweep(if s & 1 == 1 { BLACK } else { RED }),
+    });
 }
 
 /// `(B R)^nu`: the mirror image of [`pre_smooth`].
 fn post_smooth<T: Real>(lv: &mut Level<T>, nu: usize) {
-    for _ in 0..nu {
-        half_sweep(lv, BLACK);
-        half_sweep(lv, RED);
-    }
+    pipeline(lv, 2 * nu, |s| {
+        Stage::Sweep(if s & 1 == 0 { BLACK } else { RED })
+    });
 }
 
 /// `R (B R)^pairs` from a zero guess: a palindrome, so a symmetric operator.
 fn coarse_solve<T: Real>(lv: &mut Level<T>, pairs: usize) {
-    init_red(lv);
-    for _ in 0..pairs {
-        half_sweep(lv, BLACK);
-        half_sweep(lv, RED);
+    pipeline(lv, 1 + 2 * pairs, |s| match s {
+        0 => Stage::InitRed,
+        s => Stage::Sweep(if s & 1 == 1 { BLACK } else { RED }),
+    });
+}
+
+/// One pass of a smoother over the planes of a level: [`init_red`], a [`half_sweep`] or
+/// [`residual`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Stage {
+    InitRed,
+    Sweep(usize),
+    Residual,
+}
+
+/// The passes `stage(0..ns)` one after another, as [`init_red`], [`half_sweep`] and
+/// [`residual`] would run them, but plane by plane: stage `s` runs on plane `k` right after
+/// stage `s - 1` on plane `k + 1`, so the few planes in flight stay in cache instead of the
+/// whole level going through memory once a pass. Same bits: a half-sweep reads only the
+/// other colour, which the stage before wrote on planes `k - 1 ..= k + 1` and the stage after
+/// has not yet overwritten there, and `residual` reads the last sweep's planes likewise.
+///
+/// In parallel the planes are cut into slabs: each slab runs the stages that need nothing
+/// from its neighbours (stage `s` `s` planes short of each inner cut, a trapezoid), then the
+/// gaps around the cuts are filled (stage `s` on the `2s` planes around a cut, in the same
+/// order). Any cut gives the same bits.
+fn pipeline<T: Real>(lv: &mut Level<T>, ns: usize, stage: impl Fn(usize) -> Stage + Sync) {
+    // A few slabs per thread, so that uneven planes (or a busy core) balance out.
+    let slabs = match rayon::current_num_threads() {
+        t if t > 1 && lv.par() => 4 * t,
+        _ => 1,
+    };
+    pipeline_in(lv, ns, stage, slabs);
+}
+
+/// [`pipeline`] in at most `slabs` slabs (fewer where they would be too thin).
+fn pipeline_in<T: Real>(
+    lv: &mut Level<T>,
+    ns: usize,
+    stage: impl Fn(usize) -> Stage + Sync,
+    slabs: usize,
+) {
+    let bx = lv.bx;
+    let (k0, k1) = (bx.lo[2], bx.hi[2] + 1);
+    let planes = k1 - k0;
+    let slabs = slabs.min(planes / (2 * ns + 2)).max(1);
+    let pass = Pass::new(lv);
+    let run = |lo: &dyn Fn(usize) -> usize, hi: &dyn Fn(usize) -> usize| {
+        let (first, last) = (
+            (0..ns).map(lo).min().unwrap(),
+            (0..ns).map(hi).max().unwrap(),
+        );
+        // Stage `s` on plane `k` at time `k + s`, lower stages first.
+        for time in first..last + ns {
+            for s in 0..ns {
+                let Some(k) = time.checked_sub(s) else {
+                    break;
+                };
+                if lo(s) <= k && k < hi(s) {
+                    pass.plane(stage(s), k);
+                }
+            }
+        }
+    };
+    if slabs == 1 {
+        run(&|_| k0, &|_| k1);
+        return;
+    }
+    let cut = |t: usize| k0 + planes * t / slabs;
+    (0..slabs).into_par_iter().for_each(|t| {
+        let (a, e) = (cut(t), cut(t + 1));
+        let inner = (t > 0, t + 1 < slabs);
+        run(&|s| a + if inner.0 { s } else { 0 }, &|s| {
+            e - if inner.1 { s } else { 0 }
+        });
+    });
+    (1..slabs).into_par_iter().for_each(|t| {
+        let c = cut(t);
+        run(&|s| c - s, &|s| c + s);
+    });
+}
+
+/// A level's arrays for [`pipeline`], the written ones by pointer: the tasks of a pipeline
+/// write disjoint planes of `x` and `res` and never read a plane another task writes.
+struct Pass<'a, T> {
+    sy: usize,
+    sz: usize,
+    bx: Box3,
+    sp: Span<'a>,
+    b: &'a [T],
+    inv: &'a [T],
+    diag: &'a [T],
+    x: SyncPtr<T>,
+    res: SyncPtr<T>,
+    len: usize,
+}
+
+impl<'a, T: Real> Pass<'a, T> {
+    fn new(lv: &'a mut Level<T>) -> Self {
+        let lay = lv.lay;
+        Self {
+            sy: lay.sy(),
+            sz: lay.sz(),
+            bx: lv.bx,
+            sp: Span::new(&lay, lv.wb, &lv.runs),
+            b: &lv.b,
+            inv: &lv.inv,
+            diag: &lv.diag,
+            len: lv.x.len(),
+            x: SyncPtr::new(&mut lv.x),
+            res: SyncPtr::new(&mut lv.res),
+        }
+    }
+
+    /// Stage `st` on plane `k`.
+    fn plane(&self, st: Stage, k: usize) {
+        let (sy, sz) = (self.sy, self.sz);
+        let (b, inv, diag) = (self.b, self.inv, self.diag);
+        let x = self.x.get();
+        let mut tmp = [T::ZERO; CHUNK];
+        for j in self.bx.lo[1]..=self.bx.hi[1] {
+            let Some((i0, len)) = self.sp.row(j, k) else {
+                continue;
+            };
+            let row = sy * j + sz * k;
+            debug_assert!(row + i0 + len + sz < self.len && row + i0 > sz);
+            match st {
+                Stage::InitRed => {
+                    let c = row + i0;
+                    let (bb, iv) = (&b[c..c + len], &inv[c..c + len]);
+                    // Red cells of this row are those at even offsets when the first is red.
+                    let first_red = (i0 + j + k) & 1 == RED;
+                    for t in 0..len {
+                        let red = (t & 1 == 0) == first_red;
+                        let v = if red && iv[t] > T::ZERO {
+                            bb[t] * iv[t]
+                        } else {
+                            T::ZERO
+                        };
+                        // SAFETY: inside storage; this task alone touches plane `k` now.
+                        unsafe { x.add(c + t).write(v) };
+                    }
+                }
+                Stage::Sweep(color) => {
+                    // Offset of the first `color` cell of the row (chunks have even length).
+                    let off = (i0 + j + k + color) & 1;
+                    let mut i = i0;
+                    while i < i0 + len {
+                        let n = (i0 + len - i).min(CHUNK);
+                        let c = row + i;
+                        let (bb, iv) = (&b[c..c + n], &inv[c..c + n]);
+                        // SAFETY: every index is inside storage (the runs are off the outermost
+                        // layer); this task alone writes plane `k`, and no task writes planes
+                        // `k +- 1` while it runs (see `pipeline`). Raw reads and writes only.
+                        unsafe {
+                            for t in 0..n {
+                                let q = c + t;
+                                let s = x.add(q - 1).read()
+                                    + x.add(q + 1).read()
+                                    + x.add(q - sy).read()
+                                    + x.add(q + sy).read()
+                                    + x.add(q - sz).read()
+                                    + x.add(q + sz).read();
+                                tmp[t] = (bb[t] + s) * iv[t];
+                            }
+                            for t in (off..n).step_by(2) {
+                                x.add(c + t).write(tmp[t]);
+                            }
+                        }
+                        i += n;
+                    }
+                }
+                Stage::Residual => {
+                    let res = self.res.get();
+                    let mut i = i0;
+                    while i < i0 + len {
+                        let n = (i0 + len - i).min(CHUNK);
+                        let c = row + i;
+                        let (bb, dg, iv) = (&b[c..c + n], &diag[c..c + n], &inv[c..c + n]);
+                        // SAFETY: as above; no task writes `x` on planes `k - 1 ..= k + 1`
+                        // now, and this task alone writes plane `k` of `res`.
+                        unsafe {
+                            for t in 0..n {
+                                let q = c + t;
+                                let s = x.add(q - 1).read()
+                                    + x.add(q + 1).read()
+                                    + x.add(q - sy).read()
+                                    + x.add(q + sy).read()
+                                    + x.add(q - sz).read()
+                                    + x.add(q + sz).read();
+                                let v = bb[t] + s - dg[t] * x.add(q).read();
+                                tmp[t] = if iv[t] > T::ZERO { v } else { T::ZERO };
+                            }
+                            std::ptr::copy_nonoverlapping(tmp.as_ptr(), res.add(c), n);
+                        }
+                        i += n;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{PoissonSolver, Preconditioner};
+
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+        fn f(&mut self) -> f64 {
+            (self.next() >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        }
+    }
+
+    /// Random values on the runs of `lv` (0 elsewhere, as the kernels expect).
+    fn fill_runs<T: Real>(lv: &Level<T>, v: &mut [T], rng: &mut Rng) {
+        let (sy, sz) = (lv.lay.sy(), lv.lay.sz());
+        let sp = Span::new(&lv.lay, lv.wb, &lv.runs);
+        v.iter_mut().for_each(|v| *v = T::ZERO);
+        for k in lv.wb.lo[2]..=lv.wb.hi[2] {
+            for j in lv.wb.lo[1]..=lv.wb.hi[1] {
+                if let Some((i0, n)) = sp.row(j, k) {
+                    for i in i0..i0 + n {
+                        v[i + sy * j + sz * k] = T::from_f64(rng.f());
+                    }
+                }
+            }
+        }
+    }
+
+    fn bits<T: Real>(v: &[T]) -> Vec<u64> {
+        v.iter().map(|v| v.to_f64().to_bits()).collect()
+    }
+
+    /// The pipelined smoothers give the bits of the passes one after another, in any
+    /// number of slabs, on every level.
+    fn pipelined_smoothing_matches<T: Real>(mg: &mut Multigrid<T>, rng: &mut Rng) {
+        let nl = mg.levels.len();
+        for l in 0..nl {
+            let lv = &mut mg.levels[l];
+            let mut b = std::mem::take(&mut lv.b);
+            fill_runs(lv, &mut b, rng);
+            lv.b = b;
+            let mut x0 = lv.x.clone();
+            fill_runs(lv, &mut x0, rng);
+            let last = l + 1 == nl;
+            let cases: Vec<Vec<Stage>> = vec![
+                vec![
+                    Stage::InitRed,
+                    Stage::Sweep(BLACK),
+                    Stage::Sweep(RED),
+                    Stage::Sweep(BLACK),
+                    Stage::Residual,
+                ],
+                vec![
+                    Stage::Sweep(BLACK),
+                    Stage::Sweep(RED),
+                    Stage::Sweep(BLACK),
+                    Stage::Sweep(RED),
+                ],
+                std::iter::once(Stage::InitRed)
+                    .chain((0..5).flat_map(|_| [Stage::Sweep(BLACK), Stage::Sweep(RED)]))
+                    .collect(),
+            ];
+            // What the smoothers run, on the same stages.
+            let smoothers: [fn(&mut Level<T>); 3] = [
+                |lv| pre_smooth(lv, 2),
+                |lv| post_smooth(lv, 2),
+                |lv| coarse_solve(lv, 5),
+            ];
+            for (stages, smoother) in cases.into_iter().zip(smoothers) {
+                if last && stages.contains(&Stage::Residual) {
+                    continue;
+                }
+                lv.x.copy_from_slice(&x0);
+                lv.res.iter_mut().for_each(|r| *r = T::from_f64(7.0));
+                for &st in &stages {
+                    match st {
+                        Stage::InitRed => init_red(lv),
+                        Stage::Sweep(c) => half_sweep(lv, c),
+                        Stage::Residual => residual(lv),
+                    }
+                }
+                let (want_x, want_res) = (bits(&lv.x), bits(&lv.res));
+                let fluid = lv.runs.iter().any(|r| r[0] < r[1]);
+                assert!(!fluid || want_x.iter().any(|&b| b != 0));
+                for slabs in 1..=4 {
+                    lv.x.copy_from_slice(&x0);
+                    lv.res.iter_mut().for_each(|r| *r = T::from_f64(7.0));
+                    pipeline_in(lv, stages.len(), |s| stages[s], slabs);
+                    assert!(
+                        bits(&lv.x) == want_x,
+                        "x, level {l}, {slabs} slabs, {stages:?}"
+                    );
+                    assert!(bits(&lv.res) == want_res, "res, level {l}, {slabs} slabs");
+                }
+                lv.x.copy_from_slice(&x0);
+                lv.res.iter_mut().for_each(|r| *r = T::from_f64(7.0));
+                smoother(lv);
+                assert!(bits(&lv.x) == want_x && bits(&lv.res) == want_res);
+            }
+        }
+    }
+
+    #[test]
+    fn pipelined_smoothing_is_the_passes_one_after_another() {
+        let dims = [37, 29, 61];
+        let boundary = [
+            Cell::Solid,
+            Cell::Air,
+            Cell::Solid,
+            Cell::Air,
+            Cell::Solid,
+            Cell::Solid,
+        ];
+        let mut rng = Rng(0x1234_5678_9abc_def1);
+        let cells: Vec<Cell> = (0..dims.iter().product::<usize>())
+            .map(|_| match rng.next() % 10 {
+                0 => Cell::Solid,
+                1 => Cell::Air,
+                _ => Cell::Fluid,
+            })
+            .collect();
+        for precond in [Preconditioner::Multigrid, Preconditioner::MultigridF64] {
+            let mut solver = PoissonSolver::new(dims, boundary).with_preconditioner(precond);
+            assert!(solver.prepare(&cells));
+            if let Some(mg) = &mut solver.mg32 {
+                pipelined_smoothing_matches(mg, &mut rng);
+            }
+            if let Some(mg) = &mut solver.mg64 {
+                pipelined_smoothing_matches(mg, &mut rng);
+            }
+            assert!(solver.mg32.is_some() != solver.mg64.is_some());
+        }
     }
 }
