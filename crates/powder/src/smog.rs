@@ -526,6 +526,179 @@ impl SmogField {
             };
         });
         // Faces touching a solid are at rest; faces touching sand take the grains' velocity.
+        // Faces between two cells go by slices, which vectorise; the walls' one by one.
+        let lin = |c: [usize; 3]| cell_index(n, c);
+        let label = &grid.label;
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            let (cells, open) = (&self.cells, self.open);
+            let cs = cell_stride(n, a);
+            let grain = &grid.vel[a].data;
+            spans.for_each_row(
+                &mut self.vel[a].data,
+                Some(a),
+                dims,
+                region.faces(a),
+                |idx, f0, row| {
+                    let h0 = lin(f0);
+                    let (q0, q1) = Self::inner_faces(n, a, f0[a], row.len());
+                    if q0 < q1 {
+                        let (m, l, h) = (q1 - q0, h0 + q0 - cs, h0 + q0);
+                        let (bl, bh) = (&band[l..][..m], &band[h..][..m]);
+                        let (cl, ch) = (&cells[l..][..m], &cells[h..][..m]);
+                        let (ll, lh) = (&label[l..][..m], &label[h..][..m]);
+                        let g = &grain[idx + q0..][..m];
+                        for (t, u) in row[q0..q1].iter_mut().enumerate() {
+                            let solid = (cl[t] == Cell::Solid) | (ch[t] == Cell::Solid);
+                            let material = (ll[t] == Label::Fluid) | (lh[t] == Label::Fluid);
+                            *u = if !(bl[t] | bh[t]) {
+                                *u
+                            } else if solid {
+                                0.0
+                            } else if material {
+                                g[t]
+                            } else {
+                                *u
+                            };
+                        }
+                    }
+                    for q in (0..q0).chain(q1.max(q0)..row.len()) {
+                        let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
+                        // The cells either side, `None` beyond the domain.
+                        let sides = [(fa > 0).then(|| h - cs), (fa < n[a]).then_some(h)];
+                        if !sides.iter().flatten().any(|&c| band[c]) {
+                            continue;
+                        }
+                        let mut touches_material = false;
+                        let mut touches_solid = false;
+                        for (s, side) in sides.into_iter().enumerate() {
+                            match side {
+                                None => touches_solid |= !open[2 * a + s],
+                                Some(c) if cells[c] == Cell::Solid => touches_solid = true,
+                                Some(c) => touches_material |= label[c] == Label::Fluid,
+                            }
+                        }
+                        if touches_solid {
+                            row[q] = 0.0;
+                        } else if touches_material {
+                            row[q] = grain[idx + q];
+                        }
+                    }
+                },
+            );
+        }
+        {
+            // Only Fluid cells' rhs is read, and all of them are written here: no clearing.
+            let (cells, vel) = (&self.cells, &self.vel);
+            let [u, v, w] = [0, 1, 2].map(|a| &vel[a].data);
+            let (du, dv) = (vel[0].dims, vel[1].dims);
+            let dw = vel[2].dims;
+            let (sv, sw) = (dv[0], dw[0] * dw[1]);
+            spans.for_each_row(&mut self.rhs, None, n, region, |c0, [i0, j, k], row| {
+                let (iu, iv) = (i0 + du[0] * (j + du[1] * k), i0 + dv[0] * (j + dv[1] * k));
+                let iw = i0 + dw[0] * (j + dw[1] * k);
+                for (q, r) in row.iter_mut().enumerate() {
+                    if cells[c0 + q] == Cell::Fluid {
+                        let (iu, iv, iw) = (iu + q, iv + q, iw + q);
+                        // `divergence`, by offsets.
+                        let div =
+                            (u[iu + 1] - u[iu] + v[iv + sv] - v[iv] + w[iw + sw] - w[iw]) / dx;
+                        *r = -(div * dx * dx) as f64;
+                    }
+                }
+            });
+        }
+        let stats = solver.solve(
+            &self.cells,
+            &self.rhs,
+            &mut self.p,
+            tolerance,
+            max_iterations,
+        );
+        // u -= grad p on faces with a Fluid side and no Solid side.
+        let dx64 = dx as f64;
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            let (cells, p, open) = (&self.cells, &self.p, self.open);
+            let cs = cell_stride(n, a);
+            // A wall is a solid; an open side is air at `p = 0`.
+            let side = |open: bool| (if open { Cell::Air } else { Cell::Solid }, 0.0);
+            let kick = |lo: Cell, hi: Cell| {
+                lo != Cell::Solid && hi != Cell::Solid && (lo == Cell::Fluid || hi == Cell::Fluid)
+            };
+            spans.for_each_row(
+                &mut self.vel[a].data,
+                Some(a),
+                dims,
+                region.faces(a),
+                |_, f0, row| {
+                    let h0 = lin(f0);
+                    let (q0, q1) = Self::inner_faces(n, a, f0[a], row.len());
+                    if q0 < q1 {
+                        let (m, l, h) = (q1 - q0, h0 + q0 - cs, h0 + q0);
+                        let (cl, ch) = (&cells[l..][..m], &cells[h..][..m]);
+                        let (pl, ph) = (&p[l..][..m], &p[h..][..m]);
+                        for (t, u) in row[q0..q1].iter_mut().enumerate() {
+                            let du = ((ph[t] - pl[t]) / dx64) as f32;
+                            *u = if kick(cl[t], ch[t]) { *u - du } else { *u };
+                        }
+                    }
+                    for q in (0..q0).chain(q1.max(q0)..row.len()) {
+                        let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
+                        let (lo, p_lo) = if fa == 0 {
+                            side(open[2 * a])
+                        } else {
+                            (cells[h - cs], p[h - cs])
+                        };
+                        let (hi, p_hi) = if fa == n[a] {
+                            side(open[2 * a + 1])
+                        } else {
+                            (cells[h], p[h])
+                        };
+                        if kick(lo, hi) {
+                            row[q] -= ((p_hi - p_lo) / dx64) as f32;
+                        }
+                    }
+                },
+            );
+        }
+        stats
+    }
+
+    /// The faces `q0..q1` of a row of `len` faces of lattice `a` from `fa` along `a` that lie
+    /// between two cells (the others are on the domain's walls).
+    #[inline]
+    fn inner_faces(n: [usize; 3], a: usize, fa: usize, len: usize) -> (usize, usize) {
+        if a == 0 {
+            (usize::from(fa == 0), len - usize::from(fa + len > n[0]))
+        } else if fa == 0 || fa == n[a] {
+            (0, 0)
+        } else {
+            (0, len)
+        }
+    }
+
+    /// `project` as it was, face by face: the reference of its rows.
+    #[cfg(test)]
+    fn project_reference(
+        &mut self,
+        grid: &MacGrid,
+        solver: &mut PoissonSolver,
+        tolerance: f64,
+        max_iterations: u32,
+    ) -> SolveStats {
+        debug_assert_eq!(self.solver_dims, grid.n);
+        let (n, dx, region) = (self.n, self.dx, self.region);
+        let (band, spans) = (&self.band, &self.spans);
+        self.cells.par_iter_mut().for_each(|c| *c = Cell::Air);
+        spans.for_each(&mut self.cells, None, n, region, |c, _, cell| {
+            *cell = match (band[c], grid.label[c]) {
+                (false, _) => Cell::Air,
+                (true, Label::Solid) => Cell::Solid,
+                (true, _) => Cell::Fluid,
+            };
+        });
+        // Faces touching a solid are at rest; faces touching sand take the grains' velocity.
         let lin = |c: [usize; 3]| cell_index(n, c);
         for a in 0..3 {
             let dims = self.vel[a].dims;
@@ -1139,6 +1312,62 @@ fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `project` by rows gives the bits of the face-by-face reference: velocities and
+    /// pressure, with walls and open sides, solids, sand and a partial band.
+    #[test]
+    fn projection_by_rows_matches_the_reference() {
+        let domain = crate::params::Domain {
+            resolution: [23, 17, 13],
+            cell_size: 0.1,
+            open: [false, true, false, true, true, false],
+        };
+        let mut g = MacGrid::new(&domain, &[], 0.0);
+        let mut seed = 7u32;
+        let mut next = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            seed >> 8
+        };
+        for l in &mut g.label {
+            *l = match next() % 7 {
+                0 => Label::Solid,
+                1 | 2 => Label::Fluid,
+                _ => Label::Air,
+            };
+        }
+        for a in 0..3 {
+            for v in &mut g.vel[a].data {
+                *v = (next() % 1000) as f32 / 500.0 - 1.0;
+            }
+        }
+        let mut smog = SmogField::new(&g);
+        for c in 0..smog.rho.len() {
+            let [i, _, k] = smog.coords(c);
+            if i > 4 && k < 9 && next() % 3 == 0 {
+                smog.rho[c] = 1e-3;
+            }
+        }
+        for a in 0..3 {
+            for v in &mut smog.vel[a].data {
+                *v = (next() % 1000) as f32 / 500.0 - 1.0;
+            }
+        }
+        smog.update_band();
+        assert!(smog.band.contains(&false) && smog.band.contains(&true));
+        let mut want = smog.clone();
+        let solver = || powder_pressure::PoissonSolver::new(g.n, g.pressure_boundary());
+        let got = smog.project(&g, &mut solver(), 1e-6, 50);
+        let stats = want.project_reference(&g, &mut solver(), 1e-6, 50);
+        assert!(got == stats && got.iterations > 0);
+        let bits = |s: &SmogField| {
+            let v = s
+                .vel
+                .iter()
+                .flat_map(|f| f.data.iter().map(|v| v.to_bits() as u64));
+            v.chain(s.p.iter().map(|p| p.to_bits())).collect::<Vec<_>>()
+        };
+        assert!(bits(&smog) == bits(&want));
+    }
 
     /// A row at a time, the faces' velocities are `velocity_on_face`'s to the bit, on
     /// every lattice, at the walls and across chunks.
