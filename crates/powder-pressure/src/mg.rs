@@ -438,7 +438,12 @@ fn transfer_runs<T: Real>(f: &mut Level<T>, c: &Level<T>) {
 #[inline]
 fn clip(r: [u32; 2], lo: usize, hi: usize) -> Option<(usize, usize)> {
     let (a, b) = ((r[0] as usize).max(lo), (r[1] as usize).min(hi + 1));
-    (a < b).then_some((a, b - a))
+    // Not `then_some`: its `b - a` overflows (a panic in debug builds) when the run misses.
+    if a < b {
+        Some((a, b - a))
+    } else {
+        None
+    }
 }
 
 /// `c.b = R f.res = P^T f.res / 2` on coarse Fluid cells of `c.bx`. The 1/2 accounts for the
