@@ -356,19 +356,52 @@ impl SmogField {
             .into_par_iter()
             .map(|k| {
                 let mut fastest = 0.0f32;
+                // Per lane of 8, so that the faces with a cell either side vectorise (the
+                // largest is the largest in any order).
+                let mut lanes = [0.0f32; 8];
                 for j in r.lo[1]..r.hi[1] {
                     let (lo, hi) = spans.row(Some(a), j, k);
-                    for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
-                        let fa = [i, j, k][a];
-                        let h = i + n[0] * (j + n[1] * k);
+                    let (lo, hi) = (lo.max(r.lo[0]), hi.min(r.hi[0]));
+                    if lo >= hi {
+                        continue;
+                    }
+                    let (h0, i0) = (cell_index(n, [lo, j, k]), f.idx(lo, j, k));
+                    let (q_lo, q_hi) = inner_run(a, [lo, j, k][a], hi - lo, 1, n[a]);
+                    for q in (0..q_lo).chain(q_hi..hi - lo) {
+                        let fa = [lo + q, j, k][a];
+                        let h = h0 + q;
                         if (fa < n[a] && rho[h] > QUIET_DENSITY)
                             || (fa > 0 && rho[h - cs] > QUIET_DENSITY)
                         {
-                            fastest = fastest.max(f.at(i, j, k).abs());
+                            fastest = fastest.max(f.data[i0 + q].abs());
+                        }
+                    }
+                    let m = q_hi - q_lo;
+                    if m == 0 {
+                        continue;
+                    }
+                    let u = &f.data[i0 + q_lo..][..m];
+                    let (r_h, r_l) = (&rho[h0 + q_lo..][..m], &rho[h0 + q_lo - cs..][..m]);
+                    let (u8s, h8s, l8s) =
+                        (u.chunks_exact(8), r_h.chunks_exact(8), r_l.chunks_exact(8));
+                    let rest = u8s
+                        .remainder()
+                        .iter()
+                        .zip(h8s.remainder())
+                        .zip(l8s.remainder());
+                    for ((u, r_h), r_l) in u8s.zip(h8s).zip(l8s) {
+                        for l in 0..8 {
+                            let smog = (r_h[l] > QUIET_DENSITY) | (r_l[l] > QUIET_DENSITY);
+                            lanes[l] = lanes[l].max(if smog { u[l].abs() } else { 0.0 });
+                        }
+                    }
+                    for ((u, &r_h), &r_l) in rest {
+                        if (r_h > QUIET_DENSITY) | (r_l > QUIET_DENSITY) {
+                            fastest = fastest.max(u.abs());
                         }
                     }
                 }
-                fastest
+                lanes.iter().fold(fastest, |m, &l| m.max(l))
             })
             .reduce(|| 0.0, f32::max)
     }
@@ -684,7 +717,6 @@ impl SmogField {
     fn sweep(&mut self, grid: &MacGrid, settling: f32, dt: f32, a: usize) -> f64 {
         let (n, dx, open, region) = (self.n, self.dx, self.open, self.region);
         let spans = &self.spans;
-        let label = &grid.label;
         let lin = |c: [usize; 3]| cell_index(n, c);
         let dims = self.vel[a].dims;
         let fidx = |f: [usize; 3]| f[0] + dims[0] * (f[1] + dims[1] * f[2]);
@@ -692,73 +724,46 @@ impl SmogField {
         // Along `a`, the cell `d` cells past a face's high side is `d * cs` further on.
         let cs = cell_stride(n, a);
         let fs = [1, dims[0], dims[0] * dims[1]][a];
-        let settle = if a == 1 { settling } else { 0.0 };
+        let inputs = SweepInputs {
+            vel: &self.vel[a].data,
+            rho: &self.rho,
+            band: &self.band,
+            label: &grid.label,
+            n,
+            a,
+            open,
+            settle: if a == 1 { settling } else { 0.0 },
+            dt,
+            dx,
+        };
         // Fluxes through each face, in density units (kg/m^3 moved into the high side).
-        {
-            let (vel, rho, band) = (&self.vel[a].data, &self.rho, &self.band);
-            spans.for_each_row(&mut self.flux, Some(a), dims, faces, |idx, f0, row| {
-                // The cell on the high side of the row's first face (when there is one).
-                let h0 = lin(f0);
-                for (q, fl) in row.iter_mut().enumerate() {
-                    *fl = 0.0;
-                    let fa = f0[a] + if a == 0 { q } else { 0 };
-                    let h = h0 + q;
-                    if !face_in_band_at(band, n, a, fa, h) {
-                        continue;
-                    }
-                    let u = vel[idx + q] - settle;
-                    let cell_at = |d: isize| -> Option<usize> {
-                        let p = fa as isize + d;
-                        if p < 0 || p >= n[a] as isize {
-                            return None;
-                        }
-                        let c = (h as isize + d * cs as isize) as usize;
-                        (label[c] != Label::Solid).then_some(c)
-                    };
-                    let courant = (u * dt / dx) as f64;
-                    match (cell_at(-1), cell_at(0)) {
-                        (Some(l), Some(h)) => {
-                            let (up, down, far) = if u > 0.0 {
-                                (l, h, cell_at(-2))
-                            } else {
-                                (h, l, cell_at(1))
-                            };
-                            let r_up = rho[up];
-                            let r_far = far.map_or(r_up, |c| rho[c]);
-                            // QUICKEST (Leonard 1979): third order in space and time. It is
-                            // not limited, which keeps peaks; positivity comes from the
-                            // scaling below.
-                            let c = courant.abs().min(1.0);
-                            let r_down = rho[down];
-                            let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
-                                - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
-                            *fl = courant * face.max(0.0);
-                        }
-                        // Out through an open side; nothing comes in.
-                        (Some(l), None) if fa == n[a] && open[2 * a + 1] && u > 0.0 => {
-                            *fl = courant * rho[l]
-                        }
-                        (None, Some(h)) if fa == 0 && open[2 * a] && u < 0.0 => {
-                            *fl = courant * rho[h]
-                        }
-                        _ => {}
-                    }
-                }
-            });
-        }
+        spans.for_each_row(&mut self.flux, Some(a), dims, faces, |idx, f0, row| {
+            // The cell on the high side of the row's first face (when there is one).
+            let h0 = lin(f0);
+            // Faces with two cells in the domain either side along `a` take the branch-free
+            // path (vectorised); the rest, near the walls, one at a time.
+            let (lo, hi) = inner_run(a, f0[a], row.len(), 2, n[a].saturating_sub(1));
+            let (head, rest) = row.split_at_mut(lo);
+            let (inner, tail) = rest.split_at_mut(hi - lo);
+            inputs.inner_fluxes(idx + lo, h0 + lo, inner);
+            let edges = head
+                .iter_mut()
+                .enumerate()
+                .chain(tail.iter_mut().enumerate().map(|(q, fl)| (hi + q, fl)));
+            for (q, fl) in edges {
+                *fl = inputs.face_flux(idx + q, f0[a] + if a == 0 { q } else { 0 }, h0 + q);
+            }
+        });
+        let rho = &self.rho;
         // Scale each cell's outgoing fluxes so it never gives more than it holds.
         {
-            let (flux, rho) = (&self.flux, &self.rho);
+            let flux = &self.flux;
             spans.for_each_row(&mut self.sweep[0], None, n, region, |c0, ijk, row| {
-                let f0 = fidx(ijk);
-                for (q, s) in row.iter_mut().enumerate() {
-                    let (c, lo) = (c0 + q, f0 + q);
-                    let outgoing = flux[lo + fs].max(0.0) + (-flux[lo]).max(0.0);
-                    *s = if outgoing > rho[c] {
-                        rho[c] / outgoing
-                    } else {
-                        1.0
-                    };
+                let (f0, m) = (fidx(ijk), row.len());
+                let (lo, hi, rho) = (&flux[f0..][..m], &flux[f0 + fs..][..m], &rho[c0..][..m]);
+                for (((s, &lo), &hi), &r) in row.iter_mut().zip(lo).zip(hi).zip(rho) {
+                    let outgoing = hi.max(0.0) + (-lo).max(0.0);
+                    *s = if outgoing > r { r / outgoing } else { 1.0 };
                 }
             });
         }
@@ -777,12 +782,39 @@ impl SmogField {
         // Apply (antisymmetric, so the sum is kept).
         spans.for_each_row(&mut self.rho, None, n, region, |c0, ijk, row| {
             let f0 = fidx(ijk);
-            for (q, r) in row.iter_mut().enumerate() {
+            // One cell at a time, with the tests of `scaled`.
+            let edge = |q: usize, r: &mut f64| {
                 let (c, lo) = (c0 + q, f0 + q);
                 let fa = ijk[a] + if a == 0 { q } else { 0 };
                 let from_lo = scaled(flux[lo], fa, c);
                 let to_hi = scaled(flux[lo + fs], fa + 1, c + cs);
                 *r = (*r + from_lo - to_hi).max(0.0);
+            };
+            // Cells with a neighbour in the region either side along `a`: both faces have
+            // a donor there, so `scaled` needs no tests (and vectorises).
+            let (lo, hi) = inner_run(a, ijk[a], row.len(), rlo + 1, rhi - 1);
+            let (head, rest) = row.split_at_mut(lo);
+            let (inner, tail) = rest.split_at_mut(hi - lo);
+            if !inner.is_empty() {
+                let (c, f, m) = (c0 + lo, f0 + lo, inner.len());
+                let (fl, fh) = (&flux[f..][..m], &flux[f + fs..][..m]);
+                let (sl, sc, sh) = (
+                    &scale[c - cs..][..m],
+                    &scale[c..][..m],
+                    &scale[c + cs..][..m],
+                );
+                for (q, (r, (&fl, &fh))) in inner.iter_mut().zip(fl.iter().zip(fh)).enumerate() {
+                    let from_lo = fl * if fl > 0.0 { sl[q] } else { sc[q] };
+                    let to_hi = fh * if fh > 0.0 { sc[q] } else { sh[q] };
+                    *r = (*r + from_lo - to_hi).max(0.0);
+                }
+            }
+            let edges = head
+                .iter_mut()
+                .enumerate()
+                .chain(tail.iter_mut().enumerate().map(|(q, r)| (hi + q, r)));
+            for (q, r) in edges {
+                edge(q, r);
             }
         });
         // What left through open sides.
@@ -939,6 +971,125 @@ impl SmogField {
         let before = self.mass();
         self.rho.par_iter_mut().for_each(|r| *r *= keep);
         before - self.mass()
+    }
+}
+
+/// What a sweep's fluxes read: the velocity of its axis `a` and the cells' state.
+struct SweepInputs<'a> {
+    vel: &'a [f32],
+    rho: &'a [f64],
+    band: &'a [bool],
+    label: &'a [Label],
+    n: [usize; 3],
+    a: usize,
+    open: [bool; 6],
+    /// Settling speed subtracted from the velocity (y only).
+    settle: f32,
+    dt: f32,
+    dx: f32,
+}
+
+impl SweepInputs<'_> {
+    /// Flux through the face at place `fa` along `a`, of velocity index `i` and high-side
+    /// cell index `h`, in density units (kg/m^3 moved into the high side).
+    #[inline]
+    fn face_flux(&self, i: usize, fa: usize, h: usize) -> f64 {
+        let (n, a, rho, label) = (self.n, self.a, self.rho, self.label);
+        if !face_in_band_at(self.band, n, a, fa, h) {
+            return 0.0;
+        }
+        let cs = cell_stride(n, a);
+        let u = self.vel[i] - self.settle;
+        let cell_at = |d: isize| -> Option<usize> {
+            let p = fa as isize + d;
+            if p < 0 || p >= n[a] as isize {
+                return None;
+            }
+            let c = (h as isize + d * cs as isize) as usize;
+            (label[c] != Label::Solid).then_some(c)
+        };
+        let courant = (u * self.dt / self.dx) as f64;
+        match (cell_at(-1), cell_at(0)) {
+            (Some(l), Some(h)) => {
+                let (up, down, far) = if u > 0.0 {
+                    (l, h, cell_at(-2))
+                } else {
+                    (h, l, cell_at(1))
+                };
+                let r_up = rho[up];
+                let r_far = far.map_or(r_up, |c| rho[c]);
+                quickest(courant, r_up, rho[down], r_far)
+            }
+            // Out through an open side; nothing comes in.
+            (Some(l), None) if fa == n[a] && self.open[2 * a + 1] && u > 0.0 => courant * rho[l],
+            (None, Some(h)) if fa == 0 && self.open[2 * a] && u < 0.0 => courant * rho[h],
+            _ => 0.0,
+        }
+    }
+
+    /// `face_flux` of the `out.len()` faces along x from velocity index `i` and high-side
+    /// cell `h`, each with two cells in the domain either side along `a`: the same
+    /// arithmetic with selects for branches, so that it vectorises.
+    #[inline]
+    fn inner_fluxes(&self, i: usize, h: usize, out: &mut [f64]) {
+        let m = out.len();
+        if m == 0 {
+            return;
+        }
+        let cs = cell_stride(self.n, self.a);
+        let (dt, dx, settle) = (self.dt, self.dx, self.settle);
+        let u = &self.vel[i..][..m];
+        let rho = |c: usize| &self.rho[c..][..m];
+        let open = |c: usize| &self.label[c..][..m];
+        let (r_ll, r_l, r_h, r_hh) = (rho(h - 2 * cs), rho(h - cs), rho(h), rho(h + cs));
+        let (s_ll, s_l, s_h, s_hh) = (open(h - 2 * cs), open(h - cs), open(h), open(h + cs));
+        let (b_l, b_h) = (&self.band[h - cs..][..m], &self.band[h..][..m]);
+        for (q, (fl, &u)) in out.iter_mut().zip(u).enumerate() {
+            let u = u - settle;
+            let courant = (u * dt / dx) as f64;
+            let forward = u > 0.0;
+            let (r_up, r_down) = if forward {
+                (r_l[q], r_h[q])
+            } else {
+                (r_h[q], r_l[q])
+            };
+            let (far_open, far) = if forward {
+                (s_ll[q] != Label::Solid, r_ll[q])
+            } else {
+                (s_hh[q] != Label::Solid, r_hh[q])
+            };
+            let r_far = if far_open { far } else { r_up };
+            let face = quickest(courant, r_up, r_down, r_far);
+            let moves = (b_l[q] | b_h[q]) & (s_l[q] != Label::Solid) & (s_h[q] != Label::Solid);
+            *fl = if moves { face } else { 0.0 };
+        }
+    }
+}
+
+/// The flux at Courant number `courant` from the upwind cell's density `r_up` towards
+/// `r_down`, `r_far` the cell beyond `r_up`. QUICKEST (Leonard 1979): third order in space
+/// and time. It is not limited, which keeps peaks; positivity comes from the sweep's
+/// scaling.
+#[inline(always)]
+fn quickest(courant: f64, r_up: f64, r_down: f64, r_far: f64) -> f64 {
+    let c = courant.abs().min(1.0);
+    let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
+        - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
+    courant * face.max(0.0)
+}
+
+/// The run `lo..hi` of a row of `len` nodes along x, the first at place `p0` along `a`,
+/// whose places `p` along `a` have `from <= p < to`: part of the row on x, all or none of
+/// it across x.
+#[inline]
+fn inner_run(a: usize, p0: usize, len: usize, from: usize, to: usize) -> (usize, usize) {
+    if a == 0 {
+        let hi = to.saturating_sub(p0).min(len);
+        (from.saturating_sub(p0).min(hi), hi)
+    } else if from <= p0 && p0 < to {
+        (0, len)
+    } else {
+        (len, len)
     }
 }
 
@@ -1139,6 +1290,253 @@ fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `sweep` face by face with its branches, as it was before the rows' inner runs took
+    /// the vectorised path.
+    fn sweep_reference(s: &mut SmogField, grid: &MacGrid, settling: f32, dt: f32, a: usize) -> f64 {
+        let (n, dx, open, region) = (s.n, s.dx, s.open, s.region);
+        let spans = &s.spans;
+        let label = &grid.label;
+        let lin = |c: [usize; 3]| cell_index(n, c);
+        let dims = s.vel[a].dims;
+        let fidx = |f: [usize; 3]| f[0] + dims[0] * (f[1] + dims[1] * f[2]);
+        let faces = region.faces(a);
+        // Along `a`, the cell `d` cells past a face's high side is `d * cs` further on.
+        let cs = cell_stride(n, a);
+        let fs = [1, dims[0], dims[0] * dims[1]][a];
+        let settle = if a == 1 { settling } else { 0.0 };
+        // Fluxes through each face, in density units (kg/m^3 moved into the high side).
+        {
+            let (vel, rho, band) = (&s.vel[a].data, &s.rho, &s.band);
+            spans.for_each_row(&mut s.flux, Some(a), dims, faces, |idx, f0, row| {
+                // The cell on the high side of the row's first face (when there is one).
+                let h0 = lin(f0);
+                for (q, fl) in row.iter_mut().enumerate() {
+                    *fl = 0.0;
+                    let fa = f0[a] + if a == 0 { q } else { 0 };
+                    let h = h0 + q;
+                    if !face_in_band_at(band, n, a, fa, h) {
+                        continue;
+                    }
+                    let u = vel[idx + q] - settle;
+                    let cell_at = |d: isize| -> Option<usize> {
+                        let p = fa as isize + d;
+                        if p < 0 || p >= n[a] as isize {
+                            return None;
+                        }
+                        let c = (h as isize + d * cs as isize) as usize;
+                        (label[c] != Label::Solid).then_some(c)
+                    };
+                    let courant = (u * dt / dx) as f64;
+                    match (cell_at(-1), cell_at(0)) {
+                        (Some(l), Some(h)) => {
+                            let (up, down, far) = if u > 0.0 {
+                                (l, h, cell_at(-2))
+                            } else {
+                                (h, l, cell_at(1))
+                            };
+                            let r_up = rho[up];
+                            let r_far = far.map_or(r_up, |c| rho[c]);
+                            // QUICKEST (Leonard 1979): third order in space and time. It is
+                            // not limited, which keeps peaks; positivity comes from the
+                            // scaling below.
+                            let c = courant.abs().min(1.0);
+                            let r_down = rho[down];
+                            let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
+                                - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
+                            *fl = courant * face.max(0.0);
+                        }
+                        // Out through an open side; nothing comes in.
+                        (Some(l), None) if fa == n[a] && open[2 * a + 1] && u > 0.0 => {
+                            *fl = courant * rho[l]
+                        }
+                        (None, Some(h)) if fa == 0 && open[2 * a] && u < 0.0 => {
+                            *fl = courant * rho[h]
+                        }
+                        _ => {}
+                    }
+                }
+            });
+        }
+        // Scale each cell's outgoing fluxes so it never gives more than it holds.
+        {
+            let (flux, rho) = (&s.flux, &s.rho);
+            spans.for_each_row(&mut s.sweep[0], None, n, region, |c0, ijk, row| {
+                let f0 = fidx(ijk);
+                for (q, s) in row.iter_mut().enumerate() {
+                    let (c, lo) = (c0 + q, f0 + q);
+                    let outgoing = flux[lo + fs].max(0.0) + (-flux[lo]).max(0.0);
+                    *s = if outgoing > rho[c] {
+                        rho[c] / outgoing
+                    } else {
+                        1.0
+                    };
+                }
+            });
+        }
+        // A face's flux times its donor's scale (the donor is the upwind cell, if it is in
+        // the region along `a`); `c` is the face's high-side cell index, `fa` its place.
+        let (scale, flux) = (&s.sweep[0], &s.flux);
+        let (rlo, rhi) = (region.lo[a], region.hi[a]);
+        let scaled = |fl: f64, fa: usize, c: usize| -> f64 {
+            let donor = if fl > 0.0 {
+                (fa > rlo && fa <= rhi).then(|| c - cs)
+            } else {
+                (fa < n[a] && fa >= rlo && fa < rhi).then_some(c)
+            };
+            donor.map_or(fl, |d| fl * scale[d])
+        };
+        // Apply (antisymmetric, so the sum is kept).
+        spans.for_each_row(&mut s.rho, None, n, region, |c0, ijk, row| {
+            let f0 = fidx(ijk);
+            for (q, r) in row.iter_mut().enumerate() {
+                let (c, lo) = (c0 + q, f0 + q);
+                let fa = ijk[a] + if a == 0 { q } else { 0 };
+                let from_lo = scaled(flux[lo], fa, c);
+                let to_hi = scaled(flux[lo + fs], fa + 1, c + cs);
+                *r = (*r + from_lo - to_hi).max(0.0);
+            }
+        });
+        // What left through open sides.
+        let vol = (dx as f64).powi(3);
+        let mut left = 0.0f64;
+        for (side, fa) in [(0, 0), (1, n[a])] {
+            if !open[2 * a + side] || fa < faces.lo[a] || fa >= faces.hi[a] {
+                continue;
+            }
+            let mut plane = faces;
+            plane.lo[a] = fa;
+            plane.hi[a] = fa + 1;
+            let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+            for q in plane.lo[c]..plane.hi[c] {
+                for p in plane.lo[b]..plane.hi[b] {
+                    let mut f = [0; 3];
+                    (f[a], f[b], f[c]) = (fa, p, q);
+                    // Faces beyond the runs were not written this sweep.
+                    if !face_in_band(&s.band, n, a, f) {
+                        continue;
+                    }
+                    let fl = scaled(flux[fidx(f)], fa, lin(f));
+                    left += if side == 0 {
+                        (-fl).max(0.0)
+                    } else {
+                        fl.max(0.0)
+                    } * vol;
+                }
+            }
+        }
+        left
+    }
+
+    /// `max_face_speed` face by face, as it was before the lanes.
+    fn max_face_speed_reference(s: &SmogField, a: usize) -> f32 {
+        let (rho, n, f, spans) = (&s.rho, s.n, &s.vel[a], &s.spans);
+        let r = s.region.faces(a);
+        let cs = cell_stride(n, a);
+        r.slabs()
+            .into_par_iter()
+            .map(|k| {
+                let mut fastest = 0.0f32;
+                for j in r.lo[1]..r.hi[1] {
+                    let (lo, hi) = spans.row(Some(a), j, k);
+                    for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
+                        let fa = [i, j, k][a];
+                        let h = i + n[0] * (j + n[1] * k);
+                        if (fa < n[a] && rho[h] > QUIET_DENSITY)
+                            || (fa > 0 && rho[h - cs] > QUIET_DENSITY)
+                        {
+                            fastest = fastest.max(f.at(i, j, k).abs());
+                        }
+                    }
+                }
+                fastest
+            })
+            .reduce(|| 0.0, f32::max)
+    }
+
+    /// A smog field on a small grid with solids, quiet and dense smog, and velocities up
+    /// to 1.5 cells a step; `inset` keeps the smog that far from the walls.
+    fn random_smog(inset: usize, seed: u32) -> (MacGrid, SmogField, f32) {
+        use crate::params::Domain;
+        let domain = Domain {
+            resolution: [37, 9, 8],
+            cell_size: 0.1,
+            open: [false; 6],
+        };
+        let mut grid = MacGrid::new(&domain, &[], 0.0);
+        let mut s = SmogField::new(&grid);
+        let mut state = seed;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (state >> 8) as f64 / (1u32 << 24) as f64
+        };
+        let n = s.n;
+        let dt = 0.05;
+        for c in 0..s.rho.len() {
+            let [i, j, k] = node_coords(n, c);
+            let inside =
+                i >= inset && i + inset < n[0] && j >= inset.min(2) && k + inset.min(2) < n[2];
+            grid.label[c] = match next() {
+                x if x < 0.1 => Label::Solid,
+                x if x < 0.3 => Label::Fluid,
+                _ => Label::Air,
+            };
+            s.rho[c] = match next() {
+                _ if !inside => 0.0,
+                x if x < 0.2 => 0.0,
+                x if x < 0.3 => 1e-8 * x,
+                x => x * x,
+            };
+        }
+        for f in &mut s.vel {
+            for v in &mut f.data {
+                *v = ((next() - 0.5) * 3.0 * 0.1 / dt as f64) as f32;
+            }
+            // Some faces at rest, as walls and rested faces are.
+            for v in f.data.iter_mut().step_by(7) {
+                *v = 0.0;
+            }
+        }
+        s.update_band();
+        (grid, s, dt)
+    }
+
+    /// The sweeps and the fastest face are those face by face to the bit: every axis, walls
+    /// and open sides, smog at the walls and away from them.
+    #[test]
+    fn sweeps_are_those_face_by_face() {
+        for (inset, seed) in [(0, 3), (5, 8), (9, 21)] {
+            let (grid, base, dt) = random_smog(inset, seed);
+            assert!(!base.region.is_empty());
+            for a in 0..3 {
+                assert_eq!(
+                    base.max_face_speed(a).to_bits(),
+                    max_face_speed_reference(&base, a).to_bits(),
+                    "fastest face on lattice {a}"
+                );
+            }
+            let opens = [
+                [false; 6],
+                [true; 6],
+                [true, false, false, true, true, false],
+            ];
+            for (open, a) in opens.iter().flat_map(|&o| (0..3).map(move |a| (o, a))) {
+                let mut fast = base.clone();
+                fast.open = open;
+                let mut slow = fast.clone();
+                let left = fast.sweep(&grid, 0.3, dt, a);
+                let want = sweep_reference(&mut slow, &grid, 0.3, dt, a);
+                assert_eq!(
+                    left.to_bits(),
+                    want.to_bits(),
+                    "outflow, axis {a}, {open:?}"
+                );
+                for (c, (x, y)) in fast.rho.iter().zip(&slow.rho).enumerate() {
+                    assert_eq!(x.to_bits(), y.to_bits(), "cell {c}, axis {a}, {open:?}");
+                }
+            }
+        }
+    }
 
     /// A row at a time, the faces' velocities are `velocity_on_face`'s to the bit, on
     /// every lattice, at the walls and across chunks.
