@@ -909,12 +909,45 @@ impl SmogField {
         } else {
             ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
         };
+        // Rows whose six neighbour rows lie in the arrays (all but the bottom and top
+        // slabs) take the branch-free path: the same sums in the same order, with selects
+        // for the closed sides, so that they vectorise; a closed side's neighbour may be in
+        // another row and is read but not used.
+        let (plane, total) = (n[0] * n[1], rho0.len());
+        let inner = |c0: usize, len: usize| c0 >= plane && c0 + len + plane <= total;
+        // What `sum` starts from (-0.0 or 0.0), so that a select-sum is the same.
+        let zero: f64 = std::iter::empty::<f64>().sum();
         let [mut r, mut prev] = std::mem::take(&mut self.sweep);
         spans.for_each_row(&mut prev, None, n, region, |c0, _, row| {
             row.copy_from_slice(&rho0[c0..c0 + row.len()])
         });
         for _ in 0..sweeps {
             spans.for_each_row(&mut r, None, n, region, |c0, _, row| {
+                let m = row.len();
+                if inner(c0, m) {
+                    let [xl, xh, yl, yh, zl, zh] = around(&prev, offsets, c0, m);
+                    let (l, r0) = (&links[c0..][..m], &rho0[c0..][..m]);
+                    // Known lengths, so that the loop has no bounds checks.
+                    let (xl, xh, yl, yh, zl, zh) =
+                        (&xl[..m], &xh[..m], &yl[..m], &yh[..m], &zl[..m], &zh[..m]);
+                    let row = &mut row[..m];
+                    for q in 0..m {
+                        let out = &mut row[q];
+                        let (l, mut sum, mut count) = (l[q], zero, 0.0f64);
+                        for (b, v) in [xl[q], xh[q], yl[q], yh[q], zl[q], zh[q]]
+                            .into_iter()
+                            .enumerate()
+                        {
+                            // Adding -0.0 leaves any sum as it is: a closed side adds that.
+                            let open = l & (1 << b) != 0;
+                            sum += if open { v } else { -0.0 };
+                            count += if open { 1.0 } else { 0.0 };
+                        }
+                        let r = (r0[q] + lambda * sum) / (1.0 + lambda * count);
+                        *out = if l & 1 << 7 == 0 { r0[q] } else { r };
+                    }
+                    return;
+                }
                 for (q, out) in row.iter_mut().enumerate() {
                     let c = c0 + q;
                     // Beyond the band `r` stays `rho`: quiet smog is not moved.
@@ -932,6 +965,47 @@ impl SmogField {
         let (r, mut new) = (prev, r);
         // Conservative update from the fluxes of `r` across faces of the band.
         spans.for_each_row(&mut new, None, n, region, |c0, _, row| {
+            let m = row.len();
+            if inner(c0, m) {
+                let [xl, xh, yl, yh, zl, zh] = around(&r, offsets, c0, m);
+                let [bxl, bxh, byl, byh, bzl, bzh] = around(band, offsets, c0, m);
+                let (l, r0, rc, bc) = (
+                    &links[c0..][..m],
+                    &rho0[c0..][..m],
+                    &r[c0..][..m],
+                    &band[c0..][..m],
+                );
+                // Known lengths, so that the loop has no bounds checks.
+                let (xl, xh, yl, yh, zl, zh) =
+                    (&xl[..m], &xh[..m], &yl[..m], &yh[..m], &zl[..m], &zh[..m]);
+                let (bxl, bxh, byl, byh, bzl, bzh) = (
+                    &bxl[..m],
+                    &bxh[..m],
+                    &byl[..m],
+                    &byh[..m],
+                    &bzl[..m],
+                    &bzh[..m],
+                );
+                let row = &mut row[..m];
+                for q in 0..m {
+                    let (l, rc, out) = (l[q], rc[q], &mut row[q]);
+                    let sides = [
+                        (xl[q], bxl[q]),
+                        (xh[q], bxh[q]),
+                        (yl[q], byl[q]),
+                        (yh[q], byh[q]),
+                        (zl[q], bzl[q]),
+                        (zh[q], bzh[q]),
+                    ];
+                    let mut v = r0[q];
+                    for (b, (rq, bq)) in sides.into_iter().enumerate() {
+                        let flows = (l & 1 << 6 != 0) & (l & (1 << b) != 0) & (bc[q] | bq);
+                        v += if flows { lambda * (rq - rc) } else { -0.0 };
+                    }
+                    *out = v;
+                }
+                return;
+            }
             for (q, out) in row.iter_mut().enumerate() {
                 let c = c0 + q;
                 *out = rho0[c];
@@ -972,6 +1046,13 @@ impl SmogField {
         self.rho.par_iter_mut().for_each(|r| *r *= keep);
         before - self.mass()
     }
+}
+
+/// The runs of `len` values of `v` at `offsets` from `c0` (the neighbours of the cells
+/// `c0..c0 + len`, in `diffuse`'s order).
+#[inline(always)]
+fn around<T>(v: &[T], offsets: [isize; 6], c0: usize, len: usize) -> [&[T]; 6] {
+    offsets.map(|d| &v[c0.wrapping_add_signed(d)..][..len])
 }
 
 /// What a sweep's fluxes read: the velocity of its axis `a` and the cells' state.
@@ -1533,6 +1614,134 @@ mod tests {
                 );
                 for (c, (x, y)) in fast.rho.iter().zip(&slow.rho).enumerate() {
                     assert_eq!(x.to_bits(), y.to_bits(), "cell {c}, axis {a}, {open:?}");
+                }
+            }
+        }
+    }
+
+    /// `diffuse` cell by cell with its branches, as it was before the inner rows' path.
+    fn diffuse_reference(s: &mut SmogField, grid: &MacGrid, mu: f32, dt: f32) {
+        if mu <= 0.0 || s.region.is_empty() {
+            return;
+        }
+        let (n, region) = (s.n, s.region);
+        let lambda = (mu * dt / (s.dx * s.dx)) as f64;
+        let open_cell = |c: usize| grid.label[c] != Label::Solid;
+        let stride = [1, n[0], n[0] * n[1]];
+        let (band, rho0, spans) = (&s.band, &s.rho, &s.spans);
+        // Who is open around each cell, once for all the sweeps.
+        spans.for_each_row(&mut s.links, None, n, region, |c0, ijk, row| {
+            for (q, l) in row.iter_mut().enumerate() {
+                let (c, ijk) = (c0 + q, [ijk[0] + q, ijk[1], ijk[2]]);
+                *l = 0;
+                for a in 0..3 {
+                    if ijk[a] > 0 && open_cell(c - stride[a]) {
+                        *l |= 1 << (2 * a);
+                    }
+                    if ijk[a] + 1 < n[a] && open_cell(c + stride[a]) {
+                        *l |= 1 << (2 * a + 1);
+                    }
+                }
+                if open_cell(c) {
+                    *l |= 1 << 6 | u8::from(band[c]) << 7;
+                }
+            }
+        });
+        let links = &s.links;
+        let offsets = [
+            -1,
+            1,
+            -(n[0] as isize),
+            n[0] as isize,
+            -((n[0] * n[1]) as isize),
+        ];
+        let offsets = [
+            offsets[0],
+            offsets[1],
+            offsets[2],
+            offsets[3],
+            offsets[4],
+            -offsets[4],
+        ];
+        // The open cells next to cell `c`, -x, +x, -y, +y, -z, +z.
+        let neighbours = move |c: usize| {
+            let l = links[c];
+            (0..6)
+                .filter(move |&b| l & (1 << b) != 0)
+                .map(move |b| (c as isize + offsets[b]) as usize)
+        };
+        // Jacobi contracts the error by 6 lambda / (1 + 6 lambda) a sweep: stop at 1e-12.
+        let rate = 6.0 * lambda / (1.0 + 6.0 * lambda);
+        let sweeps = if rate <= 0.0 {
+            1
+        } else {
+            ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
+        };
+        let [mut r, mut prev] = std::mem::take(&mut s.sweep);
+        spans.for_each_row(&mut prev, None, n, region, |c0, _, row| {
+            row.copy_from_slice(&rho0[c0..c0 + row.len()])
+        });
+        for _ in 0..sweeps {
+            spans.for_each_row(&mut r, None, n, region, |c0, _, row| {
+                for (q, out) in row.iter_mut().enumerate() {
+                    let c = c0 + q;
+                    // Beyond the band `r` stays `rho`: quiet smog is not moved.
+                    if links[c] & 1 << 7 == 0 {
+                        *out = rho0[c];
+                        continue;
+                    }
+                    let count = (links[c] & 0x3f).count_ones() as f64;
+                    let sum: f64 = neighbours(c).map(|q| prev[q]).sum();
+                    *out = (rho0[c] + lambda * sum) / (1.0 + lambda * count);
+                }
+            });
+            std::mem::swap(&mut r, &mut prev);
+        }
+        let (r, mut new) = (prev, r);
+        // Conservative update from the fluxes of `r` across faces of the band.
+        spans.for_each_row(&mut new, None, n, region, |c0, _, row| {
+            for (q, out) in row.iter_mut().enumerate() {
+                let c = c0 + q;
+                *out = rho0[c];
+                if links[c] & 1 << 6 == 0 {
+                    continue;
+                }
+                for q in neighbours(c) {
+                    if band[c] || band[q] {
+                        *out += lambda * (r[q] - r[c]);
+                    }
+                }
+            }
+        });
+        // Only a wildly unconverged solve could take a cell below zero: keep the old field.
+        let ok = region.slabs().into_par_iter().all(|k| {
+            (region.lo[1]..region.hi[1]).all(|j| {
+                let (lo, hi) = spans.row(None, j, k);
+                let c0 = n[0] * (j + n[1] * k);
+                (lo.max(region.lo[0])..hi.min(region.hi[0])).all(|i| new[c0 + i] >= 0.0)
+            })
+        });
+        if ok {
+            let new = &new;
+            spans.for_each_row(&mut s.rho, None, n, region, |c0, _, row| {
+                row.copy_from_slice(&new[c0..c0 + row.len()])
+            });
+        }
+        s.sweep = [new, r];
+    }
+
+    /// The diffusion is that cell by cell to the bit, with one sweep and with the most.
+    #[test]
+    fn diffusion_is_that_cell_by_cell() {
+        for (inset, seed) in [(0, 5), (5, 13)] {
+            let (grid, base, dt) = random_smog(inset, seed);
+            for mu in [1e-5, 1e-2] {
+                let (mut fast, mut slow) = (base.clone(), base.clone());
+                fast.diffuse(&grid, mu, dt);
+                diffuse_reference(&mut slow, &grid, mu, dt);
+                assert_ne!(fast.rho, base.rho);
+                for (c, (x, y)) in fast.rho.iter().zip(&slow.rho).enumerate() {
+                    assert_eq!(x.to_bits(), y.to_bits(), "cell {c}, mu {mu}");
                 }
             }
         }
