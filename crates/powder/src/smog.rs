@@ -357,19 +357,52 @@ impl SmogField {
             .into_par_iter()
             .map(|k| {
                 let mut fastest = 0.0f32;
+                // Per lane of 8, so that the faces with a cell either side vectorise (the
+                // largest is the largest in any order).
+                let mut lanes = [0.0f32; 8];
                 for j in r.lo[1]..r.hi[1] {
                     let (lo, hi) = spans.row(Some(a), j, k);
-                    for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
-                        let fa = [i, j, k][a];
-                        let h = i + n[0] * (j + n[1] * k);
+                    let (lo, hi) = (lo.max(r.lo[0]), hi.min(r.hi[0]));
+                    if lo >= hi {
+                        continue;
+                    }
+                    let (h0, i0) = (cell_index(n, [lo, j, k]), f.idx(lo, j, k));
+                    let (q_lo, q_hi) = inner_run(a, [lo, j, k][a], hi - lo, 1, n[a]);
+                    for q in (0..q_lo).chain(q_hi..hi - lo) {
+                        let fa = [lo + q, j, k][a];
+                        let h = h0 + q;
                         if (fa < n[a] && rho[h] > QUIET_DENSITY)
                             || (fa > 0 && rho[h - cs] > QUIET_DENSITY)
                         {
-                            fastest = fastest.max(f.at(i, j, k).abs());
+                            fastest = fastest.max(f.data[i0 + q].abs());
+                        }
+                    }
+                    let m = q_hi - q_lo;
+                    if m == 0 {
+                        continue;
+                    }
+                    let u = &f.data[i0 + q_lo..][..m];
+                    let (r_h, r_l) = (&rho[h0 + q_lo..][..m], &rho[h0 + q_lo - cs..][..m]);
+                    let (u8s, h8s, l8s) =
+                        (u.chunks_exact(8), r_h.chunks_exact(8), r_l.chunks_exact(8));
+                    let rest = u8s
+                        .remainder()
+                        .iter()
+                        .zip(h8s.remainder())
+                        .zip(l8s.remainder());
+                    for ((u, r_h), r_l) in u8s.zip(h8s).zip(l8s) {
+                        for l in 0..8 {
+                            let smog = (r_h[l] > QUIET_DENSITY) | (r_l[l] > QUIET_DENSITY);
+                            lanes[l] = lanes[l].max(if smog { u[l].abs() } else { 0.0 });
+                        }
+                    }
+                    for ((u, &r_h), &r_l) in rest {
+                        if (r_h > QUIET_DENSITY) | (r_l > QUIET_DENSITY) {
+                            fastest = fastest.max(u.abs());
                         }
                     }
                 }
-                fastest
+                lanes.iter().fold(fastest, |m, &l| m.max(l))
             })
             .reduce(|| 0.0, f32::max)
     }
@@ -859,7 +892,6 @@ impl SmogField {
     fn sweep(&mut self, grid: &MacGrid, settling: f32, dt: f32, a: usize) -> f64 {
         let (n, dx, open, region) = (self.n, self.dx, self.open, self.region);
         let spans = &self.spans;
-        let label = &grid.label;
         let lin = |c: [usize; 3]| cell_index(n, c);
         let dims = self.vel[a].dims;
         let fidx = |f: [usize; 3]| f[0] + dims[0] * (f[1] + dims[1] * f[2]);
@@ -867,73 +899,46 @@ impl SmogField {
         // Along `a`, the cell `d` cells past a face's high side is `d * cs` further on.
         let cs = cell_stride(n, a);
         let fs = [1, dims[0], dims[0] * dims[1]][a];
-        let settle = if a == 1 { settling } else { 0.0 };
+        let inputs = SweepInputs {
+            vel: &self.vel[a].data,
+            rho: &self.rho,
+            band: &self.band,
+            label: &grid.label,
+            n,
+            a,
+            open,
+            settle: if a == 1 { settling } else { 0.0 },
+            dt,
+            dx,
+        };
         // Fluxes through each face, in density units (kg/m^3 moved into the high side).
-        {
-            let (vel, rho, band) = (&self.vel[a].data, &self.rho, &self.band);
-            spans.for_each_row(&mut self.flux, Some(a), dims, faces, |idx, f0, row| {
-                // The cell on the high side of the row's first face (when there is one).
-                let h0 = lin(f0);
-                for (q, fl) in row.iter_mut().enumerate() {
-                    *fl = 0.0;
-                    let fa = f0[a] + if a == 0 { q } else { 0 };
-                    let h = h0 + q;
-                    if !face_in_band_at(band, n, a, fa, h) {
-                        continue;
-                    }
-                    let u = vel[idx + q] - settle;
-                    let cell_at = |d: isize| -> Option<usize> {
-                        let p = fa as isize + d;
-                        if p < 0 || p >= n[a] as isize {
-                            return None;
-                        }
-                        let c = (h as isize + d * cs as isize) as usize;
-                        (label[c] != Label::Solid).then_some(c)
-                    };
-                    let courant = (u * dt / dx) as f64;
-                    match (cell_at(-1), cell_at(0)) {
-                        (Some(l), Some(h)) => {
-                            let (up, down, far) = if u > 0.0 {
-                                (l, h, cell_at(-2))
-                            } else {
-                                (h, l, cell_at(1))
-                            };
-                            let r_up = rho[up];
-                            let r_far = far.map_or(r_up, |c| rho[c]);
-                            // QUICKEST (Leonard 1979): third order in space and time. It is
-                            // not limited, which keeps peaks; positivity comes from the
-                            // scaling below.
-                            let c = courant.abs().min(1.0);
-                            let r_down = rho[down];
-                            let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
-                                - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
-                            *fl = courant * face.max(0.0);
-                        }
-                        // Out through an open side; nothing comes in.
-                        (Some(l), None) if fa == n[a] && open[2 * a + 1] && u > 0.0 => {
-                            *fl = courant * rho[l]
-                        }
-                        (None, Some(h)) if fa == 0 && open[2 * a] && u < 0.0 => {
-                            *fl = courant * rho[h]
-                        }
-                        _ => {}
-                    }
-                }
-            });
-        }
+        spans.for_each_row(&mut self.flux, Some(a), dims, faces, |idx, f0, row| {
+            // The cell on the high side of the row's first face (when there is one).
+            let h0 = lin(f0);
+            // Faces with two cells in the domain either side along `a` take the branch-free
+            // path (vectorised); the rest, near the walls, one at a time.
+            let (lo, hi) = inner_run(a, f0[a], row.len(), 2, n[a].saturating_sub(1));
+            let (head, rest) = row.split_at_mut(lo);
+            let (inner, tail) = rest.split_at_mut(hi - lo);
+            inputs.inner_fluxes(idx + lo, h0 + lo, inner);
+            let edges = head
+                .iter_mut()
+                .enumerate()
+                .chain(tail.iter_mut().enumerate().map(|(q, fl)| (hi + q, fl)));
+            for (q, fl) in edges {
+                *fl = inputs.face_flux(idx + q, f0[a] + if a == 0 { q } else { 0 }, h0 + q);
+            }
+        });
+        let rho = &self.rho;
         // Scale each cell's outgoing fluxes so it never gives more than it holds.
         {
-            let (flux, rho) = (&self.flux, &self.rho);
+            let flux = &self.flux;
             spans.for_each_row(&mut self.sweep[0], None, n, region, |c0, ijk, row| {
-                let f0 = fidx(ijk);
-                for (q, s) in row.iter_mut().enumerate() {
-                    let (c, lo) = (c0 + q, f0 + q);
-                    let outgoing = flux[lo + fs].max(0.0) + (-flux[lo]).max(0.0);
-                    *s = if outgoing > rho[c] {
-                        rho[c] / outgoing
-                    } else {
-                        1.0
-                    };
+                let (f0, m) = (fidx(ijk), row.len());
+                let (lo, hi, rho) = (&flux[f0..][..m], &flux[f0 + fs..][..m], &rho[c0..][..m]);
+                for (((s, &lo), &hi), &r) in row.iter_mut().zip(lo).zip(hi).zip(rho) {
+                    let outgoing = hi.max(0.0) + (-lo).max(0.0);
+                    *s = if outgoing > r { r / outgoing } else { 1.0 };
                 }
             });
         }
@@ -952,12 +957,39 @@ impl SmogField {
         // Apply (antisymmetric, so the sum is kept).
         spans.for_each_row(&mut self.rho, None, n, region, |c0, ijk, row| {
             let f0 = fidx(ijk);
-            for (q, r) in row.iter_mut().enumerate() {
+            // One cell at a time, with the tests of `scaled`.
+            let edge = |q: usize, r: &mut f64| {
                 let (c, lo) = (c0 + q, f0 + q);
                 let fa = ijk[a] + if a == 0 { q } else { 0 };
                 let from_lo = scaled(flux[lo], fa, c);
                 let to_hi = scaled(flux[lo + fs], fa + 1, c + cs);
                 *r = (*r + from_lo - to_hi).max(0.0);
+            };
+            // Cells with a neighbour in the region either side along `a`: both faces have
+            // a donor there, so `scaled` needs no tests (and vectorises).
+            let (lo, hi) = inner_run(a, ijk[a], row.len(), rlo + 1, rhi - 1);
+            let (head, rest) = row.split_at_mut(lo);
+            let (inner, tail) = rest.split_at_mut(hi - lo);
+            if !inner.is_empty() {
+                let (c, f, m) = (c0 + lo, f0 + lo, inner.len());
+                let (fl, fh) = (&flux[f..][..m], &flux[f + fs..][..m]);
+                let (sl, sc, sh) = (
+                    &scale[c - cs..][..m],
+                    &scale[c..][..m],
+                    &scale[c + cs..][..m],
+                );
+                for (q, (r, (&fl, &fh))) in inner.iter_mut().zip(fl.iter().zip(fh)).enumerate() {
+                    let from_lo = fl * if fl > 0.0 { sl[q] } else { sc[q] };
+                    let to_hi = fh * if fh > 0.0 { sc[q] } else { sh[q] };
+                    *r = (*r + from_lo - to_hi).max(0.0);
+                }
+            }
+            let edges = head
+                .iter_mut()
+                .enumerate()
+                .chain(tail.iter_mut().enumerate().map(|(q, r)| (hi + q, r)));
+            for (q, r) in edges {
+                edge(q, r);
             }
         });
         // What left through open sides.
@@ -1052,12 +1084,45 @@ impl SmogField {
         } else {
             ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
         };
+        // Rows whose six neighbour rows lie in the arrays (all but the bottom and top
+        // slabs) take the branch-free path: the same sums in the same order, with selects
+        // for the closed sides, so that they vectorise; a closed side's neighbour may be in
+        // another row and is read but not used.
+        let (plane, total) = (n[0] * n[1], rho0.len());
+        let inner = |c0: usize, len: usize| c0 >= plane && c0 + len + plane <= total;
+        // What `sum` starts from (-0.0 or 0.0), so that a select-sum is the same.
+        let zero: f64 = std::iter::empty::<f64>().sum();
         let [mut r, mut prev] = std::mem::take(&mut self.sweep);
         spans.for_each_row(&mut prev, None, n, region, |c0, _, row| {
             row.copy_from_slice(&rho0[c0..c0 + row.len()])
         });
         for _ in 0..sweeps {
             spans.for_each_row(&mut r, None, n, region, |c0, _, row| {
+                let m = row.len();
+                if inner(c0, m) {
+                    let [xl, xh, yl, yh, zl, zh] = around(&prev, offsets, c0, m);
+                    let (l, r0) = (&links[c0..][..m], &rho0[c0..][..m]);
+                    // Known lengths, so that the loop has no bounds checks.
+                    let (xl, xh, yl, yh, zl, zh) =
+                        (&xl[..m], &xh[..m], &yl[..m], &yh[..m], &zl[..m], &zh[..m]);
+                    let row = &mut row[..m];
+                    for q in 0..m {
+                        let out = &mut row[q];
+                        let (l, mut sum, mut count) = (l[q], zero, 0.0f64);
+                        for (b, v) in [xl[q], xh[q], yl[q], yh[q], zl[q], zh[q]]
+                            .into_iter()
+                            .enumerate()
+                        {
+                            // Adding -0.0 leaves any sum as it is: a closed side adds that.
+                            let open = l & (1 << b) != 0;
+                            sum += if open { v } else { -0.0 };
+                            count += if open { 1.0 } else { 0.0 };
+                        }
+                        let r = (r0[q] + lambda * sum) / (1.0 + lambda * count);
+                        *out = if l & 1 << 7 == 0 { r0[q] } else { r };
+                    }
+                    return;
+                }
                 for (q, out) in row.iter_mut().enumerate() {
                     let c = c0 + q;
                     // Beyond the band `r` stays `rho`: quiet smog is not moved.
@@ -1075,6 +1140,47 @@ impl SmogField {
         let (r, mut new) = (prev, r);
         // Conservative update from the fluxes of `r` across faces of the band.
         spans.for_each_row(&mut new, None, n, region, |c0, _, row| {
+            let m = row.len();
+            if inner(c0, m) {
+                let [xl, xh, yl, yh, zl, zh] = around(&r, offsets, c0, m);
+                let [bxl, bxh, byl, byh, bzl, bzh] = around(band, offsets, c0, m);
+                let (l, r0, rc, bc) = (
+                    &links[c0..][..m],
+                    &rho0[c0..][..m],
+                    &r[c0..][..m],
+                    &band[c0..][..m],
+                );
+                // Known lengths, so that the loop has no bounds checks.
+                let (xl, xh, yl, yh, zl, zh) =
+                    (&xl[..m], &xh[..m], &yl[..m], &yh[..m], &zl[..m], &zh[..m]);
+                let (bxl, bxh, byl, byh, bzl, bzh) = (
+                    &bxl[..m],
+                    &bxh[..m],
+                    &byl[..m],
+                    &byh[..m],
+                    &bzl[..m],
+                    &bzh[..m],
+                );
+                let row = &mut row[..m];
+                for q in 0..m {
+                    let (l, rc, out) = (l[q], rc[q], &mut row[q]);
+                    let sides = [
+                        (xl[q], bxl[q]),
+                        (xh[q], bxh[q]),
+                        (yl[q], byl[q]),
+                        (yh[q], byh[q]),
+                        (zl[q], bzl[q]),
+                        (zh[q], bzh[q]),
+                    ];
+                    let mut v = r0[q];
+                    for (b, (rq, bq)) in sides.into_iter().enumerate() {
+                        let flows = (l & 1 << 6 != 0) & (l & (1 << b) != 0) & (bc[q] | bq);
+                        v += if flows { lambda * (rq - rc) } else { -0.0 };
+                    }
+                    *out = v;
+                }
+                return;
+            }
             for (q, out) in row.iter_mut().enumerate() {
                 let c = c0 + q;
                 *out = rho0[c];
@@ -1114,6 +1220,132 @@ impl SmogField {
         let before = self.mass();
         self.rho.par_iter_mut().for_each(|r| *r *= keep);
         before - self.mass()
+    }
+}
+
+/// The runs of `len` values of `v` at `offsets` from `c0` (the neighbours of the cells
+/// `c0..c0 + len`, in `diffuse`'s order).
+#[inline(always)]
+fn around<T>(v: &[T], offsets: [isize; 6], c0: usize, len: usize) -> [&[T]; 6] {
+    offsets.map(|d| &v[c0.wrapping_add_signed(d)..][..len])
+}
+
+/// What a sweep's fluxes read: the velocity of its axis `a` and the cells' state.
+struct SweepInputs<'a> {
+    vel: &'a [f32],
+    rho: &'a [f64],
+    band: &'a [bool],
+    label: &'a [Label],
+    n: [usize; 3],
+    a: usize,
+    open: [bool; 6],
+    /// Settling speed subtracted from the velocity (y only).
+    settle: f32,
+    dt: f32,
+    dx: f32,
+}
+
+impl SweepInputs<'_> {
+    /// Flux through the face at place `fa` along `a`, of velocity index `i` and high-side
+    /// cell index `h`, in density units (kg/m^3 moved into the high side).
+    #[inline]
+    fn face_flux(&self, i: usize, fa: usize, h: usize) -> f64 {
+        let (n, a, rho, label) = (self.n, self.a, self.rho, self.label);
+        if !face_in_band_at(self.band, n, a, fa, h) {
+            return 0.0;
+        }
+        let cs = cell_stride(n, a);
+        let u = self.vel[i] - self.settle;
+        let cell_at = |d: isize| -> Option<usize> {
+            let p = fa as isize + d;
+            if p < 0 || p >= n[a] as isize {
+                return None;
+            }
+            let c = (h as isize + d * cs as isize) as usize;
+            (label[c] != Label::Solid).then_some(c)
+        };
+        let courant = (u * self.dt / self.dx) as f64;
+        match (cell_at(-1), cell_at(0)) {
+            (Some(l), Some(h)) => {
+                let (up, down, far) = if u > 0.0 {
+                    (l, h, cell_at(-2))
+                } else {
+                    (h, l, cell_at(1))
+                };
+                let r_up = rho[up];
+                let r_far = far.map_or(r_up, |c| rho[c]);
+                quickest(courant, r_up, rho[down], r_far)
+            }
+            // Out through an open side; nothing comes in.
+            (Some(l), None) if fa == n[a] && self.open[2 * a + 1] && u > 0.0 => courant * rho[l],
+            (None, Some(h)) if fa == 0 && self.open[2 * a] && u < 0.0 => courant * rho[h],
+            _ => 0.0,
+        }
+    }
+
+    /// `face_flux` of the `out.len()` faces along x from velocity index `i` and high-side
+    /// cell `h`, each with two cells in the domain either side along `a`: the same
+    /// arithmetic with selects for branches, so that it vectorises.
+    #[inline]
+    fn inner_fluxes(&self, i: usize, h: usize, out: &mut [f64]) {
+        let m = out.len();
+        if m == 0 {
+            return;
+        }
+        let cs = cell_stride(self.n, self.a);
+        let (dt, dx, settle) = (self.dt, self.dx, self.settle);
+        let u = &self.vel[i..][..m];
+        let rho = |c: usize| &self.rho[c..][..m];
+        let open = |c: usize| &self.label[c..][..m];
+        let (r_ll, r_l, r_h, r_hh) = (rho(h - 2 * cs), rho(h - cs), rho(h), rho(h + cs));
+        let (s_ll, s_l, s_h, s_hh) = (open(h - 2 * cs), open(h - cs), open(h), open(h + cs));
+        let (b_l, b_h) = (&self.band[h - cs..][..m], &self.band[h..][..m]);
+        for (q, (fl, &u)) in out.iter_mut().zip(u).enumerate() {
+            let u = u - settle;
+            let courant = (u * dt / dx) as f64;
+            let forward = u > 0.0;
+            let (r_up, r_down) = if forward {
+                (r_l[q], r_h[q])
+            } else {
+                (r_h[q], r_l[q])
+            };
+            let (far_open, far) = if forward {
+                (s_ll[q] != Label::Solid, r_ll[q])
+            } else {
+                (s_hh[q] != Label::Solid, r_hh[q])
+            };
+            let r_far = if far_open { far } else { r_up };
+            let face = quickest(courant, r_up, r_down, r_far);
+            let moves = (b_l[q] | b_h[q]) & (s_l[q] != Label::Solid) & (s_h[q] != Label::Solid);
+            *fl = if moves { face } else { 0.0 };
+        }
+    }
+}
+
+/// The flux at Courant number `courant` from the upwind cell's density `r_up` towards
+/// `r_down`, `r_far` the cell beyond `r_up`. QUICKEST (Leonard 1979): third order in space
+/// and time. It is not limited, which keeps peaks; positivity comes from the sweep's
+/// scaling.
+#[inline(always)]
+fn quickest(courant: f64, r_up: f64, r_down: f64, r_far: f64) -> f64 {
+    let c = courant.abs().min(1.0);
+    let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
+        - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
+    courant * face.max(0.0)
+}
+
+/// The run `lo..hi` of a row of `len` nodes along x, the first at place `p0` along `a`,
+/// whose places `p` along `a` have `from <= p < to`: part of the row on x, all or none of
+/// it across x.
+#[inline]
+fn inner_run(a: usize, p0: usize, len: usize, from: usize, to: usize) -> (usize, usize) {
+    if a == 0 {
+        let hi = to.saturating_sub(p0).min(len);
+        (from.saturating_sub(p0).min(hi), hi)
+    } else if from <= p0 && p0 < to {
+        (0, len)
+    } else {
+        (len, len)
     }
 }
 
@@ -1369,6 +1601,381 @@ mod tests {
             v.chain(s.p.iter().map(|p| p.to_bits())).collect::<Vec<_>>()
         };
         assert!(bits(&smog) == bits(&want));
+    }
+
+    /// `sweep` face by face with its branches, as it was before the rows' inner runs took
+    /// the vectorised path.
+    fn sweep_reference(s: &mut SmogField, grid: &MacGrid, settling: f32, dt: f32, a: usize) -> f64 {
+        let (n, dx, open, region) = (s.n, s.dx, s.open, s.region);
+        let spans = &s.spans;
+        let label = &grid.label;
+        let lin = |c: [usize; 3]| cell_index(n, c);
+        let dims = s.vel[a].dims;
+        let fidx = |f: [usize; 3]| f[0] + dims[0] * (f[1] + dims[1] * f[2]);
+        let faces = region.faces(a);
+        // Along `a`, the cell `d` cells past a face's high side is `d * cs` further on.
+        let cs = cell_stride(n, a);
+        let fs = [1, dims[0], dims[0] * dims[1]][a];
+        let settle = if a == 1 { settling } else { 0.0 };
+        // Fluxes through each face, in density units (kg/m^3 moved into the high side).
+        {
+            let (vel, rho, band) = (&s.vel[a].data, &s.rho, &s.band);
+            spans.for_each_row(&mut s.flux, Some(a), dims, faces, |idx, f0, row| {
+                // The cell on the high side of the row's first face (when there is one).
+                let h0 = lin(f0);
+                for (q, fl) in row.iter_mut().enumerate() {
+                    *fl = 0.0;
+                    let fa = f0[a] + if a == 0 { q } else { 0 };
+                    let h = h0 + q;
+                    if !face_in_band_at(band, n, a, fa, h) {
+                        continue;
+                    }
+                    let u = vel[idx + q] - settle;
+                    let cell_at = |d: isize| -> Option<usize> {
+                        let p = fa as isize + d;
+                        if p < 0 || p >= n[a] as isize {
+                            return None;
+                        }
+                        let c = (h as isize + d * cs as isize) as usize;
+                        (label[c] != Label::Solid).then_some(c)
+                    };
+                    let courant = (u * dt / dx) as f64;
+                    match (cell_at(-1), cell_at(0)) {
+                        (Some(l), Some(h)) => {
+                            let (up, down, far) = if u > 0.0 {
+                                (l, h, cell_at(-2))
+                            } else {
+                                (h, l, cell_at(1))
+                            };
+                            let r_up = rho[up];
+                            let r_far = far.map_or(r_up, |c| rho[c]);
+                            // QUICKEST (Leonard 1979): third order in space and time. It is
+                            // not limited, which keeps peaks; positivity comes from the
+                            // scaling below.
+                            let c = courant.abs().min(1.0);
+                            let r_down = rho[down];
+                            let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
+                                - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
+                            *fl = courant * face.max(0.0);
+                        }
+                        // Out through an open side; nothing comes in.
+                        (Some(l), None) if fa == n[a] && open[2 * a + 1] && u > 0.0 => {
+                            *fl = courant * rho[l]
+                        }
+                        (None, Some(h)) if fa == 0 && open[2 * a] && u < 0.0 => {
+                            *fl = courant * rho[h]
+                        }
+                        _ => {}
+                    }
+                }
+            });
+        }
+        // Scale each cell's outgoing fluxes so it never gives more than it holds.
+        {
+            let (flux, rho) = (&s.flux, &s.rho);
+            spans.for_each_row(&mut s.sweep[0], None, n, region, |c0, ijk, row| {
+                let f0 = fidx(ijk);
+                for (q, s) in row.iter_mut().enumerate() {
+                    let (c, lo) = (c0 + q, f0 + q);
+                    let outgoing = flux[lo + fs].max(0.0) + (-flux[lo]).max(0.0);
+                    *s = if outgoing > rho[c] {
+                        rho[c] / outgoing
+                    } else {
+                        1.0
+                    };
+                }
+            });
+        }
+        // A face's flux times its donor's scale (the donor is the upwind cell, if it is in
+        // the region along `a`); `c` is the face's high-side cell index, `fa` its place.
+        let (scale, flux) = (&s.sweep[0], &s.flux);
+        let (rlo, rhi) = (region.lo[a], region.hi[a]);
+        let scaled = |fl: f64, fa: usize, c: usize| -> f64 {
+            let donor = if fl > 0.0 {
+                (fa > rlo && fa <= rhi).then(|| c - cs)
+            } else {
+                (fa < n[a] && fa >= rlo && fa < rhi).then_some(c)
+            };
+            donor.map_or(fl, |d| fl * scale[d])
+        };
+        // Apply (antisymmetric, so the sum is kept).
+        spans.for_each_row(&mut s.rho, None, n, region, |c0, ijk, row| {
+            let f0 = fidx(ijk);
+            for (q, r) in row.iter_mut().enumerate() {
+                let (c, lo) = (c0 + q, f0 + q);
+                let fa = ijk[a] + if a == 0 { q } else { 0 };
+                let from_lo = scaled(flux[lo], fa, c);
+                let to_hi = scaled(flux[lo + fs], fa + 1, c + cs);
+                *r = (*r + from_lo - to_hi).max(0.0);
+            }
+        });
+        // What left through open sides.
+        let vol = (dx as f64).powi(3);
+        let mut left = 0.0f64;
+        for (side, fa) in [(0, 0), (1, n[a])] {
+            if !open[2 * a + side] || fa < faces.lo[a] || fa >= faces.hi[a] {
+                continue;
+            }
+            let mut plane = faces;
+            plane.lo[a] = fa;
+            plane.hi[a] = fa + 1;
+            let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+            for q in plane.lo[c]..plane.hi[c] {
+                for p in plane.lo[b]..plane.hi[b] {
+                    let mut f = [0; 3];
+                    (f[a], f[b], f[c]) = (fa, p, q);
+                    // Faces beyond the runs were not written this sweep.
+                    if !face_in_band(&s.band, n, a, f) {
+                        continue;
+                    }
+                    let fl = scaled(flux[fidx(f)], fa, lin(f));
+                    left += if side == 0 {
+                        (-fl).max(0.0)
+                    } else {
+                        fl.max(0.0)
+                    } * vol;
+                }
+            }
+        }
+        left
+    }
+
+    /// `max_face_speed` face by face, as it was before the lanes.
+    fn max_face_speed_reference(s: &SmogField, a: usize) -> f32 {
+        let (rho, n, f, spans) = (&s.rho, s.n, &s.vel[a], &s.spans);
+        let r = s.region.faces(a);
+        let cs = cell_stride(n, a);
+        r.slabs()
+            .into_par_iter()
+            .map(|k| {
+                let mut fastest = 0.0f32;
+                for j in r.lo[1]..r.hi[1] {
+                    let (lo, hi) = spans.row(Some(a), j, k);
+                    for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
+                        let fa = [i, j, k][a];
+                        let h = i + n[0] * (j + n[1] * k);
+                        if (fa < n[a] && rho[h] > QUIET_DENSITY)
+                            || (fa > 0 && rho[h - cs] > QUIET_DENSITY)
+                        {
+                            fastest = fastest.max(f.at(i, j, k).abs());
+                        }
+                    }
+                }
+                fastest
+            })
+            .reduce(|| 0.0, f32::max)
+    }
+
+    /// A smog field on a small grid with solids, quiet and dense smog, and velocities up
+    /// to 1.5 cells a step; `inset` keeps the smog that far from the walls.
+    fn random_smog(inset: usize, seed: u32) -> (MacGrid, SmogField, f32) {
+        use crate::params::Domain;
+        let domain = Domain {
+            resolution: [37, 9, 8],
+            cell_size: 0.1,
+            open: [false; 6],
+        };
+        let mut grid = MacGrid::new(&domain, &[], 0.0);
+        let mut s = SmogField::new(&grid);
+        let mut state = seed;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (state >> 8) as f64 / (1u32 << 24) as f64
+        };
+        let n = s.n;
+        let dt = 0.05;
+        for c in 0..s.rho.len() {
+            let [i, j, k] = node_coords(n, c);
+            let inside =
+                i >= inset && i + inset < n[0] && j >= inset.min(2) && k + inset.min(2) < n[2];
+            grid.label[c] = match next() {
+                x if x < 0.1 => Label::Solid,
+                x if x < 0.3 => Label::Fluid,
+                _ => Label::Air,
+            };
+            s.rho[c] = match next() {
+                _ if !inside => 0.0,
+                x if x < 0.2 => 0.0,
+                x if x < 0.3 => 1e-8 * x,
+                x => x * x,
+            };
+        }
+        for f in &mut s.vel {
+            for v in &mut f.data {
+                *v = ((next() - 0.5) * 3.0 * 0.1 / dt as f64) as f32;
+            }
+            // Some faces at rest, as walls and rested faces are.
+            for v in f.data.iter_mut().step_by(7) {
+                *v = 0.0;
+            }
+        }
+        s.update_band();
+        (grid, s, dt)
+    }
+
+    /// The sweeps and the fastest face are those face by face to the bit: every axis, walls
+    /// and open sides, smog at the walls and away from them.
+    #[test]
+    fn sweeps_are_those_face_by_face() {
+        for (inset, seed) in [(0, 3), (5, 8), (9, 21)] {
+            let (grid, base, dt) = random_smog(inset, seed);
+            assert!(!base.region.is_empty());
+            for a in 0..3 {
+                assert_eq!(
+                    base.max_face_speed(a).to_bits(),
+                    max_face_speed_reference(&base, a).to_bits(),
+                    "fastest face on lattice {a}"
+                );
+            }
+            let opens = [
+                [false; 6],
+                [true; 6],
+                [true, false, false, true, true, false],
+            ];
+            for (open, a) in opens.iter().flat_map(|&o| (0..3).map(move |a| (o, a))) {
+                let mut fast = base.clone();
+                fast.open = open;
+                let mut slow = fast.clone();
+                let left = fast.sweep(&grid, 0.3, dt, a);
+                let want = sweep_reference(&mut slow, &grid, 0.3, dt, a);
+                assert_eq!(
+                    left.to_bits(),
+                    want.to_bits(),
+                    "outflow, axis {a}, {open:?}"
+                );
+                for (c, (x, y)) in fast.rho.iter().zip(&slow.rho).enumerate() {
+                    assert_eq!(x.to_bits(), y.to_bits(), "cell {c}, axis {a}, {open:?}");
+                }
+            }
+        }
+    }
+
+    /// `diffuse` cell by cell with its branches, as it was before the inner rows' path.
+    fn diffuse_reference(s: &mut SmogField, grid: &MacGrid, mu: f32, dt: f32) {
+        if mu <= 0.0 || s.region.is_empty() {
+            return;
+        }
+        let (n, region) = (s.n, s.region);
+        let lambda = (mu * dt / (s.dx * s.dx)) as f64;
+        let open_cell = |c: usize| grid.label[c] != Label::Solid;
+        let stride = [1, n[0], n[0] * n[1]];
+        let (band, rho0, spans) = (&s.band, &s.rho, &s.spans);
+        // Who is open around each cell, once for all the sweeps.
+        spans.for_each_row(&mut s.links, None, n, region, |c0, ijk, row| {
+            for (q, l) in row.iter_mut().enumerate() {
+                let (c, ijk) = (c0 + q, [ijk[0] + q, ijk[1], ijk[2]]);
+                *l = 0;
+                for a in 0..3 {
+                    if ijk[a] > 0 && open_cell(c - stride[a]) {
+                        *l |= 1 << (2 * a);
+                    }
+                    if ijk[a] + 1 < n[a] && open_cell(c + stride[a]) {
+                        *l |= 1 << (2 * a + 1);
+                    }
+                }
+                if open_cell(c) {
+                    *l |= 1 << 6 | u8::from(band[c]) << 7;
+                }
+            }
+        });
+        let links = &s.links;
+        let offsets = [
+            -1,
+            1,
+            -(n[0] as isize),
+            n[0] as isize,
+            -((n[0] * n[1]) as isize),
+        ];
+        let offsets = [
+            offsets[0],
+            offsets[1],
+            offsets[2],
+            offsets[3],
+            offsets[4],
+            -offsets[4],
+        ];
+        // The open cells next to cell `c`, -x, +x, -y, +y, -z, +z.
+        let neighbours = move |c: usize| {
+            let l = links[c];
+            (0..6)
+                .filter(move |&b| l & (1 << b) != 0)
+                .map(move |b| (c as isize + offsets[b]) as usize)
+        };
+        // Jacobi contracts the error by 6 lambda / (1 + 6 lambda) a sweep: stop at 1e-12.
+        let rate = 6.0 * lambda / (1.0 + 6.0 * lambda);
+        let sweeps = if rate <= 0.0 {
+            1
+        } else {
+            ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
+        };
+        let [mut r, mut prev] = std::mem::take(&mut s.sweep);
+        spans.for_each_row(&mut prev, None, n, region, |c0, _, row| {
+            row.copy_from_slice(&rho0[c0..c0 + row.len()])
+        });
+        for _ in 0..sweeps {
+            spans.for_each_row(&mut r, None, n, region, |c0, _, row| {
+                for (q, out) in row.iter_mut().enumerate() {
+                    let c = c0 + q;
+                    // Beyond the band `r` stays `rho`: quiet smog is not moved.
+                    if links[c] & 1 << 7 == 0 {
+                        *out = rho0[c];
+                        continue;
+                    }
+                    let count = (links[c] & 0x3f).count_ones() as f64;
+                    let sum: f64 = neighbours(c).map(|q| prev[q]).sum();
+                    *out = (rho0[c] + lambda * sum) / (1.0 + lambda * count);
+                }
+            });
+            std::mem::swap(&mut r, &mut prev);
+        }
+        let (r, mut new) = (prev, r);
+        // Conservative update from the fluxes of `r` across faces of the band.
+        spans.for_each_row(&mut new, None, n, region, |c0, _, row| {
+            for (q, out) in row.iter_mut().enumerate() {
+                let c = c0 + q;
+                *out = rho0[c];
+                if links[c] & 1 << 6 == 0 {
+                    continue;
+                }
+                for q in neighbours(c) {
+                    if band[c] || band[q] {
+                        *out += lambda * (r[q] - r[c]);
+                    }
+                }
+            }
+        });
+        // Only a wildly unconverged solve could take a cell below zero: keep the old field.
+        let ok = region.slabs().into_par_iter().all(|k| {
+            (region.lo[1]..region.hi[1]).all(|j| {
+                let (lo, hi) = spans.row(None, j, k);
+                let c0 = n[0] * (j + n[1] * k);
+                (lo.max(region.lo[0])..hi.min(region.hi[0])).all(|i| new[c0 + i] >= 0.0)
+            })
+        });
+        if ok {
+            let new = &new;
+            spans.for_each_row(&mut s.rho, None, n, region, |c0, _, row| {
+                row.copy_from_slice(&new[c0..c0 + row.len()])
+            });
+        }
+        s.sweep = [new, r];
+    }
+
+    /// The diffusion is that cell by cell to the bit, with one sweep and with the most.
+    #[test]
+    fn diffusion_is_that_cell_by_cell() {
+        for (inset, seed) in [(0, 5), (5, 13)] {
+            let (grid, base, dt) = random_smog(inset, seed);
+            for mu in [1e-5, 1e-2] {
+                let (mut fast, mut slow) = (base.clone(), base.clone());
+                fast.diffuse(&grid, mu, dt);
+                diffuse_reference(&mut slow, &grid, mu, dt);
+                assert_ne!(fast.rho, base.rho);
+                for (c, (x, y)) in fast.rho.iter().zip(&slow.rho).enumerate() {
+                    assert_eq!(x.to_bits(), y.to_bits(), "cell {c}, mu {mu}");
+                }
+            }
+        }
     }
 
     /// A row at a time, the faces' velocities are `velocity_on_face`'s to the bit, on
