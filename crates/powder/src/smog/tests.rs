@@ -1,0 +1,620 @@
+//! Tests of the smog, with the face-by-face references that the row-wise passes must match
+//! to the bit.
+
+use super::*;
+
+/// `project` by rows gives the bits of the face-by-face reference: velocities and
+/// pressure, with walls and open sides, solids, sand and a partial band.
+#[test]
+fn projection_by_rows_matches_the_reference() {
+    let domain = crate::params::Domain {
+        resolution: [23, 17, 13],
+        cell_size: 0.1,
+        open: [false, true, false, true, true, false],
+    };
+    let mut g = MacGrid::new(&domain, &[], 0.0);
+    let mut seed = 7u32;
+    let mut next = || {
+        seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        seed >> 8
+    };
+    for l in &mut g.label {
+        *l = match next() % 7 {
+            0 => Label::Solid,
+            1 | 2 => Label::Fluid,
+            _ => Label::Air,
+        };
+    }
+    for a in 0..3 {
+        for v in &mut g.vel[a].data {
+            *v = (next() % 1000) as f32 / 500.0 - 1.0;
+        }
+    }
+    let mut smog = SmogField::new(&g);
+    for c in 0..smog.rho.len() {
+        let [i, _, k] = smog.coords(c);
+        if i > 4 && k < 9 && next() % 3 == 0 {
+            smog.rho[c] = 1e-3;
+        }
+    }
+    for a in 0..3 {
+        for v in &mut smog.vel[a].data {
+            *v = (next() % 1000) as f32 / 500.0 - 1.0;
+        }
+    }
+    smog.update_band();
+    assert!(smog.band.contains(&false) && smog.band.contains(&true));
+    let mut want = smog.clone();
+    let solver = || powder_pressure::PoissonSolver::new(g.n, g.pressure_boundary());
+    let got = smog.project(&g, &mut solver(), 1e-6, 50);
+    let stats = want.project_reference(&g, &mut solver(), 1e-6, 50);
+    assert!(got == stats && got.iterations > 0);
+    let bits = |s: &SmogField| {
+        let v = s
+            .vel
+            .iter()
+            .flat_map(|f| f.data.iter().map(|v| v.to_bits() as u64));
+        v.chain(s.p.iter().map(|p| p.to_bits())).collect::<Vec<_>>()
+    };
+    assert!(bits(&smog) == bits(&want));
+}
+
+/// `sweep` face by face with its branches, as it was before the rows' inner runs took
+/// the vectorised path.
+fn sweep_reference(s: &mut SmogField, grid: &MacGrid, settling: f32, dt: f32, a: usize) -> f64 {
+    let (n, dx, open, region) = (s.n, s.dx, s.open, s.region);
+    let spans = &s.spans;
+    let label = &grid.label;
+    let lin = |c: [usize; 3]| cell_index(n, c);
+    let dims = s.vel[a].dims;
+    let fidx = |f: [usize; 3]| f[0] + dims[0] * (f[1] + dims[1] * f[2]);
+    let faces = region.faces(a);
+    // Along `a`, the cell `d` cells past a face's high side is `d * cs` further on.
+    let cs = cell_stride(n, a);
+    let fs = [1, dims[0], dims[0] * dims[1]][a];
+    let settle = if a == 1 { settling } else { 0.0 };
+    // Fluxes through each face, in density units (kg/m^3 moved into the high side).
+    {
+        let (vel, rho, band) = (&s.vel[a].data, &s.rho, &s.band);
+        spans.for_each_row(&mut s.flux, Some(a), dims, faces, |idx, f0, row| {
+            // The cell on the high side of the row's first face (when there is one).
+            let h0 = lin(f0);
+            for (q, fl) in row.iter_mut().enumerate() {
+                *fl = 0.0;
+                let fa = f0[a] + if a == 0 { q } else { 0 };
+                let h = h0 + q;
+                if !face_in_band_at(band, n, a, fa, h) {
+                    continue;
+                }
+                let u = vel[idx + q] - settle;
+                let cell_at = |d: isize| -> Option<usize> {
+                    let p = fa as isize + d;
+                    if p < 0 || p >= n[a] as isize {
+                        return None;
+                    }
+                    let c = (h as isize + d * cs as isize) as usize;
+                    (label[c] != Label::Solid).then_some(c)
+                };
+                let courant = (u * dt / dx) as f64;
+                match (cell_at(-1), cell_at(0)) {
+                    (Some(l), Some(h)) => {
+                        let (up, down, far) = if u > 0.0 {
+                            (l, h, cell_at(-2))
+                        } else {
+                            (h, l, cell_at(1))
+                        };
+                        let r_up = rho[up];
+                        let r_far = far.map_or(r_up, |c| rho[c]);
+                        // QUICKEST (Leonard 1979): third order in space and time. It is
+                        // not limited, which keeps peaks; positivity comes from the
+                        // scaling below.
+                        let c = courant.abs().min(1.0);
+                        let r_down = rho[down];
+                        let face = r_up + 0.5 * (1.0 - c) * (r_down - r_up)
+                            - (1.0 - c * c) / 6.0 * (r_down - 2.0 * r_up + r_far);
+                        *fl = courant * face.max(0.0);
+                    }
+                    // Out through an open side; nothing comes in.
+                    (Some(l), None) if fa == n[a] && open[2 * a + 1] && u > 0.0 => {
+                        *fl = courant * rho[l]
+                    }
+                    (None, Some(h)) if fa == 0 && open[2 * a] && u < 0.0 => *fl = courant * rho[h],
+                    _ => {}
+                }
+            }
+        });
+    }
+    // Scale each cell's outgoing fluxes so it never gives more than it holds.
+    {
+        let (flux, rho) = (&s.flux, &s.rho);
+        spans.for_each_row(&mut s.sweep[0], None, n, region, |c0, ijk, row| {
+            let f0 = fidx(ijk);
+            for (q, s) in row.iter_mut().enumerate() {
+                let (c, lo) = (c0 + q, f0 + q);
+                let outgoing = flux[lo + fs].max(0.0) + (-flux[lo]).max(0.0);
+                *s = if outgoing > rho[c] {
+                    rho[c] / outgoing
+                } else {
+                    1.0
+                };
+            }
+        });
+    }
+    // A face's flux times its donor's scale (the donor is the upwind cell, if it is in
+    // the region along `a`); `c` is the face's high-side cell index, `fa` its place.
+    let (scale, flux) = (&s.sweep[0], &s.flux);
+    let (rlo, rhi) = (region.lo[a], region.hi[a]);
+    let scaled = |fl: f64, fa: usize, c: usize| -> f64 {
+        let donor = if fl > 0.0 {
+            (fa > rlo && fa <= rhi).then(|| c - cs)
+        } else {
+            (fa < n[a] && fa >= rlo && fa < rhi).then_some(c)
+        };
+        donor.map_or(fl, |d| fl * scale[d])
+    };
+    // Apply (antisymmetric, so the sum is kept).
+    spans.for_each_row(&mut s.rho, None, n, region, |c0, ijk, row| {
+        let f0 = fidx(ijk);
+        for (q, r) in row.iter_mut().enumerate() {
+            let (c, lo) = (c0 + q, f0 + q);
+            let fa = ijk[a] + if a == 0 { q } else { 0 };
+            let from_lo = scaled(flux[lo], fa, c);
+            let to_hi = scaled(flux[lo + fs], fa + 1, c + cs);
+            *r = (*r + from_lo - to_hi).max(0.0);
+        }
+    });
+    // What left through open sides.
+    let vol = (dx as f64).powi(3);
+    let mut left = 0.0f64;
+    for (side, fa) in [(0, 0), (1, n[a])] {
+        if !open[2 * a + side] || fa < faces.lo[a] || fa >= faces.hi[a] {
+            continue;
+        }
+        let mut plane = faces;
+        plane.lo[a] = fa;
+        plane.hi[a] = fa + 1;
+        let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+        for q in plane.lo[c]..plane.hi[c] {
+            for p in plane.lo[b]..plane.hi[b] {
+                let mut f = [0; 3];
+                (f[a], f[b], f[c]) = (fa, p, q);
+                // Faces beyond the runs were not written this sweep.
+                if !face_in_band(&s.band, n, a, f) {
+                    continue;
+                }
+                let fl = scaled(flux[fidx(f)], fa, lin(f));
+                left += if side == 0 {
+                    (-fl).max(0.0)
+                } else {
+                    fl.max(0.0)
+                } * vol;
+            }
+        }
+    }
+    left
+}
+
+/// `max_face_speed` face by face, as it was before the lanes.
+fn max_face_speed_reference(s: &SmogField, a: usize) -> f32 {
+    let (rho, n, f, spans) = (&s.rho, s.n, &s.vel[a], &s.spans);
+    let r = s.region.faces(a);
+    let cs = cell_stride(n, a);
+    r.slabs()
+        .into_par_iter()
+        .map(|k| {
+            let mut fastest = 0.0f32;
+            for j in r.lo[1]..r.hi[1] {
+                let (lo, hi) = spans.row(Some(a), j, k);
+                for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
+                    let fa = [i, j, k][a];
+                    let h = i + n[0] * (j + n[1] * k);
+                    if (fa < n[a] && rho[h] > QUIET_DENSITY)
+                        || (fa > 0 && rho[h - cs] > QUIET_DENSITY)
+                    {
+                        fastest = fastest.max(f.at(i, j, k).abs());
+                    }
+                }
+            }
+            fastest
+        })
+        .reduce(|| 0.0, f32::max)
+}
+
+/// A smog field on a small grid with solids, quiet and dense smog, and velocities up
+/// to 1.5 cells a step; `inset` keeps the smog that far from the walls.
+fn random_smog(inset: usize, seed: u32) -> (MacGrid, SmogField, f32) {
+    use crate::params::Domain;
+    let domain = Domain {
+        resolution: [37, 9, 8],
+        cell_size: 0.1,
+        open: [false; 6],
+    };
+    let mut grid = MacGrid::new(&domain, &[], 0.0);
+    let mut s = SmogField::new(&grid);
+    let mut state = seed;
+    let mut next = || {
+        state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        (state >> 8) as f64 / (1u32 << 24) as f64
+    };
+    let n = s.n;
+    let dt = 0.05;
+    for c in 0..s.rho.len() {
+        let [i, j, k] = node_coords(n, c);
+        let inside = i >= inset && i + inset < n[0] && j >= inset.min(2) && k + inset.min(2) < n[2];
+        grid.label[c] = match next() {
+            x if x < 0.1 => Label::Solid,
+            x if x < 0.3 => Label::Fluid,
+            _ => Label::Air,
+        };
+        s.rho[c] = match next() {
+            _ if !inside => 0.0,
+            x if x < 0.2 => 0.0,
+            x if x < 0.3 => 1e-8 * x,
+            x => x * x,
+        };
+    }
+    for f in &mut s.vel {
+        for v in &mut f.data {
+            *v = ((next() - 0.5) * 3.0 * 0.1 / dt as f64) as f32;
+        }
+        // Some faces at rest, as walls and rested faces are.
+        for v in f.data.iter_mut().step_by(7) {
+            *v = 0.0;
+        }
+    }
+    s.update_band();
+    (grid, s, dt)
+}
+
+/// The sweeps and the fastest face are those face by face to the bit: every axis, walls
+/// and open sides, smog at the walls and away from them.
+#[test]
+fn sweeps_are_those_face_by_face() {
+    for (inset, seed) in [(0, 3), (5, 8), (9, 21)] {
+        let (grid, base, dt) = random_smog(inset, seed);
+        assert!(!base.region.is_empty());
+        for a in 0..3 {
+            assert_eq!(
+                base.max_face_speed(a).to_bits(),
+                max_face_speed_reference(&base, a).to_bits(),
+                "fastest face on lattice {a}"
+            );
+        }
+        let opens = [
+            [false; 6],
+            [true; 6],
+            [true, false, false, true, true, false],
+        ];
+        for (open, a) in opens.iter().flat_map(|&o| (0..3).map(move |a| (o, a))) {
+            let mut fast = base.clone();
+            fast.open = open;
+            let mut slow = fast.clone();
+            let left = fast.sweep(&grid, 0.3, dt, a);
+            let want = sweep_reference(&mut slow, &grid, 0.3, dt, a);
+            assert_eq!(
+                left.to_bits(),
+                want.to_bits(),
+                "outflow, axis {a}, {open:?}"
+            );
+            for (c, (x, y)) in fast.rho.iter().zip(&slow.rho).enumerate() {
+                assert_eq!(x.to_bits(), y.to_bits(), "cell {c}, axis {a}, {open:?}");
+            }
+        }
+    }
+}
+
+/// `diffuse` cell by cell with its branches, as it was before the inner rows' path.
+fn diffuse_reference(s: &mut SmogField, grid: &MacGrid, mu: f32, dt: f32) {
+    if mu <= 0.0 || s.region.is_empty() {
+        return;
+    }
+    let (n, region) = (s.n, s.region);
+    let lambda = (mu * dt / (s.dx * s.dx)) as f64;
+    let open_cell = |c: usize| grid.label[c] != Label::Solid;
+    let stride = [1, n[0], n[0] * n[1]];
+    let (band, rho0, spans) = (&s.band, &s.rho, &s.spans);
+    // Who is open around each cell, once for all the sweeps.
+    spans.for_each_row(&mut s.links, None, n, region, |c0, ijk, row| {
+        for (q, l) in row.iter_mut().enumerate() {
+            let (c, ijk) = (c0 + q, [ijk[0] + q, ijk[1], ijk[2]]);
+            *l = 0;
+            for a in 0..3 {
+                if ijk[a] > 0 && open_cell(c - stride[a]) {
+                    *l |= 1 << (2 * a);
+                }
+                if ijk[a] + 1 < n[a] && open_cell(c + stride[a]) {
+                    *l |= 1 << (2 * a + 1);
+                }
+            }
+            if open_cell(c) {
+                *l |= 1 << 6 | u8::from(band[c]) << 7;
+            }
+        }
+    });
+    let links = &s.links;
+    let offsets = [
+        -1,
+        1,
+        -(n[0] as isize),
+        n[0] as isize,
+        -((n[0] * n[1]) as isize),
+    ];
+    let offsets = [
+        offsets[0],
+        offsets[1],
+        offsets[2],
+        offsets[3],
+        offsets[4],
+        -offsets[4],
+    ];
+    // The open cells next to cell `c`, -x, +x, -y, +y, -z, +z.
+    let neighbours = move |c: usize| {
+        let l = links[c];
+        (0..6)
+            .filter(move |&b| l & (1 << b) != 0)
+            .map(move |b| (c as isize + offsets[b]) as usize)
+    };
+    // Jacobi contracts the error by 6 lambda / (1 + 6 lambda) a sweep: stop at 1e-12.
+    let rate = 6.0 * lambda / (1.0 + 6.0 * lambda);
+    let sweeps = if rate <= 0.0 {
+        1
+    } else {
+        ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
+    };
+    let [mut r, mut prev] = std::mem::take(&mut s.sweep);
+    spans.for_each_row(&mut prev, None, n, region, |c0, _, row| {
+        row.copy_from_slice(&rho0[c0..c0 + row.len()])
+    });
+    for _ in 0..sweeps {
+        spans.for_each_row(&mut r, None, n, region, |c0, _, row| {
+            for (q, out) in row.iter_mut().enumerate() {
+                let c = c0 + q;
+                // Beyond the band `r` stays `rho`: quiet smog is not moved.
+                if links[c] & 1 << 7 == 0 {
+                    *out = rho0[c];
+                    continue;
+                }
+                let count = (links[c] & 0x3f).count_ones() as f64;
+                let sum: f64 = neighbours(c).map(|q| prev[q]).sum();
+                *out = (rho0[c] + lambda * sum) / (1.0 + lambda * count);
+            }
+        });
+        std::mem::swap(&mut r, &mut prev);
+    }
+    let (r, mut new) = (prev, r);
+    // Conservative update from the fluxes of `r` across faces of the band.
+    spans.for_each_row(&mut new, None, n, region, |c0, _, row| {
+        for (q, out) in row.iter_mut().enumerate() {
+            let c = c0 + q;
+            *out = rho0[c];
+            if links[c] & 1 << 6 == 0 {
+                continue;
+            }
+            for q in neighbours(c) {
+                if band[c] || band[q] {
+                    *out += lambda * (r[q] - r[c]);
+                }
+            }
+        }
+    });
+    // Only a wildly unconverged solve could take a cell below zero: keep the old field.
+    let ok = region.slabs().into_par_iter().all(|k| {
+        (region.lo[1]..region.hi[1]).all(|j| {
+            let (lo, hi) = spans.row(None, j, k);
+            let c0 = n[0] * (j + n[1] * k);
+            (lo.max(region.lo[0])..hi.min(region.hi[0])).all(|i| new[c0 + i] >= 0.0)
+        })
+    });
+    if ok {
+        let new = &new;
+        spans.for_each_row(&mut s.rho, None, n, region, |c0, _, row| {
+            row.copy_from_slice(&new[c0..c0 + row.len()])
+        });
+    }
+    s.sweep = [new, r];
+}
+
+/// The diffusion is that cell by cell to the bit, with one sweep and with the most.
+#[test]
+fn diffusion_is_that_cell_by_cell() {
+    for (inset, seed) in [(0, 5), (5, 13)] {
+        let (grid, base, dt) = random_smog(inset, seed);
+        for mu in [1e-5, 1e-2] {
+            let (mut fast, mut slow) = (base.clone(), base.clone());
+            fast.diffuse(&grid, mu, dt);
+            diffuse_reference(&mut slow, &grid, mu, dt);
+            assert_ne!(fast.rho, base.rho);
+            for (c, (x, y)) in fast.rho.iter().zip(&slow.rho).enumerate() {
+                assert_eq!(x.to_bits(), y.to_bits(), "cell {c}, mu {mu}");
+            }
+        }
+    }
+}
+
+/// A row at a time, the faces' velocities are `velocity_on_face`'s to the bit, on
+/// every lattice, at the walls and across chunks.
+#[test]
+fn velocities_along_a_row_are_those_face_by_face() {
+    let n = [37, 5, 4];
+    let mut seed = 11u32;
+    let vel = [0, 1, 2].map(|a| {
+        let mut f = FaceField::new(face_dims(n, a));
+        for v in &mut f.data {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            *v = (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+        }
+        f
+    });
+    for (a, lattice) in vel.iter().enumerate() {
+        let d = lattice.dims;
+        for k in 0..d[2] {
+            for j in 0..d[1] {
+                for i0 in (0..d[0]).step_by(ROW_CHUNK) {
+                    let len = ROW_CHUNK.min(d[0] - i0);
+                    let mut out = [[0.0; ROW_CHUNK]; 3];
+                    velocities_along_row(&vel, a, [i0, j, k], &mut out, len);
+                    for q in 0..len {
+                        let want = velocity_on_face(&vel, a, [i0 + q, j, k]);
+                        let got = [out[0][q], out[1][q], out[2][q]];
+                        assert_eq!(
+                            got.map(f32::to_bits),
+                            want.to_array().map(f32::to_bits),
+                            "lattice {a}, face {:?}",
+                            [i0 + q, j, k]
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl SmogField {
+    /// `project` as it was, face by face: the reference of its rows.
+    fn project_reference(
+        &mut self,
+        grid: &MacGrid,
+        solver: &mut PoissonSolver,
+        tolerance: f64,
+        max_iterations: u32,
+    ) -> SolveStats {
+        debug_assert_eq!(self.solver_dims, grid.n);
+        let (n, dx, region) = (self.n, self.dx, self.region);
+        let (band, spans) = (&self.band, &self.spans);
+        self.cells.par_iter_mut().for_each(|c| *c = Cell::Air);
+        spans.for_each(&mut self.cells, None, n, region, |c, _, cell| {
+            *cell = match (band[c], grid.label[c]) {
+                (false, _) => Cell::Air,
+                (true, Label::Solid) => Cell::Solid,
+                (true, _) => Cell::Fluid,
+            };
+        });
+        // Faces touching a solid are at rest; faces touching sand take the grains' velocity.
+        let lin = |c: [usize; 3]| cell_index(n, c);
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            let (cells, open) = (&self.cells, self.open);
+            let cs = cell_stride(n, a);
+            let grain = &grid.vel[a].data;
+            spans.for_each_row(
+                &mut self.vel[a].data,
+                Some(a),
+                dims,
+                region.faces(a),
+                |idx, f0, row| {
+                    let h0 = lin(f0);
+                    for (q, u) in row.iter_mut().enumerate() {
+                        let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
+                        // The cells either side, `None` beyond the domain.
+                        let sides = [(fa > 0).then(|| h - cs), (fa < n[a]).then_some(h)];
+                        if !sides.iter().flatten().any(|&c| band[c]) {
+                            continue;
+                        }
+                        let mut touches_material = false;
+                        let mut touches_solid = false;
+                        for (s, side) in sides.into_iter().enumerate() {
+                            match side {
+                                None => touches_solid |= !open[2 * a + s],
+                                Some(c) if cells[c] == Cell::Solid => touches_solid = true,
+                                Some(c) => touches_material |= grid.label[c] == Label::Fluid,
+                            }
+                        }
+                        if touches_solid {
+                            *u = 0.0;
+                        } else if touches_material {
+                            *u = grain[idx + q];
+                        }
+                    }
+                },
+            );
+        }
+        {
+            let (cells, vel) = (&self.cells, &self.vel);
+            self.rhs.par_iter_mut().for_each(|r| *r = 0.0);
+            let [u, v, w] = [0, 1, 2].map(|a| &vel[a].data);
+            let (du, dv) = (vel[0].dims, vel[1].dims);
+            let dw = vel[2].dims;
+            let (sv, sw) = (dv[0], dw[0] * dw[1]);
+            spans.for_each_row(&mut self.rhs, None, n, region, |c0, [i0, j, k], row| {
+                let (iu, iv) = (i0 + du[0] * (j + du[1] * k), i0 + dv[0] * (j + dv[1] * k));
+                let iw = i0 + dw[0] * (j + dw[1] * k);
+                for (q, r) in row.iter_mut().enumerate() {
+                    if cells[c0 + q] == Cell::Fluid {
+                        let (iu, iv, iw) = (iu + q, iv + q, iw + q);
+                        // `divergence`, by offsets.
+                        let div =
+                            (u[iu + 1] - u[iu] + v[iv + sv] - v[iv] + w[iw + sw] - w[iw]) / dx;
+                        *r = -(div * dx * dx) as f64;
+                    }
+                }
+            });
+        }
+        let stats = solver.solve(
+            &self.cells,
+            &self.rhs,
+            &mut self.p,
+            tolerance,
+            max_iterations,
+        );
+        // u -= grad p on faces with a Fluid side and no Solid side.
+        for a in 0..3 {
+            let dims = self.vel[a].dims;
+            let (cells, p, open) = (&self.cells, &self.p, self.open);
+            let cs = cell_stride(n, a);
+            // A wall is a solid; an open side is air at `p = 0`.
+            let side = |open: bool| (if open { Cell::Air } else { Cell::Solid }, 0.0);
+            spans.for_each_row(
+                &mut self.vel[a].data,
+                Some(a),
+                dims,
+                region.faces(a),
+                |_, f0, row| {
+                    let h0 = lin(f0);
+                    for (q, u) in row.iter_mut().enumerate() {
+                        let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
+                        let (lo, p_lo) = if fa == 0 {
+                            side(open[2 * a])
+                        } else {
+                            (cells[h - cs], p[h - cs])
+                        };
+                        let (hi, p_hi) = if fa == n[a] {
+                            side(open[2 * a + 1])
+                        } else {
+                            (cells[h], p[h])
+                        };
+                        if lo == Cell::Solid
+                            || hi == Cell::Solid
+                            || (lo != Cell::Fluid && hi != Cell::Fluid)
+                        {
+                            continue;
+                        }
+                        *u -= ((p_hi - p_lo) / dx as f64) as f32;
+                    }
+                },
+            );
+        }
+        stats
+    }
+}
+
+/// The velocity at face `f` of lattice `a`: its own component, and the mean of the four
+/// nearest faces of each other lattice (what trilinear interpolation gives there, with
+/// the same clamping at walls). One face at a time: `velocities_along_row` is what runs.
+fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
+    let mut out = Vec3::ZERO;
+    out[a] = vel[a].at(f[0], f[1], f[2]);
+    for b in (0..3).filter(|&b| b != a) {
+        let (data, d) = (&vel[b].data, vel[b].dims);
+        let stride = [1, d[0], d[0] * d[1]];
+        let top = d[a] - 1;
+        let (lo, hi) = (f[a].saturating_sub(1).min(top), f[a].min(top));
+        let mut g = f;
+        g[a] = lo;
+        // The faces (lo, f_b), (lo, f_b + 1), (hi, f_b), (hi, f_b + 1), summed in that order.
+        let i0 = g[0] + d[0] * (g[1] + d[1] * g[2]);
+        let i1 = i0 + (hi - lo) * stride[a];
+        let s = 0.0 + data[i0] + data[i0 + stride[b]] + data[i1] + data[i1 + stride[b]];
+        out[b] = 0.25 * s;
+    }
+    out
+}
