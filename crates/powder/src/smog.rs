@@ -157,16 +157,7 @@ impl SmogField {
     /// Mean density of the two cells face `f` of lattice `a` separates (0 beyond the grid).
     #[inline]
     pub fn face_density(&self, a: usize, f: [usize; 3]) -> f64 {
-        let mut s = 0.0;
-        if f[a] > 0 {
-            let mut c = f;
-            c[a] -= 1;
-            s += self.rho[self.cell(c[0], c[1], c[2])];
-        }
-        if f[a] < self.n[a] {
-            s += self.rho[self.cell(f[0], f[1], f[2])];
-        }
-        0.5 * s
+        face_density_in(&self.rho, self.n, a, f)
     }
 
     /// Smog velocity at the centre of cell `c`: the mean of its faces, m/s.
@@ -211,23 +202,30 @@ impl SmogField {
         }
     }
 
-    /// Adds momentum `j` (kg m/s) to the smog of cell `c`, half on each of its faces per
-    /// axis. The cell must hold smog.
-    pub fn add_momentum(&mut self, c: usize, j: Vec3) {
+    /// Adds momentum `j` (kg m/s) to the smog of each cell `c` of `given` (cells that hold
+    /// smog, in increasing order), half on each of its faces per axis. In cell order per
+    /// lattice, as one cell at a time would; the three lattices in parallel.
+    pub fn add_momenta(&mut self, given: &[(usize, Vec3)]) {
+        let (rho, n) = (&self.rho, self.n);
         let vol = (self.dx as f64).powi(3);
-        let [i, jj, k] = self.coords(c);
-        for a in 0..3 {
-            let dp = 0.5 * j[a] as f64;
-            let mut hi = [i, jj, k];
-            hi[a] += 1;
-            for f in [[i, jj, k], hi] {
-                let rho_f = self.face_density(a, f);
-                if rho_f > 0.0 {
-                    let idx = self.vel[a].idx(f[0], f[1], f[2]);
-                    self.vel[a].data[idx] += (dp / (rho_f * vol)) as f32;
+        self.vel
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(a, lattice)| {
+                for &(c, j) in given {
+                    let cell = node_coords(n, c);
+                    let dp = 0.5 * j[a] as f64;
+                    let mut hi = cell;
+                    hi[a] += 1;
+                    for f in [cell, hi] {
+                        let rho_f = face_density_in(rho, n, a, f);
+                        if rho_f > 0.0 {
+                            let idx = lattice.idx(f[0], f[1], f[2]);
+                            lattice.data[idx] += (dp / (rho_f * vol)) as f32;
+                        }
+                    }
                 }
-            }
-        }
+            });
     }
 
     /// Removes mass `m` from cell `c` (its faces keep their velocity, so the smog loses
@@ -1366,6 +1364,21 @@ fn velocities_along_row(
             }
         }
     }
+}
+
+/// `SmogField::face_density` on the densities `rho` of `n` cells.
+#[inline]
+fn face_density_in(rho: &[f64], n: [usize; 3], a: usize, f: [usize; 3]) -> f64 {
+    let mut s = 0.0;
+    if f[a] > 0 {
+        let mut c = f;
+        c[a] -= 1;
+        s += rho[cell_index(n, c)];
+    }
+    if f[a] < n[a] {
+        s += rho[cell_index(n, f)];
+    }
+    0.5 * s
 }
 
 /// Whether face `f` of lattice `a` touches a cell of `band`.

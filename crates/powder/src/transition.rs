@@ -414,7 +414,5 @@ pub fn drag_particles(
             given
         })
         .collect();
-    for (c, j) in given {
-        smog.add_momentum(c, j);
-    }
+    smog.add_momenta(&given);
 }
