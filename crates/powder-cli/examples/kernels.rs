@@ -9,7 +9,8 @@
 //! ```
 //!
 //! Prints the best of 10 runs (`KERNEL_RUNS`) of each kernel (or of `KERNEL` alone), in CPU ms. The smog
-//! kernels start from the checkpoint's state each time; the grain stages (`advect`, `sort`,
+//! kernels start from the checkpoint's state each time (`rebuild` is `project` on a solver
+//! that last solved on other cells, so that it rebuilds); the grain stages (`advect`, `sort`,
 //! `p2g`, `pressure`, `granular`, `friction`, `extrapolate`, `decide`, `g2p`) run after one
 //! substep, so that the grid holds that substep's velocities. `pressure` starts each run
 //! from a fresh solver, as a substep whose cells changed does.
@@ -87,6 +88,16 @@ fn main() -> Result<(), Box<dyn Error>> {
         base.region
     );
     let mut solver = powder_pressure::PoissonSolver::new(grid.n, grid.pressure_boundary());
+    // `rebuild`: `project` with a solver that last solved on the next substep's band, so
+    // that every run includes the hierarchy's rebuild, as in a real substep.
+    let mut next = smog();
+    next.advect_density(&grid, sp.settling_speed, dt);
+    next.update_band();
+    next.rest_outside_band();
+    let other = std::cell::RefCell::new(powder_pressure::PoissonSolver::new(
+        grid.n,
+        grid.pressure_boundary(),
+    ));
     type Kernel<'a> = Box<dyn FnMut() -> f64 + 'a>;
     let mut kernels: Vec<(&str, Kernel)> = vec![
         ("band", Box::new(|| best(smog, SmogField::update_band))),
@@ -100,6 +111,21 @@ fn main() -> Result<(), Box<dyn Error>> {
                 best(smog, |s| {
                     s.project(&grid, &mut solver, 1e-4, 200);
                 })
+            }),
+        ),
+        (
+            "rebuild",
+            Box::new(|| {
+                best(
+                    || {
+                        next.clone()
+                            .project(&grid, &mut other.borrow_mut(), 1e-4, 200);
+                        smog()
+                    },
+                    |s| {
+                        s.project(&grid, &mut other.borrow_mut(), 1e-4, 200);
+                    },
+                )
             }),
         ),
         (

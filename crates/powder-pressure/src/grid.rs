@@ -244,20 +244,57 @@ fn label_row(
     }
 }
 
-/// Padded labels of the fine grid from the caller's cells; returns the bounding box of the
-/// Fluid cells (padded coordinates), `None` when there are none.
+/// Bytes per chunk of the Fluid scans: a chunk's minimum is 0 (`Cell::Fluid`) only if it
+/// holds a Fluid cell, which vectorises where a search for the first one does not.
+const SCAN: usize = 32;
+
+/// Index of the first Fluid cell of `row`.
+fn first_fluid(row: &[Cell]) -> Option<usize> {
+    let b = crate::as_bytes(row);
+    let mut at = 0;
+    for c in b.chunks(SCAN) {
+        if c.iter().fold(u8::MAX, |m, &v| m.min(v)) == 0 {
+            return Some(at + c.iter().position(|&v| v == 0).unwrap());
+        }
+        at += c.len();
+    }
+    None
+}
+
+/// Index of the last Fluid cell of `row`.
+fn last_fluid(row: &[Cell]) -> Option<usize> {
+    let b = crate::as_bytes(row);
+    let mut end = b.len();
+    for c in b.rchunks(SCAN) {
+        end -= c.len();
+        if c.iter().fold(u8::MAX, |m, &v| m.min(v)) == 0 {
+            return Some(end + c.iter().rposition(|&v| v == 0).unwrap());
+        }
+    }
+    None
+}
+
+/// A plane of [`fine_labels`]: its labels, runs and box.
+type PlaneOut<'a> = ((&'a mut [Cell], &'a mut [[u32; 2]]), &'a mut Option<Box3>);
+
+/// Padded labels of the fine grid from the caller's cells, and the runs of their Fluid
+/// cells (as [`fluid_runs`] would find them in the returned box); returns the bounding box
+/// of the Fluid cells (padded coordinates), `None` when there are none.
 pub(crate) fn fine_labels(
     lay: &Layout,
     boundary: &[Cell; 6],
     cells: &[Cell],
     labels: &mut [Cell],
+    runs: &mut Runs,
     plane_boxes: &mut [Option<Box3>],
 ) -> Option<Box3> {
     let [n0, n1, _] = lay.n;
-    let (s0, pl) = (lay.s[0], lay.sz());
-    let f = |(k, (plane, pb)): (usize, (&mut [Cell], &mut Option<Box3>))| {
+    let (s0, s1, pl) = (lay.s[0], lay.s[1], lay.sz());
+    runs.clear();
+    runs.resize(s1 * lay.s[2], [0, 0]);
+    let f = |(k, ((plane, pr), pb)): (usize, PlaneOut)| {
         let mut bx: Option<Box3> = None;
-        for j in 0..lay.s[1] {
+        for j in 0..s1 {
             label_row(
                 lay,
                 boundary,
@@ -267,18 +304,19 @@ pub(crate) fn fine_labels(
                 |row| {
                     let src = &cells[n0 * ((j - 1) + n1 * (k - 1))..][..n0];
                     row.copy_from_slice(src);
-                    let first = src.iter().position(|c| *c == Cell::Fluid);
-                    if let (Some(a), Some(b)) = (first, src.iter().rposition(|c| *c == Cell::Fluid))
-                    {
-                        let (a, b) = (a + 1, b + 1);
-                        let e = bx.get_or_insert(Box3 {
-                            lo: [a, j, k],
-                            hi: [b, j, k],
-                        });
-                        e.lo[0] = e.lo[0].min(a);
-                        e.hi[0] = e.hi[0].max(b);
-                        e.hi[1] = j;
-                    }
+                    let Some(a) = first_fluid(src) else {
+                        return;
+                    };
+                    let b = last_fluid(&src[a..]).unwrap() + a;
+                    let (a, b) = (a + 1, b + 1);
+                    pr[j] = [a as u32, b as u32 + 1];
+                    let e = bx.get_or_insert(Box3 {
+                        lo: [a, j, k],
+                        hi: [b, j, k],
+                    });
+                    e.lo[0] = e.lo[0].min(a);
+                    e.hi[0] = e.hi[0].max(b);
+                    e.hi[1] = j;
                 },
             );
         }
@@ -287,12 +325,14 @@ pub(crate) fn fine_labels(
     if lay.par(lay.len()) {
         labels
             .par_chunks_mut(pl)
+            .zip(runs.par_chunks_mut(s1))
             .zip(plane_boxes.par_iter_mut())
             .enumerate()
             .for_each(f);
     } else {
         labels
             .chunks_mut(pl)
+            .zip(runs.chunks_mut(s1))
             .zip(plane_boxes.iter_mut())
             .enumerate()
             .for_each(f);
@@ -311,10 +351,95 @@ pub(crate) fn fine_labels(
         })
 }
 
+/// Coarse cells per chunk of a row in [`coarse_labels`] (its stack buffer).
+const LABEL_CHUNK: usize = 128;
+
 /// Coarse labels: a coarse cell is Air if any of its children is Air (so the free surface
 /// is kept on every level, as in McAdams et al. 2010), else Fluid if any child is Fluid, else
 /// Solid. Children beyond an odd-sized fine grid are ignored.
+///
+/// By chunks of a row: the labels of the (up to 4) fine rows are or-ed as bits cell by cell,
+/// then pairwise, which vectorises where a loop over each coarse cell's children does not.
 pub(crate) fn coarse_labels(
+    fine: &Layout,
+    fine_labels: &[Cell],
+    lay: &Layout,
+    boundary: &[Cell; 6],
+    labels: &mut [Cell],
+) {
+    let (s0, pl) = (lay.s[0], lay.sz());
+    let fb = crate::as_bytes(fine_labels);
+    // Padded children of padded coarse `p` along an axis of fine size `n`.
+    let kids = |p: usize, n: usize| (2 * p - 1)..=(2 * p).min(n);
+    // One bit per label, `1 << Cell` (Fluid 1, Air 2, Solid 4), without a variable shift.
+    let bit = |c: u8| (c + 1) + (c >> 1);
+    let f = |(k, plane): (usize, &mut [Cell])| {
+        let mut acc = [0u8; 2 * LABEL_CHUNK];
+        for j in 0..lay.s[1] {
+            label_row(
+                lay,
+                boundary,
+                j,
+                k,
+                &mut plane[s0 * j..s0 * (j + 1)],
+                |row| {
+                    // Starts of the (up to 4) fine rows of the children.
+                    let mut rows = [0usize; 4];
+                    let mut nr = 0;
+                    for kk in kids(k, fine.n[2]) {
+                        for jj in kids(j, fine.n[1]) {
+                            rows[nr] = fine.sy() * jj + fine.sz() * kk;
+                            nr += 1;
+                        }
+                    }
+                    let rows = &rows[..nr];
+                    let n0 = fine.n[0];
+                    let mut i0 = 0;
+                    while i0 < row.len() {
+                        let m = (row.len() - i0).min(LABEL_CHUNK);
+                        // Fine cells `2 i0 + 1 ..` (padded): both children of each coarse
+                        // cell but the last one's second beyond an odd grid (left 0).
+                        let nf = (n0 - 2 * i0).min(2 * m);
+                        let acc = &mut acc[..2 * m];
+                        acc[nf..].fill(0);
+                        let first = &fb[rows[0] + 2 * i0 + 1..][..nf];
+                        for (a, &c) in acc.iter_mut().zip(first) {
+                            *a = bit(c);
+                        }
+                        for &r in &rows[1..] {
+                            let src = &fb[r + 2 * i0 + 1..][..nf];
+                            for (a, &c) in acc.iter_mut().zip(src) {
+                                *a |= bit(c);
+                            }
+                        }
+                        for (out, pair) in row[i0..i0 + m].iter_mut().zip(acc.chunks_exact(2)) {
+                            let m = pair[0] | pair[1];
+                            *out = if m & 2 != 0 {
+                                Cell::Air
+                            } else if m & 1 != 0 {
+                                Cell::Fluid
+                            } else {
+                                Cell::Solid
+                            };
+                        }
+                        i0 += m;
+                    }
+                },
+            );
+        }
+    };
+    if lay.par(fine.len()) {
+        labels.par_chunks_mut(pl).enumerate().for_each(f);
+    } else {
+        labels.chunks_mut(pl).enumerate().for_each(f);
+    }
+}
+
+/// [`coarse_labels`] cell by cell: the reference of its tests. A coarse cell is Air if any of its children is Air (so the free surface
+/// is kept on every level, as in McAdams et al. 2010), else Fluid if any child is Fluid, else
+/// Solid. Children beyond an odd-sized fine grid are ignored.
+#[cfg(test)]
+pub(crate) fn coarse_labels_reference(
     fine: &Layout,
     fine_labels: &[Cell],
     lay: &Layout,
@@ -408,9 +533,11 @@ pub(crate) fn diag_codes(lay: &Layout, labels: &[Cell], sp: &Span, codes: &mut [
 /// its first Fluid cell to its last (`lo == hi`: none). The kernels work on these runs
 /// only, so a solve costs what the Fluid cells cost, not their bounding box.
 ///
-/// Every buffer is 0 outside the runs: nothing else is ever written, and a rebuild clears
-/// the old runs first ([`zero_runs`]). Outside them the true values are 0 too (0 off the
-/// Fluid cells, or a transfer of such zeros), so reading there needs no mask.
+/// Every buffer that a kernel reads off the runs (a stencil's neighbours, a transfer's
+/// window) is 0 there: nothing else is ever written, and a rebuild clears what the old runs
+/// left ([`zero_runs`], [`zero_stale`]). Outside them the true values are 0 too (0 off the
+/// Fluid cells, or a transfer of such zeros), so reading there needs no mask. Buffers read
+/// only on the runs, where they are written first, may keep old values off them.
 pub(crate) type Runs = Vec<[u32; 2]>;
 
 /// Runs of the Fluid cells of `labels` in `bx` (every other row empty).
@@ -423,15 +550,10 @@ pub(crate) fn fluid_runs(lay: &Layout, labels: &[Cell], bx: &Box3, runs: &mut Ru
             return;
         }
         for j in bx.lo[1]..=bx.hi[1] {
-            let row = &labels[sy * j + sz * k..][..sy];
-            let lo = (bx.lo[0]..=bx.hi[0]).find(|&i| row[i] == Cell::Fluid);
-            if let Some(lo) = lo {
-                let hi = (lo..=bx.hi[0])
-                    .rev()
-                    .find(|&i| row[i] == Cell::Fluid)
-                    .unwrap()
-                    + 1;
-                rows[j] = [lo as u32, hi as u32];
+            let row = &labels[sy * j + sz * k..][bx.lo[0]..=bx.hi[0]];
+            if let Some(a) = first_fluid(row) {
+                let b = last_fluid(&row[a..]).unwrap() + a;
+                rows[j] = [(bx.lo[0] + a) as u32, (bx.lo[0] + b + 1) as u32];
             }
         }
     };
@@ -466,6 +588,42 @@ pub(crate) fn zero_runs<T: Copy + Send + Sync>(
         });
 }
 
+/// Sets `v` to 0 on the parts of the runs `old` that are not in the runs `new` (as
+/// [`zero_runs`]): where a buffer is written on all of its runs before it is read, this
+/// restores "0 outside the runs" at less cost.
+pub(crate) fn zero_stale<T: Copy + Send + Sync>(
+    old: &[[u32; 2]],
+    new: &[[u32; 2]],
+    row_len: usize,
+    rows: usize,
+    v: &mut [T],
+    zero: T,
+) {
+    if v.is_empty() || old.is_empty() {
+        return;
+    }
+    v.par_chunks_mut(row_len * rows)
+        .zip(old.par_chunks(rows))
+        .enumerate()
+        .for_each(|(k, (plane, old))| {
+            for (j, &[a, b]) in old.iter().enumerate() {
+                let (a, b) = (a as usize, (b as usize).min(row_len));
+                if a >= b {
+                    continue;
+                }
+                let [c, d] = new.get(j + rows * k).copied().unwrap_or([0, 0]);
+                let (c, d) = (c as usize, d as usize);
+                let row = &mut plane[row_len * j..row_len * (j + 1)];
+                if c >= d {
+                    row[a..b].fill(zero);
+                    continue;
+                }
+                row[a..b.min(c).max(a)].fill(zero);
+                row[d.max(a).min(b)..b].fill(zero);
+            }
+        });
+}
+
 /// A level's box `wb` (its planes and rows) with the runs of each row.
 #[derive(Clone, Copy)]
 pub(crate) struct Span<'a> {
@@ -487,5 +645,126 @@ impl<'a> Span<'a> {
     pub fn row(&self, j: usize, k: usize) -> Option<(usize, usize)> {
         let [lo, hi] = self.runs[j + self.rows * k];
         (lo < hi).then_some((lo as usize, (hi - lo) as usize))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+        fn cell(&mut self, fluid: u64) -> Cell {
+            match self.next() % 100 {
+                r if r < fluid => Cell::Fluid,
+                r if r.is_multiple_of(2) => Cell::Air,
+                _ => Cell::Solid,
+            }
+        }
+    }
+
+    const DIMS: [[usize; 3]; 5] = [[7, 5, 9], [8, 6, 4], [1, 3, 2], [33, 2, 5], [300, 4, 3]];
+
+    /// Bit for bit the labels of the cell-by-cell reference, odd sizes and long rows (more
+    /// than one chunk) included.
+    #[test]
+    fn coarse_labels_match_the_reference() {
+        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        for dims in DIMS {
+            for fluid in [0, 30, 90, 100] {
+                let fine = Layout::new(dims);
+                let lay = fine.coarse();
+                let fl: Vec<Cell> = (0..fine.len()).map(|_| rng.cell(fluid)).collect();
+                let boundary = [0; 6].map(|_| rng.cell(20));
+                let mut want = vec![Cell::Fluid; lay.len()];
+                let mut got = vec![Cell::Fluid; lay.len()];
+                coarse_labels_reference(&fine, &fl, &lay, &boundary, &mut want);
+                coarse_labels(&fine, &fl, &lay, &boundary, &mut got);
+                assert_eq!(got, want, "{dims:?} {fluid}%");
+            }
+        }
+    }
+
+    /// `fine_labels` and `fluid_runs` find the first and last Fluid cell of every row, as a
+    /// plain search does.
+    #[test]
+    fn runs_are_the_first_and_last_fluid_cells() {
+        let mut rng = Rng(0x2545_f491_4f6c_dd1d);
+        for dims in DIMS {
+            for fluid in [0, 2, 30, 100] {
+                let lay = Layout::new(dims);
+                let cells: Vec<Cell> = (0..dims.iter().product())
+                    .map(|_| rng.cell(fluid))
+                    .collect();
+                let boundary = [Cell::Air; 6];
+                let mut labels = vec![Cell::Solid; lay.len()];
+                let mut runs = Runs::new();
+                let mut boxes = vec![None; lay.s[2]];
+                let bx = fine_labels(&lay, &boundary, &cells, &mut labels, &mut runs, &mut boxes);
+                let mut want = vec![[0u32; 2]; lay.s[1] * lay.s[2]];
+                let mut want_box: Option<Box3> = None;
+                for k in 1..=dims[2] {
+                    for j in 1..=dims[1] {
+                        let row =
+                            |i: usize| cells[(i - 1) + dims[0] * ((j - 1) + dims[1] * (k - 1))];
+                        let fl: Vec<usize> =
+                            (1..=dims[0]).filter(|&i| row(i) == Cell::Fluid).collect();
+                        for i in 1..=dims[0] {
+                            assert_eq!(labels[lay.idx(i, j, k)], row(i));
+                        }
+                        if let (Some(&a), Some(&b)) = (fl.first(), fl.last()) {
+                            want[j + lay.s[1] * k] = [a as u32, b as u32 + 1];
+                            let e = want_box.get_or_insert(Box3 {
+                                lo: [a, j, k],
+                                hi: [b, j, k],
+                            });
+                            e.lo = [e.lo[0].min(a), e.lo[1].min(j), e.lo[2].min(k)];
+                            e.hi = [e.hi[0].max(b), e.hi[1].max(j), e.hi[2].max(k)];
+                        }
+                    }
+                }
+                assert_eq!(bx, want_box, "{dims:?} {fluid}%");
+                assert!(runs == want, "{dims:?} {fluid}%");
+                if let Some(bx) = bx {
+                    let mut again = Runs::new();
+                    fluid_runs(&lay, &labels, &bx, &mut again);
+                    assert!(again == want, "{dims:?} {fluid}%");
+                }
+            }
+        }
+    }
+
+    /// `zero_stale` clears exactly the old runs' cells that the new runs miss.
+    #[test]
+    fn zero_stale_clears_the_old_runs_off_the_new() {
+        let mut rng = Rng(0x0123_4567_89ab_cdef);
+        let (row_len, rows, planes) = (19, 5, 4);
+        for _ in 0..200 {
+            let mut run = || {
+                let (a, b) = ((rng.next() % 20) as u32, (rng.next() % 20) as u32);
+                if rng.next().is_multiple_of(4) {
+                    [0, 0]
+                } else {
+                    [a.min(b), a.max(b)]
+                }
+            };
+            let old: Vec<[u32; 2]> = (0..rows * planes).map(|_| run()).collect();
+            let new: Vec<[u32; 2]> = (0..rows * planes).map(|_| run()).collect();
+            let mut v = vec![1u8; row_len * rows * planes];
+            zero_stale(&old, &new, row_len, rows, &mut v, 0);
+            for (r, (o, n)) in old.iter().zip(&new).enumerate() {
+                for i in 0..row_len {
+                    let inside = |x: &[u32; 2]| (x[0] as usize..x[1] as usize).contains(&i);
+                    let want = u8::from(!inside(o) || inside(n));
+                    assert_eq!(v[r * row_len + i], want, "{o:?} {n:?} {i}");
+                }
+            }
+        }
     }
 }

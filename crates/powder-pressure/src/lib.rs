@@ -103,6 +103,8 @@ pub struct PoissonSolver {
     wb: Box3,
     /// Runs of the Fluid cells in each row of `wb` (see [`grid::Runs`]).
     runs: Runs,
+    /// The last cells' runs, during a rebuild.
+    old_runs: Runs,
     x: Vec<f64>,
     r: Vec<f64>,
     z: Vec<f64>,
@@ -139,7 +141,9 @@ impl PoissonSolver {
             plane_boxes: vec![None; lay.s[2]],
             bx: unit,
             wb: unit,
-            runs: Runs::new(),
+            // Sized now: a rebuild swaps them and allocates nothing.
+            runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
+            old_runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
             x: vec![0.0; n],
             r: vec![0.0; n],
             z: vec![0.0; n],
@@ -348,32 +352,28 @@ impl PoissonSolver {
 
     fn rebuild(&mut self, cells: &[Cell]) -> bool {
         let lay = self.lay;
-        // What the last cells left (see `grid::Runs`).
-        let (s0, s1) = (lay.s[0], lay.s[1]);
-        for v in [
-            &mut self.x,
-            &mut self.r,
-            &mut self.z,
-            &mut self.p,
-            &mut self.q,
-            &mut self.bp,
-        ] {
-            grid::zero_runs(&self.runs, s0, s1, v, 0.0);
-        }
-        grid::zero_runs(&self.runs, s0, s1, &mut self.codes, 0);
-        self.runs.clear();
-        let Some(bx) = grid::fine_labels(
+        std::mem::swap(&mut self.runs, &mut self.old_runs);
+        let found = grid::fine_labels(
             &lay,
             &self.boundary,
             cells,
             &mut self.labels,
+            &mut self.runs,
             &mut self.plane_boxes,
-        ) else {
+        );
+        // What the last cells left (see `grid::Runs`), in the vectors read off the runs:
+        // `x` and `p` by the stencil, `x` and `z` by `copy_out` over all of `wb`. Each is
+        // written on all of the runs before it is read, so only the old runs' cells off the
+        // new ones need clearing. The others are only read on the runs.
+        let (s0, s1) = (lay.s[0], lay.s[1]);
+        for v in [&mut self.x, &mut self.z, &mut self.p] {
+            grid::zero_stale(&self.old_runs, &self.runs, s0, s1, v, 0.0);
+        }
+        let Some(bx) = found else {
             return false;
         };
         self.bx = bx;
         self.wb = bx.grow(2, &lay);
-        grid::fluid_runs(&lay, &self.labels, &bx, &mut self.runs);
         grid::diag_codes(&lay, &self.labels, &span!(self), &mut self.codes);
         self.comps
             .analyze(&lay, &self.bx, &self.codes, &span!(self));

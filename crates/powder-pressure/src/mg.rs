@@ -26,8 +26,9 @@
 //! run from its first Fluid cell to its last ([`grid::Runs`]): `x`, `b`, `res`, `diag` and
 //! `inv` are written on the runs only, `t1` and `t2` on the runs' parents and their
 //! neighbours (`t1r`, `t2r`), so a cycle costs what the Fluid cells cost, not their box.
-//! Everything outside the runs is 0 (a new setup clears the old runs), which is also what a
-//! kernel over the whole box would have put there.
+//! Everything read outside the runs (`x`, `res`, `t1`, `t2`) is 0 there (a new setup clears
+//! what the old runs left), which is also what a kernel over the whole box would have put
+//! there.
 
 use crate::grid::{self, Box3, Layout, Runs, Span, SyncPtr, COUNT_MASK};
 use crate::Cell;
@@ -93,7 +94,7 @@ pub(crate) struct Level<T> {
     t1: Vec<T>,
     t2: Vec<T>,
     /// Transfer weights `w_P`, `w_Q` of each cell of this (coarse) level, from its label
-    /// (empty on level 0).
+    /// (empty on level 0), valid on `bx` grown by 1.
     wp: Vec<T>,
     wq: Vec<T>,
     bx: Box3,
@@ -101,6 +102,8 @@ pub(crate) struct Level<T> {
     /// Runs of the level's Fluid cells (see [`grid::Runs`]): every kernel of the level
     /// works on these only.
     runs: Runs,
+    /// The last setup's runs, during a setup.
+    old_runs: Runs,
     /// Coarse `i` runs of `t1` per fine row `(j, k)`, and of `t2` per row `(J, k)`: the
     /// parents of the runs and their neighbours (empty on the coarsest).
     t1r: Runs,
@@ -143,7 +146,9 @@ impl<T: Real> Level<T> {
                 lo: [1; 3],
                 hi: [1; 3],
             },
-            runs: Runs::new(),
+            // Sized now: a setup swaps them and allocates nothing.
+            runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
+            old_runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
             t1r: Runs::new(),
             t2r: Runs::new(),
         }
@@ -189,6 +194,56 @@ impl<T: Real> Level<T> {
         } else {
             dg.chunks_mut(sz)
                 .zip(iv.chunks_mut(sz))
+                .enumerate()
+                .for_each(f);
+        }
+    }
+}
+
+impl<T: Real> Level<T> {
+    /// Clears what the last setup left in `x` and `res` (see [`grid::Runs`]): the smoother
+    /// and the transfers read them off the runs. Both are written on all of the runs
+    /// before they are read, so only the old runs' cells off the new ones need it. `b`,
+    /// `diag` and `inv` are only read on the runs, where they are written first.
+    fn zero_stale(&mut self) {
+        let (s0, s1) = (self.lay.s[0], self.lay.s[1]);
+        for v in [&mut self.x, &mut self.res] {
+            grid::zero_stale(&self.old_runs, &self.runs, s0, s1, v, T::ZERO);
+        }
+    }
+
+    /// `wp` and `wq` from the labels on `bx` grown by 1 (ghosts included): the transfers
+    /// read them nowhere else.
+    fn set_weights(&mut self, w: &Weights<T>, labels: &[Cell]) {
+        let (sy, sz) = (self.lay.sy(), self.lay.sz());
+        let (lo, hi) = (self.bx.lo.map(|p| p - 1), self.bx.hi.map(|p| p + 1));
+        let (i0, n) = (lo[0], hi[0] + 1 - lo[0]);
+        let f = |(d, (wp, wq)): (usize, (&mut [T], &mut [T]))| {
+            let k = lo[2] + d;
+            for j in lo[1]..=hi[1] {
+                let l = i0 + sy * j;
+                let c = l + sz * k;
+                for ((wp, wq), lab) in wp[l..l + n]
+                    .iter_mut()
+                    .zip(&mut wq[l..l + n])
+                    .zip(&labels[c..c + n])
+                {
+                    let i = (*lab as usize) & 3;
+                    (*wp, *wq) = (w.wp[i], w.wq[i]);
+                }
+            }
+        };
+        let par = self.par();
+        let wp = &mut self.wp[lo[2] * sz..(hi[2] + 1) * sz];
+        let wq = &mut self.wq[lo[2] * sz..(hi[2] + 1) * sz];
+        if par {
+            wp.par_chunks_mut(sz)
+                .zip(wq.par_chunks_mut(sz))
+                .enumerate()
+                .for_each(f);
+        } else {
+            wp.chunks_mut(sz)
+                .zip(wq.chunks_mut(sz))
                 .enumerate()
                 .for_each(f);
         }
@@ -731,10 +786,7 @@ impl<T: Real> Multigrid<T> {
         for l in 0..nl {
             let (head, tail) = self.levels.split_at_mut(l + 1);
             let lv = &mut head[l];
-            let (s0, s1) = (lv.lay.s[0], lv.lay.s[1]);
-            for v in [&mut lv.x, &mut lv.b, &mut lv.res, &mut lv.diag, &mut lv.inv] {
-                grid::zero_runs(&lv.runs, s0, s1, v, T::ZERO);
-            }
+            let s1 = lv.lay.s[1];
             if let Some(c) = tail.first() {
                 let cs0 = c.lay.s[0];
                 grid::zero_runs(&lv.t1r, cs0, s1, &mut lv.t1, T::ZERO);
@@ -744,8 +796,10 @@ impl<T: Real> Multigrid<T> {
         let l0 = &mut self.levels[0];
         l0.bx = bx0;
         l0.wb = bx0.grow(2, &l0.lay);
+        std::mem::swap(&mut l0.runs, &mut l0.old_runs);
         l0.runs.clear();
         l0.runs.extend_from_slice(runs0);
+        l0.zero_stale();
         // The code of a cell that is not Fluid is 0.
         l0.set_diag(|c| diag0[c] & COUNT_MASK);
         for l in 1..self.levels.len() {
@@ -755,7 +809,9 @@ impl<T: Real> Multigrid<T> {
             grid::coarse_labels(&f.lay, fl, &c.lay, boundary, &mut c.labels);
             c.bx = f.bx.parents();
             c.wb = c.bx.grow(2, &c.lay);
+            std::mem::swap(&mut c.runs, &mut c.old_runs);
             grid::fluid_runs(&c.lay, &c.labels, &c.bx, &mut c.runs);
+            c.zero_stale();
             let (sy, sz) = (c.lay.sy(), c.lay.sz());
             let labels = std::mem::take(&mut c.labels);
             c.set_diag(|i| {
@@ -767,20 +823,7 @@ impl<T: Real> Multigrid<T> {
                     .filter(|&n| labels[n] != Cell::Solid)
                     .count() as u8
             });
-            let w = self.w;
-            let weights = |(wp, (wq, l)): (&mut T, (&mut T, &Cell))| {
-                let i = (*l as usize) & 3;
-                (*wp, *wq) = (w.wp[i], w.wq[i]);
-            };
-            if c.lay.par(labels.len()) {
-                c.wp.par_iter_mut()
-                    .zip(c.wq.par_iter_mut().zip(&labels))
-                    .for_each(weights);
-            } else {
-                c.wp.iter_mut()
-                    .zip(c.wq.iter_mut().zip(&labels))
-                    .for_each(weights);
-            }
+            c.set_weights(&self.w, &labels);
             c.labels = labels;
         }
         for l in 0..nl - 1 {

@@ -576,3 +576,58 @@ fn a_reused_solver_gives_the_bits_of_a_fresh_one() {
         assert!(check_residual(d, WALLS_OPEN_TOP, &small, &b, &again) <= 1e-8);
     }
 }
+
+/// A rebuild clears only what the kernels read off the runs and only the old runs' cells off
+/// the new ones: solving on `a`, then `b`, then `a` again (cells of consecutive substeps,
+/// and a far smaller region) must give the bits of fresh solvers on each.
+#[test]
+fn alternating_cells_give_the_bits_of_fresh_solvers() {
+    let d = [26, 22, 19];
+    let a = irregular(d);
+    // `a` with a slab moved: runs that grow, shrink and vanish.
+    let mut b = a.clone();
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 0..d[0] {
+                let c = idx(d, i, j, k);
+                if (k + i) % 7 == 0 && a[c] != Cell::Solid {
+                    b[c] = Cell::Air;
+                } else if j == 14 && (3..19).contains(&i) && a[c] == Cell::Air {
+                    b[c] = Cell::Fluid;
+                }
+            }
+        }
+    }
+    let mut c = vec![Cell::Air; len(d)];
+    for k in 3..6 {
+        for j in 0..4 {
+            for i in 8..13 {
+                c[idx(d, i, j, k)] = Cell::Fluid;
+            }
+        }
+    }
+    for pc in ALL {
+        let mut used = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+        for (step, cells) in [&a, &b, &a, &c, &b, &a].into_iter().enumerate() {
+            let rhs = random_rhs(cells, 10 + step as u64);
+            let mut x = vec![1.0; len(d)];
+            let st = used.solve(cells, &rhs, &mut x, 1e-8, 200);
+            let mut y = vec![1.0; len(d)];
+            let mut fresh = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+            let st_fresh = fresh.solve(cells, &rhs, &mut y, 1e-8, 200);
+            assert_eq!(st, st_fresh, "{pc:?} step {step}");
+            assert!(
+                x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()),
+                "{pc:?} step {step}: a reused solver differs from a fresh one"
+            );
+            let mut z = vec![0.0; len(d)];
+            let mut zf = vec![0.0; len(d)];
+            used.apply_preconditioner(cells, &rhs, &mut z);
+            fresh.apply_preconditioner(cells, &rhs, &mut zf);
+            assert!(
+                z.iter().zip(&zf).all(|(p, q)| p.to_bits() == q.to_bits()),
+                "{pc:?} step {step}: preconditioner differs"
+            );
+        }
+    }
+}
