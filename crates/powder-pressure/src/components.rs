@@ -94,14 +94,19 @@ impl Components {
         let count = |(r, n): (usize, &mut u32)| {
             let base = row_base(r);
             let (i0, i1) = range(r);
-            let mut prev = false;
-            let mut runs = 0;
-            for i in i0..=i1 {
-                let f = fluid(base + i);
-                runs += (f && !prev) as u32;
-                prev = f;
+            if i0 > i1 {
+                *n = 0;
+                return;
             }
-            *n = runs;
+            // The range starts on a Fluid cell: one run, and one more at every cell that is
+            // Fluid after one that is not (a sum that vectorises, unlike a scan with state).
+            let row = &codes[base + i0..=base + i1];
+            let f = |c: u8| ((c & FLUID_BIT) >> 4) as u32;
+            *n = 1 + row[1..]
+                .iter()
+                .zip(row)
+                .map(|(&c, &p)| f(c) & (1 - f(p)))
+                .sum::<u32>();
         };
         if par {
             self.row_start[1..]
@@ -123,6 +128,20 @@ impl Components {
             let base = row_base(r);
             let (i0, i1) = range(r);
             let mut at = row_start[r] as usize;
+            if row_start[r + 1] as usize == at + 1 {
+                // One run: the whole range, which starts and ends on Fluid cells.
+                let air = codes[base + i0..=base + i1].iter().fold(0, |a, &c| a | c) & AIR_BIT != 0;
+                // SAFETY: row `r` writes only `runs[row_start[r]..row_start[r + 1]]`.
+                unsafe {
+                    *rp.get().add(at) = Run {
+                        start: (base + i0) as u32,
+                        len: (i1 + 1 - i0) as u32,
+                        i0: i0 as u32,
+                        air,
+                    };
+                }
+                return;
+            }
             let mut i = i0;
             while i <= i1 {
                 if !fluid(base + i) {

@@ -496,8 +496,47 @@ pub(crate) fn coarse_labels_reference(
     }
 }
 
+/// `diag0` codes of the `out.len()` cells from padded index `c`, in byte arithmetic that
+/// vectorises (`Cell` is Fluid 0, Air 1, Solid 2: `l >> 1` is 1 on Solid, `l & 1` on Air).
+#[inline(always)]
+pub(crate) fn code_row(labels: &[Cell], c: usize, sy: usize, sz: usize, out: &mut [u8]) {
+    let n = out.len();
+    let [lc, lw, le, ls, ln, ld, lu] = stencil_rows(crate::as_bytes(labels), c, n, sy, sz);
+    for t in 0..n {
+        let solid =
+            (lw[t] >> 1) + (le[t] >> 1) + (ls[t] >> 1) + (ln[t] >> 1) + (ld[t] >> 1) + (lu[t] >> 1);
+        let air = (lw[t] | le[t] | ls[t] | ln[t] | ld[t] | lu[t]) & 1;
+        let code = FLUID_BIT | (6 - solid) | (air * AIR_BIT);
+        out[t] = if lc[t] == Cell::Fluid as u8 { code } else { 0 };
+    }
+}
+
 /// `diag0` codes on the runs of `sp`; cells outside them are not touched.
 pub(crate) fn diag_codes(lay: &Layout, labels: &[Cell], sp: &Span, codes: &mut [u8]) {
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let wb = sp.wb;
+    let (k0, k1) = (wb.lo[2], wb.hi[2]);
+    let f = |(d, plane): (usize, &mut [u8])| {
+        let k = k0 + d;
+        for j in wb.lo[1]..=wb.hi[1] {
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let l = i0 + sy * j;
+            code_row(labels, l + sz * k, sy, sz, &mut plane[l..l + n]);
+        }
+    };
+    let codes = &mut codes[k0 * sz..(k1 + 1) * sz];
+    if lay.par(wb.cells()) {
+        codes.par_chunks_mut(sz).enumerate().for_each(f);
+    } else {
+        codes.chunks_mut(sz).enumerate().for_each(f);
+    }
+}
+
+/// [`diag_codes`] with the neighbours in an array: the reference of its tests.
+#[cfg(test)]
+pub(crate) fn diag_codes_reference(lay: &Layout, labels: &[Cell], sp: &Span, codes: &mut [u8]) {
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = sp.wb;
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
@@ -736,6 +775,35 @@ mod tests {
                     fluid_runs(&lay, &labels, &bx, &mut again);
                     assert!(again == want, "{dims:?} {fluid}%");
                 }
+            }
+        }
+    }
+
+    /// `diag_codes` gives the codes of the reference on every run.
+    #[test]
+    fn diag_codes_match_the_reference() {
+        let mut rng = Rng(0x5851_f42d_4c95_7f2d);
+        for dims in DIMS {
+            for fluid in [2, 30, 70, 100] {
+                let lay = Layout::new(dims);
+                let cells: Vec<Cell> = (0..dims.iter().product())
+                    .map(|_| rng.cell(fluid))
+                    .collect();
+                let boundary = [0; 6].map(|_| rng.cell(0));
+                let mut labels = vec![Cell::Solid; lay.len()];
+                let mut runs = Runs::new();
+                let mut boxes = vec![None; lay.s[2]];
+                let found =
+                    fine_labels(&lay, &boundary, &cells, &mut labels, &mut runs, &mut boxes);
+                let Some(bx) = found else {
+                    continue;
+                };
+                let sp = Span::new(&lay, bx.grow(2, &lay), &runs);
+                let mut want = vec![0xffu8; lay.len()];
+                let mut got = want.clone();
+                diag_codes_reference(&lay, &labels, &sp, &mut want);
+                diag_codes(&lay, &labels, &sp, &mut got);
+                assert!(got == want, "{dims:?} {fluid}%");
             }
         }
     }

@@ -44,6 +44,7 @@ pub(crate) trait Real:
     + std::ops::Add<Output = Self>
     + std::ops::Sub<Output = Self>
     + std::ops::Mul<Output = Self>
+    + std::ops::Div<Output = Self>
     + 'static
 {
     const ZERO: Self;
@@ -158,29 +159,41 @@ impl<T: Real> Level<T> {
         self.lay.par(self.wb.cells())
     }
 
-    /// `diag` and `inv` over `wb` from the number of non-Solid neighbours of each cell (0 when
-    /// not Fluid, which gives the same `diag = inv = 0` as a Fluid cell with none).
-    fn set_diag(&mut self, count: impl Fn(usize) -> u8 + Sync) {
+    /// `diag` and `inv` over `wb` from the codes of each cell (see [`grid::diag_codes`]):
+    /// `codes(c, out)` gives those of the `out.len()` cells from padded index `c`. A cell
+    /// that is not Fluid has code 0, which gives the same `diag = inv = 0` as a Fluid cell
+    /// with no non-Solid neighbour.
+    fn set_diag(&mut self, codes: impl Fn(usize, &mut [u8]) + Sync) {
         let (sy, sz) = (self.lay.sy(), self.lay.sz());
         let wb = self.wb;
         let sp = Span::new(&self.lay, wb, &self.runs);
         let (k0, k1) = (wb.lo[2], wb.hi[2]);
         let par = self.par();
-        // `(diag, inv)` by count (at most 6): a table instead of a division per cell.
-        let table: [(T, T); 8] = std::array::from_fn(|c| match c {
-            0 => (T::ZERO, T::ZERO),
-            c => (T::from_f64(c as f64), T::from_f64(1.0 / c as f64)),
-        });
+        let one = T::from_f64(1.0);
         let f = |(d, (dg, iv)): (usize, (&mut [T], &mut [T]))| {
             let k = k0 + d;
+            let mut buf = [0u8; CHUNK];
             for j in wb.lo[1]..=wb.hi[1] {
-                let Some((i0, n)) = sp.row(j, k) else {
+                let Some((i0, len)) = sp.row(j, k) else {
                     continue;
                 };
-                let l = i0 + sy * j;
-                let c = l + sz * k;
-                for (t, (dg, iv)) in dg[l..l + n].iter_mut().zip(&mut iv[l..l + n]).enumerate() {
-                    (*dg, *iv) = table[count(c + t) as usize & 7];
+                let mut i = i0;
+                while i < i0 + len {
+                    let n = (i0 + len - i).min(CHUNK);
+                    let l = i + sy * j;
+                    let cd = &mut buf[..n];
+                    codes(l + sz * k, cd);
+                    // A division (`1 / c` rounds alike in f32 and, narrowed, in f64: see
+                    // the tests) vectorises where a table lookup does not.
+                    for ((dg, iv), c) in dg[l..l + n].iter_mut().zip(&mut iv[l..l + n]).zip(&*cd) {
+                        let c = c & COUNT_MASK;
+                        let v = T::from_f64(c as f64);
+                        // Divided unconditionally (1 / 0 is only discarded): no branch.
+                        let q = one / v;
+                        *dg = v;
+                        *iv = if c > 0 { q } else { T::ZERO };
+                    }
+                    i += n;
                 }
             }
         };
@@ -801,7 +814,7 @@ impl<T: Real> Multigrid<T> {
         l0.runs.extend_from_slice(runs0);
         l0.zero_stale();
         // The code of a cell that is not Fluid is 0.
-        l0.set_diag(|c| diag0[c] & COUNT_MASK);
+        l0.set_diag(|c, out| out.copy_from_slice(&diag0[c..c + out.len()]));
         for l in 1..self.levels.len() {
             let (head, tail) = self.levels.split_at_mut(l);
             let (f, c) = (&head[l - 1], &mut tail[0]);
@@ -814,15 +827,7 @@ impl<T: Real> Multigrid<T> {
             c.zero_stale();
             let (sy, sz) = (c.lay.sy(), c.lay.sz());
             let labels = std::mem::take(&mut c.labels);
-            c.set_diag(|i| {
-                if labels[i] != Cell::Fluid {
-                    return 0;
-                }
-                [i - 1, i + 1, i - sy, i + sy, i - sz, i + sz]
-                    .into_iter()
-                    .filter(|&n| labels[n] != Cell::Solid)
-                    .count() as u8
-            });
+            c.set_diag(|i, out| grid::code_row(&labels, i, sy, sz, out));
             c.set_weights(&self.w, &labels);
             c.labels = labels;
         }
@@ -1216,6 +1221,20 @@ mod tests {
                 smoother(lv);
                 assert!(bits(&lv.x) == want_x && bits(&lv.res) == want_res);
             }
+        }
+    }
+
+    /// `set_diag` divides where it used `1 / c` computed in f64 and narrowed.
+    #[test]
+    fn inverse_counts_round_as_in_f64() {
+        for c in 1..=6u8 {
+            let v = c as f64;
+            assert_eq!(
+                (1.0 / v as f32).to_bits(),
+                ((1.0 / v) as f32).to_bits(),
+                "{c}"
+            );
+            assert_eq!(f32::from_f64(1.0) / f32::from_f64(v), (1.0 / v) as f32);
         }
     }
 
