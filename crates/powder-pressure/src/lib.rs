@@ -95,7 +95,7 @@ pub struct PoissonSolver {
     /// nothing prepared): a solve on the same cells reuses the hierarchy.
     prepared_cells: Vec<Cell>,
     prepared: Option<bool>,
-    /// Per-cell codes (see `grid::diag_codes`), valid on `wb`.
+    /// Per-cell codes (see `grid::diag_codes`), valid on the runs (only read there).
     codes: Vec<u8>,
     plane_boxes: Vec<Option<Box3>>,
     /// Bounding box of the Fluid cells, and that grown by 2: everything is computed on `wb`.
