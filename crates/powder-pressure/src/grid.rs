@@ -435,9 +435,7 @@ pub(crate) fn coarse_labels(
     }
 }
 
-/// [`coarse_labels`] cell by cell: the reference of its tests. A coarse cell is Air if any of its children is Air (so the free surface
-/// is kept on every level, as in McAdams et al. 2010), else Fluid if any child is Fluid, else
-/// Solid. Children beyond an odd-sized fine grid are ignored.
+/// [`coarse_labels`] cell by cell, the reference of its tests.
 #[cfg(test)]
 pub(crate) fn coarse_labels_reference(
     fine: &Layout,

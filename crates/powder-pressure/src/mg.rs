@@ -79,7 +79,8 @@ pub(crate) struct Level<T> {
     pub lay: Layout,
     /// Labels (empty on level 0, whose labels the solver owns).
     labels: Vec<Cell>,
-    /// Number of non-Solid neighbours of a Fluid cell, 0 elsewhere (valid on the runs, only read there).
+    /// Number of non-Solid neighbours of a Fluid cell, 0 elsewhere (valid on the runs, only
+    /// read there).
     diag: Vec<T>,
     /// `1 / diag`, and 0 for non-Fluid cells and Fluid cells with no non-Solid neighbour:
     /// it doubles as the Fluid mask of the cycle.
