@@ -26,8 +26,9 @@
 //! run from its first Fluid cell to its last ([`grid::Runs`]): `x`, `b`, `res`, `diag` and
 //! `inv` are written on the runs only, `t1` and `t2` on the runs' parents and their
 //! neighbours (`t1r`, `t2r`), so a cycle costs what the Fluid cells cost, not their box.
-//! Everything outside the runs is 0 (a new setup clears the old runs), which is also what a
-//! kernel over the whole box would have put there.
+//! Everything read outside the runs (`x`, `res`, `t1`, `t2`) is 0 there (a new setup clears
+//! what the old runs left), which is also what a kernel over the whole box would have put
+//! there.
 
 use crate::grid::{self, Box3, Layout, Runs, Span, SyncPtr, COUNT_MASK};
 use crate::Cell;
@@ -43,6 +44,7 @@ pub(crate) trait Real:
     + std::ops::Add<Output = Self>
     + std::ops::Sub<Output = Self>
     + std::ops::Mul<Output = Self>
+    + std::ops::Div<Output = Self>
     + 'static
 {
     const ZERO: Self;
@@ -77,7 +79,8 @@ pub(crate) struct Level<T> {
     pub lay: Layout,
     /// Labels (empty on level 0, whose labels the solver owns).
     labels: Vec<Cell>,
-    /// Number of non-Solid neighbours of a Fluid cell, 0 elsewhere (valid on `wb`).
+    /// Number of non-Solid neighbours of a Fluid cell, 0 elsewhere (valid on the runs, only
+    /// read there).
     diag: Vec<T>,
     /// `1 / diag`, and 0 for non-Fluid cells and Fluid cells with no non-Solid neighbour:
     /// it doubles as the Fluid mask of the cycle.
@@ -93,7 +96,7 @@ pub(crate) struct Level<T> {
     t1: Vec<T>,
     t2: Vec<T>,
     /// Transfer weights `w_P`, `w_Q` of each cell of this (coarse) level, from its label
-    /// (empty on level 0).
+    /// (empty on level 0), valid on `bx` grown by 1.
     wp: Vec<T>,
     wq: Vec<T>,
     bx: Box3,
@@ -101,6 +104,8 @@ pub(crate) struct Level<T> {
     /// Runs of the level's Fluid cells (see [`grid::Runs`]): every kernel of the level
     /// works on these only.
     runs: Runs,
+    /// The last setup's runs, during a setup.
+    old_runs: Runs,
     /// Coarse `i` runs of `t1` per fine row `(j, k)`, and of `t2` per row `(J, k)`: the
     /// parents of the runs and their neighbours (empty on the coarsest).
     t1r: Runs,
@@ -143,7 +148,9 @@ impl<T: Real> Level<T> {
                 lo: [1; 3],
                 hi: [1; 3],
             },
-            runs: Runs::new(),
+            // Sized now: a setup swaps them and allocates nothing.
+            runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
+            old_runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
             t1r: Runs::new(),
             t2r: Runs::new(),
         }
@@ -153,29 +160,41 @@ impl<T: Real> Level<T> {
         self.lay.par(self.wb.cells())
     }
 
-    /// `diag` and `inv` over `wb` from the number of non-Solid neighbours of each cell (0 when
-    /// not Fluid, which gives the same `diag = inv = 0` as a Fluid cell with none).
-    fn set_diag(&mut self, count: impl Fn(usize) -> u8 + Sync) {
+    /// `diag` and `inv` over `wb` from the codes of each cell (see [`grid::diag_codes`]):
+    /// `codes(c, out)` gives those of the `out.len()` cells from padded index `c`. A cell
+    /// that is not Fluid has code 0, which gives the same `diag = inv = 0` as a Fluid cell
+    /// with no non-Solid neighbour.
+    fn set_diag(&mut self, codes: impl Fn(usize, &mut [u8]) + Sync) {
         let (sy, sz) = (self.lay.sy(), self.lay.sz());
         let wb = self.wb;
         let sp = Span::new(&self.lay, wb, &self.runs);
         let (k0, k1) = (wb.lo[2], wb.hi[2]);
         let par = self.par();
-        // `(diag, inv)` by count (at most 6): a table instead of a division per cell.
-        let table: [(T, T); 8] = std::array::from_fn(|c| match c {
-            0 => (T::ZERO, T::ZERO),
-            c => (T::from_f64(c as f64), T::from_f64(1.0 / c as f64)),
-        });
+        let one = T::from_f64(1.0);
         let f = |(d, (dg, iv)): (usize, (&mut [T], &mut [T]))| {
             let k = k0 + d;
+            let mut buf = [0u8; CHUNK];
             for j in wb.lo[1]..=wb.hi[1] {
-                let Some((i0, n)) = sp.row(j, k) else {
+                let Some((i0, len)) = sp.row(j, k) else {
                     continue;
                 };
-                let l = i0 + sy * j;
-                let c = l + sz * k;
-                for (t, (dg, iv)) in dg[l..l + n].iter_mut().zip(&mut iv[l..l + n]).enumerate() {
-                    (*dg, *iv) = table[count(c + t) as usize & 7];
+                let mut i = i0;
+                while i < i0 + len {
+                    let n = (i0 + len - i).min(CHUNK);
+                    let l = i + sy * j;
+                    let cd = &mut buf[..n];
+                    codes(l + sz * k, cd);
+                    // A division (`1 / c` rounds alike in f32 and, narrowed, in f64: see
+                    // the tests) vectorises where a table lookup does not.
+                    for ((dg, iv), c) in dg[l..l + n].iter_mut().zip(&mut iv[l..l + n]).zip(&*cd) {
+                        let c = c & COUNT_MASK;
+                        let v = T::from_f64(c as f64);
+                        // Divided unconditionally (1 / 0 is only discarded): no branch.
+                        let q = one / v;
+                        *dg = v;
+                        *iv = if c > 0 { q } else { T::ZERO };
+                    }
+                    i += n;
                 }
             }
         };
@@ -189,6 +208,56 @@ impl<T: Real> Level<T> {
         } else {
             dg.chunks_mut(sz)
                 .zip(iv.chunks_mut(sz))
+                .enumerate()
+                .for_each(f);
+        }
+    }
+}
+
+impl<T: Real> Level<T> {
+    /// Clears what the last setup left in `x` and `res` (see [`grid::Runs`]): the smoother
+    /// and the transfers read them off the runs. Both are written on all of the runs
+    /// before they are read, so only the old runs' cells off the new ones need it. `b`,
+    /// `diag` and `inv` are only read on the runs, where they are written first.
+    fn zero_stale(&mut self) {
+        let (s0, s1) = (self.lay.s[0], self.lay.s[1]);
+        for v in [&mut self.x, &mut self.res] {
+            grid::zero_stale(&self.old_runs, &self.runs, s0, s1, v, T::ZERO);
+        }
+    }
+
+    /// `wp` and `wq` from the labels on `bx` grown by 1 (ghosts included): the transfers
+    /// read them nowhere else.
+    fn set_weights(&mut self, w: &Weights<T>, labels: &[Cell]) {
+        let (sy, sz) = (self.lay.sy(), self.lay.sz());
+        let (lo, hi) = (self.bx.lo.map(|p| p - 1), self.bx.hi.map(|p| p + 1));
+        let (i0, n) = (lo[0], hi[0] + 1 - lo[0]);
+        let f = |(d, (wp, wq)): (usize, (&mut [T], &mut [T]))| {
+            let k = lo[2] + d;
+            for j in lo[1]..=hi[1] {
+                let l = i0 + sy * j;
+                let c = l + sz * k;
+                for ((wp, wq), lab) in wp[l..l + n]
+                    .iter_mut()
+                    .zip(&mut wq[l..l + n])
+                    .zip(&labels[c..c + n])
+                {
+                    let i = (*lab as usize) & 3;
+                    (*wp, *wq) = (w.wp[i], w.wq[i]);
+                }
+            }
+        };
+        let par = self.par();
+        let wp = &mut self.wp[lo[2] * sz..(hi[2] + 1) * sz];
+        let wq = &mut self.wq[lo[2] * sz..(hi[2] + 1) * sz];
+        if par {
+            wp.par_chunks_mut(sz)
+                .zip(wq.par_chunks_mut(sz))
+                .enumerate()
+                .for_each(f);
+        } else {
+            wp.chunks_mut(sz)
+                .zip(wq.chunks_mut(sz))
                 .enumerate()
                 .for_each(f);
         }
@@ -731,10 +800,7 @@ impl<T: Real> Multigrid<T> {
         for l in 0..nl {
             let (head, tail) = self.levels.split_at_mut(l + 1);
             let lv = &mut head[l];
-            let (s0, s1) = (lv.lay.s[0], lv.lay.s[1]);
-            for v in [&mut lv.x, &mut lv.b, &mut lv.res, &mut lv.diag, &mut lv.inv] {
-                grid::zero_runs(&lv.runs, s0, s1, v, T::ZERO);
-            }
+            let s1 = lv.lay.s[1];
             if let Some(c) = tail.first() {
                 let cs0 = c.lay.s[0];
                 grid::zero_runs(&lv.t1r, cs0, s1, &mut lv.t1, T::ZERO);
@@ -744,10 +810,12 @@ impl<T: Real> Multigrid<T> {
         let l0 = &mut self.levels[0];
         l0.bx = bx0;
         l0.wb = bx0.grow(2, &l0.lay);
+        std::mem::swap(&mut l0.runs, &mut l0.old_runs);
         l0.runs.clear();
         l0.runs.extend_from_slice(runs0);
+        l0.zero_stale();
         // The code of a cell that is not Fluid is 0.
-        l0.set_diag(|c| diag0[c] & COUNT_MASK);
+        l0.set_diag(|c, out| out.copy_from_slice(&diag0[c..c + out.len()]));
         for l in 1..self.levels.len() {
             let (head, tail) = self.levels.split_at_mut(l);
             let (f, c) = (&head[l - 1], &mut tail[0]);
@@ -755,32 +823,13 @@ impl<T: Real> Multigrid<T> {
             grid::coarse_labels(&f.lay, fl, &c.lay, boundary, &mut c.labels);
             c.bx = f.bx.parents();
             c.wb = c.bx.grow(2, &c.lay);
+            std::mem::swap(&mut c.runs, &mut c.old_runs);
             grid::fluid_runs(&c.lay, &c.labels, &c.bx, &mut c.runs);
+            c.zero_stale();
             let (sy, sz) = (c.lay.sy(), c.lay.sz());
             let labels = std::mem::take(&mut c.labels);
-            c.set_diag(|i| {
-                if labels[i] != Cell::Fluid {
-                    return 0;
-                }
-                [i - 1, i + 1, i - sy, i + sy, i - sz, i + sz]
-                    .into_iter()
-                    .filter(|&n| labels[n] != Cell::Solid)
-                    .count() as u8
-            });
-            let w = self.w;
-            let weights = |(wp, (wq, l)): (&mut T, (&mut T, &Cell))| {
-                let i = (*l as usize) & 3;
-                (*wp, *wq) = (w.wp[i], w.wq[i]);
-            };
-            if c.lay.par(labels.len()) {
-                c.wp.par_iter_mut()
-                    .zip(c.wq.par_iter_mut().zip(&labels))
-                    .for_each(weights);
-            } else {
-                c.wp.iter_mut()
-                    .zip(c.wq.iter_mut().zip(&labels))
-                    .for_each(weights);
-            }
+            c.set_diag(|i, out| grid::code_row(&labels, i, sy, sz, out));
+            c.set_weights(&self.w, &labels);
             c.labels = labels;
         }
         for l in 0..nl - 1 {
@@ -1173,6 +1222,20 @@ mod tests {
                 smoother(lv);
                 assert!(bits(&lv.x) == want_x && bits(&lv.res) == want_res);
             }
+        }
+    }
+
+    /// `set_diag` divides where it used `1 / c` computed in f64 and narrowed.
+    #[test]
+    fn inverse_counts_round_as_in_f64() {
+        for c in 1..=6u8 {
+            let v = c as f64;
+            assert_eq!(
+                (1.0 / v as f32).to_bits(),
+                ((1.0 / v) as f32).to_bits(),
+                "{c}"
+            );
+            assert_eq!(f32::from_f64(1.0) / f32::from_f64(v), (1.0 / v) as f32);
         }
     }
 
