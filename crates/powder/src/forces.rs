@@ -111,10 +111,11 @@ impl FaceWinds {
     /// Brings the faces up to the winds active at time `t` on the grid of `n` cells of `dx`.
     pub fn update(&mut self, winds: &[Wind], n: [usize; 3], dx: f32, t: f32) {
         let active: Vec<bool> = winds.iter().map(|w| w.active(t)).collect();
-        if self.active.as_ref() == Some(&active) && self.faces[0].dims == face_dims(n, 0) {
+        let calm = !active.contains(&true);
+        if self.active.as_ref() == Some(&active) && (calm || self.faces[0].dims == face_dims(n, 0))
+        {
             return;
         }
-        let calm = !active.contains(&true);
         for a in 0..3 {
             let face = &mut self.faces[a];
             if calm {
