@@ -88,8 +88,10 @@ pub fn sort_by_cell_with(
                 .iter()
                 .fold((u32::MAX, 0), |(a, b), &k| (a.min(k), b.max(k)));
             *lo = min;
+            let len = (max - min) as usize + 1;
             count.clear();
-            count.resize((max - min) as usize + 1, 0);
+            fit(count, len);
+            count.resize(len, 0);
             for &k in keys {
                 count[(k - min) as usize] += 1;
             }
@@ -140,6 +142,7 @@ pub fn sort_by_cell_with(
         .for_each(|(p, cursor)| {
             let (lo, count) = &parts[p];
             cursor.clear();
+            fit(cursor, count.len());
             cursor.extend_from_slice(&starts[*lo as usize..][..count.len()]);
             for (qlo, qcount) in &parts[..p] {
                 add_overlap(cursor, *lo as usize, *qlo as usize, qcount);
@@ -163,6 +166,15 @@ pub fn sort_by_cell_with(
             }
         });
     particles.permute_by(n, |i| slots[i].load(Relaxed) as usize, &mut s.spare);
+}
+
+/// Gives back most of an empty `v`'s buffer when it holds far more than `len`: one
+/// substep of unsorted particles makes every chunk span the grid, and the buffers would
+/// keep that size (2 x 4 B per cell and chunk) for the rest of the run.
+fn fit(v: &mut Vec<u32>, len: usize) {
+    if v.capacity() > 4 * len.max(1 << 12) {
+        v.shrink_to(len);
+    }
 }
 
 /// `out[c - first] += count[c - lo]` over the cells that both ranges hold.
