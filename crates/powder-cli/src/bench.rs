@@ -958,20 +958,28 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
         .filter_map(|l| l["linear_frame"].as_f64())
         .map(|v| (v - 1.0).abs() <= BAR_LINEAR)
         .collect();
-    let lin_met = !within.is_empty() && within.iter().all(|&w| w);
+    // One particle count is compared with itself only: no verdict.
+    let lin_met = within.iter().all(|&w| w);
+    let verdict = match within.len() {
+        0 | 1 => "not measured (one particle count)",
+        _ if lin_met => "met",
+        _ => "NOT met",
+    };
     writeln!(
         out,
-        "  cost linear in particles within {:.0}%: {}{note}",
+        "  cost linear in particles within {:.0}%: {verdict}{note}",
         BAR_LINEAR * 100.0,
-        if lin_met { "met" } else { "NOT met" }
     )
     .unwrap();
     if let (Some((_, one)), Some((_, two))) = (thread_run(1), thread_run(2)) {
-        let up = one.ms_frame_median / two.ms_frame_median;
+        // The lower of the two speed-ups: a median of a few frames can land on the one
+        // frame that was slow at one thread (it gave 1.84x where frames 2-8 gave 1.3-1.5x).
+        let up = (one.ms_frame_median / two.ms_frame_median).min(one.ms_substep / two.ms_substep);
         let verdict = if up >= BAR_SPEEDUP { "met" } else { "NOT met" };
         writeln!(
             out,
-            "  2 threads {up:.2}x faster than 1, bar {BAR_SPEEDUP}x: {verdict}{note}"
+            "  2 threads {up:.2}x faster than 1 (the lower of median ms/frame and mean \
+             ms/substep), bar {BAR_SPEEDUP}x: {verdict}{note}"
         )
         .unwrap();
     }

@@ -182,6 +182,30 @@ fn scaling_reports_the_ratio_to_linear_and_the_speed_up() {
     );
     // The 8-per-cell run at 2 threads stands for threads=2: not run twice.
     assert!(!s.contains("threads=2 "), "{s}");
+    has_all(&s, &["lower of median ms/frame and mean ms/substep"]);
+}
+
+/// One particle count is no measure of linearity: no verdict is given on it.
+#[test]
+fn scaling_with_one_particle_count_gives_no_linearity_verdict() {
+    let dir = scratch("scaling-one");
+    let o = powder(
+        &[
+            "bench",
+            "--scaling",
+            "tiny.toml",
+            "--frames",
+            "1",
+            "--scale-ppc",
+            "1",
+            "--scale-threads",
+            "1",
+        ],
+        &dir,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    has_all(&s, &["linear in particles within 20%: not measured"]);
 }
 
 #[test]
