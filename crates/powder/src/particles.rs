@@ -70,8 +70,8 @@ impl Particles {
     }
 
     /// `retain_mask` in parallel, dropping the particles marked in `remove`: the kept ones
-    /// are gathered through `order` into `spare`'s buffers, which are swapped in (the serial
-    /// `retain` moved 100 MB a substep in the Explosion).
+    /// are gathered through `order` into `spare`'s buffers, which are swapped in (a serial
+    /// `retain` moves the whole store, about 100 MB in the Explosion).
     pub fn remove_marked(&mut self, remove: &[bool], order: &mut Vec<u32>, spare: &mut Particles) {
         use rayon::prelude::*;
         order.clear();

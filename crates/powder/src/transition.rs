@@ -183,8 +183,8 @@ pub fn particles_to_smog_and_dust(
     let dx = grid.dx;
     let grain_mass = material.grain_mass(dx);
     let grain_radius = material.grain_radius(dx);
-    // In order, but only the particles that do anything: most stay, and a serial pass over
-    // all 1.45M of the Explosion took 15-35 ms a substep.
+    // In order, but only the particles that do anything: most stay (the Explosion holds
+    // 1.45M particles, of which some 25k change in a substep of its blast).
     let active: Vec<usize> = fates
         .par_iter()
         .enumerate()
