@@ -69,6 +69,9 @@ pub struct Simulation {
     pub(crate) scratch: Scratch,
     /// The retry's copy of the state (see `step_frame`).
     snapshot: Snapshot,
+    /// Values of `steps` after which a substep fails once (the retry's tests).
+    #[cfg(test)]
+    fail_at: Vec<u64>,
 }
 
 impl Simulation {
@@ -98,6 +101,8 @@ impl Simulation {
             frame_failed: false,
             scratch,
             snapshot: Snapshot::default(),
+            #[cfg(test)]
+            fail_at: Vec::new(),
         })
     }
 
@@ -121,35 +126,38 @@ impl Simulation {
             frame: self.frame + 1,
             ..Default::default()
         };
+        // The copy a failed substep is rolled back to, taken once a frame: the good
+        // substeps since are then replayed with the same steps, which gives their state to
+        // the bit (a substep is deterministic). Copying the ~25 MB every substep cost as
+        // much as a stage.
+        let mut saved = std::mem::take(&mut self.snapshot);
+        saved.take(self);
+        let mut saved_time = self.time;
+        let mut since: Vec<f64> = Vec::new();
         while self.time < end - 1e-9 * frame_dt {
-            let remaining = end - self.time;
-            let max_substeps = self.params.time.max_substeps.max(1);
-            let min_dt = frame_dt / max_substeps as f64;
-            let cfl_dt = step::cfl_dt(self) as f64;
-            let mut dt = cfl_dt.max(min_dt);
-            if cfl_dt < min_dt {
-                report.cfl_violations += 1;
-            }
-            // Split what is left evenly rather than end on a sliver of a step.
-            if dt >= remaining {
-                dt = remaining;
-            } else if dt > remaining * 0.5 {
-                dt = remaining * 0.5;
-            }
+            let (mut dt, violation) = self.next_dt(end, frame_dt);
+            report.cfl_violations += u32::from(violation);
             // Numerical safety: a substep that leaves NaN or infinity behind is rolled back
             // and retried at half the step, a few times; then the frame stops where it
             // was last good and says why.
             let mut retry = 0;
-            // The start of the substep, restored after every failed try (the last too, so
-            // that a failed frame leaves the last good state).
-            let mut saved = std::mem::take(&mut self.snapshot);
-            saved.take(self);
             let sub: SubstepReport = loop {
                 let sub = step::substep(self, dt as f32);
-                if self.is_finite() {
+                if self.substep_is_good() {
                     break sub;
                 }
+                // Back to the start of this substep; kept there for the next try.
                 saved.restore(self);
+                self.time = saved_time;
+                if !since.is_empty() {
+                    for &d in &since {
+                        step::substep(self, d as f32);
+                        self.time += d;
+                    }
+                    since.clear();
+                    saved.take(self);
+                    saved_time = self.time;
+                }
                 if retry == MAX_RETRIES {
                     self.snapshot = saved;
                     report.failure = Some(format!(
@@ -163,7 +171,7 @@ impl Simulation {
                 report.retries += 1;
                 dt *= 0.5;
             };
-            self.snapshot = saved;
+            since.push(dt);
             self.time += dt;
             report.substeps += 1;
             report.pressure_iterations += sub.pressure.iterations;
@@ -183,6 +191,7 @@ impl Simulation {
             }
             report.stage_ms.add(&sub.times);
         }
+        self.snapshot = saved;
         self.time = end;
         self.frame += 1;
         report.time = self.time;
@@ -194,7 +203,7 @@ impl Simulation {
 const MAX_RETRIES: u32 = 4;
 
 /// What a substep changes, kept to roll it back. Its buffers live as long as the run:
-/// taking a fresh copy each substep page-faulted some 25 MB at Throwing's size.
+/// taking a fresh copy each frame page-faulted some 25 MB at Throwing's size.
 #[derive(Default)]
 pub(crate) struct Snapshot {
     particles: Particles,
@@ -250,6 +259,33 @@ impl Snapshot {
 }
 
 impl Simulation {
+    /// The next substep's length, s, in a frame that ends at `end`, and whether it had to
+    /// exceed the CFL number to keep within `max_substeps`.
+    fn next_dt(&self, end: f64, frame_dt: f64) -> (f64, bool) {
+        let remaining = end - self.time;
+        let max_substeps = self.params.time.max_substeps.max(1);
+        let min_dt = frame_dt / max_substeps as f64;
+        let cfl_dt = step::cfl_dt(self) as f64;
+        let mut dt = cfl_dt.max(min_dt);
+        // Split what is left evenly rather than end on a sliver of a step.
+        if dt >= remaining {
+            dt = remaining;
+        } else if dt > remaining * 0.5 {
+            dt = remaining * 0.5;
+        }
+        (dt, cfl_dt < min_dt)
+    }
+
+    /// Whether the substep just taken may stand.
+    fn substep_is_good(&mut self) -> bool {
+        #[cfg(test)]
+        if let Some(i) = self.fail_at.iter().position(|&s| s == self.steps) {
+            self.fail_at.remove(i);
+            return false;
+        }
+        self.is_finite()
+    }
+
     /// Whether every particle and the smog are finite.
     pub fn is_finite(&self) -> bool {
         use rayon::prelude::*;
@@ -306,4 +342,81 @@ fn validate(p: &Params) -> Result<(), Error> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::{fill_body, BodyFill, Rng};
+    use crate::{Kind, Shape};
+    use glam::Vec3;
+
+    /// A ball of sand thrown at the wall, with smog around it from the start.
+    fn thrown() -> Simulation {
+        let mut p = Params::default();
+        p.domain.resolution = [16, 16, 16];
+        p.domain.cell_size = 0.01;
+        let body = BodyFill {
+            shape: Shape::Sphere {
+                center: Vec3::new(0.05, 0.08, 0.08),
+                radius: 0.03,
+            },
+            kind: Kind::Grain,
+            velocity: Vec3::new(3.0, 0.5, 0.0),
+            angular_velocity: Vec3::ZERO,
+        };
+        let m = p.material.grain_mass(0.01);
+        let size = p.domain.size();
+        let particles = fill_body(&body, 0.01, 8, m, size, &mut Rng::new(3), 0);
+        let mut s = Simulation::new(p, vec![], particles).unwrap();
+        for c in (0..s.smog.rho.len()).step_by(7) {
+            s.smog.add_to_cell(c, 1e-6, Vec3::new(0.5, 0.2, -0.3));
+        }
+        s
+    }
+
+    fn bits(s: &Simulation) -> Vec<u64> {
+        let p = &s.particles;
+        let f32s = p.x.iter().chain(&p.v).flat_map(|v| v.to_array());
+        let c = p.c.iter().flat_map(|c| c.to_cols_array());
+        let smog = s.smog.vel.iter().flat_map(|f| f.data.iter().copied());
+        let mut out: Vec<u64> = f32s
+            .chain(c)
+            .chain(smog)
+            .map(|v| v.to_bits() as u64)
+            .collect();
+        out.extend(s.smog.rho.iter().map(|r| r.to_bits()));
+        out.extend(s.grid.pressure.iter().map(|p| p.to_bits() as u64));
+        out.extend([s.time.to_bits(), s.steps, s.next_id as u64, p.len() as u64]);
+        out
+    }
+
+    /// Substeps that fail in the middle of a frame, one of them twice, are retried from
+    /// the state they started with: the run ends where a run taking the same steps
+    /// without failing ends, to the bit.
+    #[test]
+    fn a_failed_substep_is_retried_from_its_own_start() {
+        let (mut a, mut b) = (thrown(), thrown());
+        a.step_frame();
+        b.step_frame();
+        let s0 = a.steps;
+        let failures = [s0 + 3, s0 + 3, s0 + 5];
+        a.fail_at = failures.to_vec();
+        let r = a.step_frame();
+        assert_eq!((r.retries, r.failure.as_deref()), (3, None));
+        assert!(r.substeps > 6, "{} substeps", r.substeps);
+        let frame_dt = 1.0 / b.params.time.fps as f64;
+        let end = 2.0 * frame_dt;
+        while b.time < end - 1e-9 * frame_dt {
+            let (dt, _) = b.next_dt(end, frame_dt);
+            let halved = failures.iter().filter(|&&f| f == b.steps + 1).count();
+            let dt = dt * 0.5f64.powi(halved as i32);
+            step::substep(&mut b, dt as f32);
+            b.time += dt;
+        }
+        b.time = end;
+        b.frame += 1;
+        assert!(a.smog.mass() > 0.0);
+        assert!(bits(&a) == bits(&b), "the retried run differs");
+    }
 }
