@@ -21,6 +21,9 @@ use rayon::prelude::*;
 const BAND: usize = 3;
 /// Largest Courant number of one density-advection pass; larger steps are split.
 const MAX_COURANT: f32 = 0.9;
+/// Most density passes in a substep: smog crossing a thousand cells in one step is a
+/// velocity that has blown up.
+const MAX_PASSES: usize = 1024;
 /// Most Jacobi sweeps of the implicit diffusion solve; fewer when they converge sooner.
 const DIFFUSION_SWEEPS: usize = 8;
 /// Density below which smog is quiet, kg/m^3: it keeps its mass but is not moved, so the
@@ -736,7 +739,7 @@ impl SmogField {
         let vmax = (0..3)
             .map(|a| self.max_face_speed(a) + if a == 1 { settling } else { 0.0 })
             .fold(0.0, f32::max);
-        let passes = ((vmax * dt / self.dx / MAX_COURANT).ceil() as usize).max(1);
+        let passes = density_passes(vmax * dt / self.dx);
         let h = dt / passes as f32;
         let mut out = 0.0;
         for pass in 0..passes {
@@ -1218,6 +1221,14 @@ fn inner_run(a: usize, p0: usize, len: usize, from: usize, to: usize) -> (usize,
     } else {
         (len, len)
     }
+}
+
+/// Passes of the density advection for a largest Courant number `courant`, at least one.
+/// Capped, so that a velocity that has blown up (the step is then retried) cannot loop
+/// for ever: `ceil(inf) as usize` is `usize::MAX`.
+fn density_passes(courant: f32) -> usize {
+    // NaN goes to 0 in the cast, then to 1.
+    ((courant / MAX_COURANT).ceil().min(MAX_PASSES as f32) as usize).max(1)
 }
 
 /// Cells around `x` on the cell-centred lattice and their trilinear weights, zero for any

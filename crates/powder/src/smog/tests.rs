@@ -618,3 +618,16 @@ fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
     }
     out
 }
+
+/// The density passes keep every pass under `MAX_COURANT`, and stay few when the velocity
+/// has blown up.
+#[test]
+fn density_passes_are_bounded() {
+    assert_eq!(density_passes(0.0), 1);
+    assert_eq!(density_passes(MAX_COURANT), 1);
+    assert_eq!(density_passes(MAX_COURANT * 1.01), 2);
+    assert_eq!(density_passes(10.0), 12);
+    for c in [1e30, f32::MAX, f32::INFINITY, f32::NAN] {
+        assert!((1..=MAX_PASSES).contains(&density_passes(c)), "{c}");
+    }
+}
