@@ -537,12 +537,13 @@ impl SmogField {
         self.update_faces(|a, _, x, u| *u += kick(x)[a]);
     }
 
-    /// Makes `u_d` divergence-free in the band: colliders and walls are still solids, open
-    /// sides are free, and so is the still air beyond the band (`p = 0` there, as at an
-    /// open side). Material cells are porous: their faces start from the grains' velocity,
-    /// so moving sand pushes the air, but the air may pass through the sand. Sand is about
-    /// 40% air; as impermeable moving solids (DESIGN §2 step 11) a heap had to force the air
-    /// it displaced through one-cell gaps at 10-80 m/s. Returns the solve's statistics.
+    /// Makes `u_d` divergence-free in the band: colliders and walls are solids (moving ones
+    /// push the air with their velocity), open sides are free, and so is the still air
+    /// beyond the band (`p = 0` there, as at an open side). Material cells are porous: their
+    /// faces start from the grains' velocity, so moving sand pushes the air, but the air may
+    /// pass through the sand. Sand is about 40% air; as impermeable moving solids (DESIGN §2
+    /// step 11) a heap had to force the air it displaced through one-cell gaps at 10-80
+    /// m/s. Returns the solve's statistics.
     pub fn project(
         &mut self,
         grid: &MacGrid,
@@ -561,7 +562,8 @@ impl SmogField {
                 (true, _) => Cell::Fluid,
             };
         });
-        // Faces touching a solid are at rest; faces touching sand take the grains' velocity.
+        // Faces touching a solid are at rest (until `move_with_solids`); faces touching sand
+        // take the grains' velocity.
         // Faces between two cells go by slices, which vectorise; the walls' one by one.
         let lin = |c: [usize; 3]| cell_index(n, c);
         let label = &grid.label;
@@ -622,6 +624,11 @@ impl SmogField {
                     }
                 },
             );
+        }
+        if grid.moving_solids {
+            let cells = &self.cells;
+            let on = (&band[..], &cells[..], spans, region, self.open);
+            move_with_solids(&mut self.vel, on, grid);
         }
         {
             // Only Fluid cells' rhs is read, and all of them are written here: no clearing.
@@ -1220,6 +1227,46 @@ fn inner_run(a: usize, p0: usize, len: usize, from: usize, to: usize) -> (usize,
         (0, len)
     } else {
         (len, len)
+    }
+}
+
+/// Faces touching a solid, held at rest by `project`, take the velocity of a moving one:
+/// the air it pushes must flow around it (`u . n = u_solid . n`, as for the grains). `on`
+/// is the band, its cells and runs, its region and the open sides.
+fn move_with_solids(
+    vel: &mut [FaceField; 3],
+    on: (&[bool], &[Cell], &RowSpans, Region, [bool; 6]),
+    grid: &MacGrid,
+) {
+    let (band, cells, spans, region, open) = on;
+    let n = grid.n;
+    for a in 0..3 {
+        let dims = vel[a].dims;
+        let cs = cell_stride(n, a);
+        spans.for_each_row(
+            &mut vel[a].data,
+            Some(a),
+            dims,
+            region.faces(a),
+            |_, f0, row| {
+                let h0 = cell_index(n, f0);
+                for (q, u) in row.iter_mut().enumerate() {
+                    let f = [f0[0] + q, f0[1], f0[2]];
+                    let h = h0 + q;
+                    let sides = [(f[a] > 0).then(|| h - cs), (f[a] < n[a]).then_some(h)];
+                    if !sides.iter().flatten().any(|&c| band[c]) {
+                        continue;
+                    }
+                    let solid = sides.iter().enumerate().any(|(s, side)| match side {
+                        None => !open[2 * a + s],
+                        Some(c) => cells[*c] == Cell::Solid,
+                    });
+                    if solid {
+                        *u = grid.solid_face_velocity(a, f);
+                    }
+                }
+            },
+        );
     }
 }
 

@@ -95,6 +95,8 @@ pub struct MacGrid {
     pub solid_friction: Vec<f32>,
     /// Velocity of the solid in each Solid cell, m/s (moving colliders).
     pub solid_velocity: Vec<Vec3>,
+    /// Whether any collider moves (else `solid_velocity` is zero everywhere).
+    pub moving_solids: bool,
     /// Coulomb coefficient of the domain walls.
     pub wall_friction: f32,
     /// Per side (`-x, +x, -y, +y, -z, +z`): open instead of a wall.
@@ -131,6 +133,7 @@ impl MacGrid {
             solid: vec![false; cells],
             solid_friction: vec![0.0; cells],
             solid_velocity: vec![Vec3::ZERO; cells],
+            moving_solids: false,
             wall_friction,
             open: domain.open,
             active: Region::all(n),
@@ -149,6 +152,7 @@ impl MacGrid {
         let n = self.n;
         let dx = self.dx;
         let boxes: Vec<_> = colliders.iter().map(|c| c.shape.outside_box()).collect();
+        self.moving_solids = colliders.iter().any(|c| !c.motion.is_static());
         self.solid
             .par_iter_mut()
             .zip(self.solid_friction.par_iter_mut())

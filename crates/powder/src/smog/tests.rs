@@ -631,3 +631,73 @@ fn density_passes_are_bounded() {
         assert!((1..=MAX_PASSES).contains(&density_passes(c)), "{c}");
     }
 }
+
+/// A solid moving through smog pushes the air: its faces carry its velocity, the air
+/// ahead of it moves on and the band stays divergence-free. With the solid held at rest
+/// the air ahead stays still.
+#[test]
+fn a_moving_solid_pushes_the_smog() {
+    use crate::solids::{Collider, Motion, Shape};
+    let domain = crate::params::Domain {
+        resolution: [24, 12, 12],
+        cell_size: 0.1,
+        open: [false; 6],
+    };
+    let motion = Motion::Keyframed {
+        times: vec![-1.0, 1.0],
+        positions: vec![Vec3::new(-1.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0)],
+        rotations: vec![Vec3::ZERO; 2],
+    };
+    let block = Collider {
+        shape: Shape::Box {
+            min: Vec3::new(0.6, 0.4, 0.4),
+            max: Vec3::new(1.0, 0.8, 0.8),
+        },
+        friction: 0.0,
+        motion,
+    };
+    let g = MacGrid::new(&domain, &[block], 0.0);
+    assert!(g.moving_solids);
+    let (lo, hi) = ([6, 4, 4], [10, 8, 8]);
+    let inside = |c: [usize; 3]| (0..3).all(|d| c[d] >= lo[d] && c[d] < hi[d]);
+    let mut g = g;
+    for c in 0..g.label.len() {
+        let ijk = g.cell_coords(c);
+        g.label[c] = if inside(ijk) {
+            Label::Solid
+        } else {
+            Label::Air
+        };
+    }
+    let mut smog = SmogField::new(&g);
+    smog.rho.iter_mut().for_each(|r| *r = 1e-3);
+    smog.update_band();
+    let solver = || powder_pressure::PoissonSolver::new(g.n, g.pressure_boundary());
+    let mut still = smog.clone();
+    let stats = smog.project(&g, &mut solver(), 1e-8, 200);
+    assert!(stats.converged, "{stats:?}");
+    // The face inside the block, and the cells just ahead of it.
+    let mid = smog.vel[0].idx(8, 6, 6);
+    assert!(
+        (smog.vel[0].data[mid] - 1.0).abs() < 1e-3,
+        "{}",
+        smog.vel[0].data[mid]
+    );
+    let ahead = smog.vel[0].data[smog.vel[0].idx(11, 6, 6)];
+    assert!(ahead > 0.3, "air ahead moves at {ahead}");
+    for c in 0..smog.rho.len() {
+        if smog.cells[c] == Cell::Fluid {
+            assert!(
+                smog.divergence(c).abs() < 1e-4,
+                "cell {c}: {}",
+                smog.divergence(c)
+            );
+        }
+    }
+    // At rest, as the smog had it before solids moved it.
+    let mut g_still = g.clone();
+    g_still.moving_solids = false;
+    still.project(&g_still, &mut solver(), 1e-8, 200);
+    let ahead = still.vel[0].data[still.vel[0].idx(11, 6, 6)];
+    assert!(ahead.abs() < 1e-6, "{ahead}");
+}
