@@ -3,7 +3,10 @@
 use crate::{set_threads, Failure, RunArgs};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use powder::{CheckpointError, Simulation};
-use powder_io::{write_atomic, write_atomic_with, write_ply, FrameStats, OutputDir, StatsWriter};
+use powder_io::{
+    write_atomic, write_ply_temporary, write_temporary, FrameOutput, FrameStats, OutputDir,
+    PublishFailure, Published, Publisher, StatsWriter,
+};
 use powder_scene::{bytes, Scene};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -91,7 +94,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     }
     out.remove_temporaries().map_err(io)?;
     write_atomic(&out.scene_path(), scene.resolved_toml().as_bytes()).map_err(io)?;
-    let mut stats = if args.resume {
+    let stats = if args.resume {
         out.remove_frames_after(sim.frame).map_err(io)?;
         StatsWriter::resume(&out.stats_path(), sim.frame).map_err(io)?
     } else {
@@ -101,56 +104,92 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     let mut preview = crate::render::preview(args.preview, &scene, &root)?;
 
     // One line for a fault: what failed, what is complete, and how to go on.
-    let fault = |e: powder_io::IoError, done: u32, saved: Option<u32>| {
-        let complete = match done {
+    let fault = |f: PublishFailure| {
+        let complete = match f.published.frames {
             0 => "no frame is complete".to_string(),
             1 => "frame 1 is complete".to_string(),
             n => format!("frames 1 to {n} are complete"),
         };
-        let again = match saved {
-            Some(f) => format!("; --resume continues from frame {f}"),
+        let again = match f.published.checkpoint {
+            Some(c) => format!("; --resume continues from frame {c}"),
             None => String::new(),
         };
-        Failure::Run(format!("{e}; {complete} in {}{again}", root.display()))
+        Failure::Run(format!(
+            "{}; {complete} in {}{again}",
+            f.error,
+            root.display()
+        ))
     };
     let every = args.checkpoint_every.unwrap_or(1);
     let first = sim.frame;
     let progress = Progress::new(args.quiet, scene.frames, first, &scene.name, &root);
     let start = Instant::now();
+    // The fsyncs and renames run beside the next frame; one frame may wait behind them.
+    let in_place = Published {
+        frames: sim.frame,
+        checkpoint: saved,
+    };
+    let mut publisher = Publisher::new(stats, in_place, 1);
     while sim.frame < scene.frames {
         let t = Instant::now();
         let report = sim.step_frame();
         if let Some(why) = &report.failure {
-            // Every finished frame is on disk already; this one never is.
+            // Every finished frame is on disk once the queue is through; this one never is.
+            let done = publisher.flush().map_err(fault)?;
             return Err(Failure::Run(format!(
                 "{label}: frame {} failed: {why}; frames 1 to {} are in {}",
                 report.frame,
-                report.frame - 1,
+                done.frames,
                 root.display()
             )));
         }
         let frame = report.frame;
         let mut line = FrameStats::new(&report, &sim.particles, &sim.ledger);
         line.smog_momentum = sim.smog.momentum();
-        write_ply(
-            &out.particles_path(frame),
-            &sim.particles,
-            grain_mass,
-            grain_radius,
-        )
-        .and_then(|_| {
-            if sim.params.smog.enabled {
-                out.write_smog(frame, &sim.smog)?;
-            }
-            stats.append(&line)
-        })
-        .map_err(|e| fault(e, frame - 1, saved))?;
         let signal = stop.received();
-        if frame % every == 0 || frame == scene.frames || signal.is_some() {
-            // Streamed into the file: no copy of the whole state is held.
-            write_atomic_with(&checkpoint, |w| sim.write_checkpoint(hash, w))
-                .map_err(|e| fault(e, frame, saved))?;
-            saved = Some(frame);
+        let checkpoint_due = frame % every == 0 || frame == scene.frames || signal.is_some();
+        let files = (|| {
+            let mut files = vec![write_ply_temporary(
+                &out.particles_path(frame),
+                &sim.particles,
+                grain_mass,
+                grain_radius,
+            )?];
+            if sim.params.smog.enabled {
+                files.extend(out.smog_temporaries(frame, &sim.smog)?);
+            }
+            Ok(files)
+        })();
+        // Streamed into the file: no copy of the whole state is held.
+        let checkpoint = files
+            .as_ref()
+            .ok()
+            .filter(|_| checkpoint_due)
+            .map(|_| write_temporary(&checkpoint, |w| sim.write_checkpoint(hash, w)));
+        let (files, checkpoint, error) = match (files, checkpoint.transpose()) {
+            (Ok(f), Ok(c)) => (f, c, None),
+            // The frame's files go in place without the checkpoint that failed.
+            (Ok(f), Err(e)) => (f, None, Some(e)),
+            (Err(e), _) => (Vec::new(), None, Some(e)),
+        };
+        if !files.is_empty() {
+            let stats = line.clone();
+            let output = FrameOutput {
+                frame,
+                files,
+                stats,
+                checkpoint,
+            };
+            publisher.send(output).map_err(fault)?;
+        }
+        if let Some(error) = error {
+            // Said with what this frame and those before it left in place.
+            let published = publisher.flush().map_err(fault)?;
+            return Err(fault(PublishFailure { error, published }));
+        }
+        if preview.is_some() {
+            // The preview reads the frame's files.
+            publisher.flush().map_err(fault)?;
         }
         crate::render::preview_frame(preview.as_mut(), frame)?;
         progress.frame(
@@ -159,6 +198,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             t.elapsed().as_secs_f64(),
         );
         if let Some(signal) = signal {
+            publisher.flush().map_err(fault)?;
             progress.abandon();
             return Err(Failure::Interrupted {
                 code: 128 + signal as u8,
@@ -171,6 +211,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             });
         }
     }
+    publisher.flush().map_err(fault)?;
     progress.finish(start.elapsed().as_secs_f64(), sim.particles.len());
     crate::render::finish_preview(preview, args.quiet)?;
     Ok(())

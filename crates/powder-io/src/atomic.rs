@@ -20,37 +20,74 @@ pub fn write_atomic_with(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<(), IoError> {
-    let tmp = temp_name(path);
-    let result = write_then_rename(path, &tmp, write);
-    if result.is_err() {
-        // Best effort: a failed write must not leave its temporary behind.
-        let _ = fs::remove_file(&tmp);
-    }
-    result
+    write_temporary(path, write)?.publish()
 }
 
-fn write_then_rename(
+/// A file written whole under a temporary name beside its target, not yet in place:
+/// `publish` puts it there. Dropped unpublished, it is removed.
+#[derive(Debug)]
+pub struct Temporary {
+    file: Option<File>,
+    tmp: PathBuf,
+    path: PathBuf,
+}
+
+/// Writes the file that `write` makes to a temporary beside `path`; see `Temporary`.
+pub fn write_temporary(
     path: &Path,
-    tmp: &Path,
     write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
-) -> Result<(), IoError> {
+) -> Result<Temporary, IoError> {
+    let tmp = temp_name(path);
     let file = OpenOptions::new()
         .write(true)
         .create_new(true)
-        .open(tmp)
+        .open(&tmp)
         // Named by the target: the temporary is an implementation detail.
         .map_err(|e| IoError::new("write", path, e))?;
+    // From here on, a failure removes the temporary.
+    let mut t = Temporary {
+        file: None,
+        tmp,
+        path: path.to_owned(),
+    };
     let mut w = BufWriter::with_capacity(1 << 20, file);
     write(&mut w).map_err(|e| IoError::new("write", path, e))?;
     let file = w
         .into_inner()
         .map_err(|e| IoError::new("write", path, e.into_error()))?;
-    file.sync_all()
-        .map_err(|e| IoError::new("flush to disk", path, e))?;
-    drop(file);
-    fs::rename(tmp, path).map_err(|e| IoError::new("rename into place", path, e))?;
-    sync_parent(path);
-    Ok(())
+    t.file = Some(file);
+    Ok(t)
+}
+
+impl Temporary {
+    /// The target.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Flushes the file to disk and renames it over its target, then makes the rename
+    /// durable too.
+    pub fn publish(mut self) -> Result<(), IoError> {
+        let path = std::mem::take(&mut self.path);
+        if let Some(file) = self.file.take() {
+            file.sync_all()
+                .map_err(|e| IoError::new("flush to disk", &path, e))?;
+        }
+        fs::rename(&self.tmp, &path).map_err(|e| IoError::new("rename into place", &path, e))?;
+        self.tmp = PathBuf::new();
+        sync_parent(&path);
+        Ok(())
+    }
+}
+
+impl Drop for Temporary {
+    fn drop(&mut self) {
+        if !self.tmp.as_os_str().is_empty() {
+            // Best effort: an unpublished file must not leave its temporary behind.
+            self.file = None;
+            let _ = fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 /// `.NAME.PID.N.tmp` beside `path`: hidden, unique per process and call.

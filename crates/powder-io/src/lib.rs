@@ -11,12 +11,14 @@
 pub mod atomic;
 pub mod npy;
 pub mod ply;
+pub mod publish;
 pub mod stats;
 pub mod vdb;
 
-pub use atomic::{write_atomic, write_atomic_with};
+pub use atomic::{write_atomic, write_atomic_with, write_temporary, Temporary};
 pub use npy::{read_npy_f32, write_npy_f32};
-pub use ply::{read_ply, write_ply, PlyFrame};
+pub use ply::{read_ply, write_ply, write_ply_temporary, PlyFrame};
+pub use publish::{FrameOutput, PublishFailure, Published, Publisher};
 pub use stats::{FrameStats, StatsWriter};
 pub use vdb::{write_vdb, SmogVdb};
 
@@ -98,15 +100,26 @@ impl OutputDir {
     /// Writes the smog of one frame as `smog/NNNN.npy` (dense float32, C order `[nx, ny,
     /// nz]`) and `smog/NNNN.vdb` (sparse, grids `density` and `velocity`).
     pub fn write_smog(&self, frame: u32, smog: &powder::smog::SmogField) -> Result<(), IoError> {
+        self.smog_temporaries(frame, smog)?
+            .into_iter()
+            .try_for_each(Temporary::publish)
+    }
+
+    /// `write_smog`'s files, written but not yet in place (see `Temporary`).
+    pub fn smog_temporaries(
+        &self,
+        frame: u32,
+        smog: &powder::smog::SmogField,
+    ) -> Result<Vec<Temporary>, IoError> {
         let dir = self.smog_dir();
         std::fs::create_dir_all(&dir)
             .map_err(|e| IoError::new("create the smog folder", &dir, e))?;
         let density: Vec<f32> = smog.rho.iter().map(|&r| r as f32).collect();
-        write_npy_f32(&self.smog_path(frame, "npy"), smog.n, &density)?;
+        let npy = npy::npy_temporary(&self.smog_path(frame, "npy"), smog.n, &density)?;
         let velocity: Vec<[f32; 3]> = (0..density.len())
             .map(|c| smog.cell_velocity(c).to_array())
             .collect();
-        write_vdb(
+        let vdb = vdb::vdb_temporary(
             &self.smog_path(frame, "vdb"),
             &SmogVdb {
                 dims: smog.n,
@@ -115,7 +128,8 @@ impl OutputDir {
                 velocity: Some(&velocity),
                 half: false,
             },
-        )
+        )?;
+        Ok(vec![npy, vdb])
     }
 
     /// Removes `particles/NNNN.ply` and `smog/NNNN.{npy,vdb}` files numbered above

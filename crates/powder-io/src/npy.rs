@@ -7,7 +7,7 @@
 //! header length, then a Python dict literal padded with spaces and ended by `\n` so that
 //! the data starts at a multiple of 64 bytes.
 
-use crate::atomic::write_atomic;
+use crate::atomic::{write_temporary, Temporary};
 use crate::IoError;
 use std::path::Path;
 
@@ -63,6 +63,15 @@ pub fn encode_npy_f32(dims: [usize; 3], data_xyz: &[f32]) -> Result<Vec<u8>, Str
 /// Writes `data_xyz` (solver layout, x fastest) to `path` atomically as `(nx, ny, nz)`
 /// float32 in C order.
 pub fn write_npy_f32(path: &Path, dims: [usize; 3], data_xyz: &[f32]) -> Result<(), IoError> {
+    npy_temporary(path, dims, data_xyz)?.publish()
+}
+
+/// `write_npy_f32`'s file, written but not yet in place (see `Temporary`).
+pub fn npy_temporary(
+    path: &Path,
+    dims: [usize; 3],
+    data_xyz: &[f32],
+) -> Result<Temporary, IoError> {
     let bytes = encode_npy_f32(dims, data_xyz).map_err(|why| {
         IoError::new(
             "encode the NPY file",
@@ -70,7 +79,7 @@ pub fn write_npy_f32(path: &Path, dims: [usize; 3], data_xyz: &[f32]) -> Result<
             std::io::Error::new(std::io::ErrorKind::InvalidInput, why),
         )
     })?;
-    write_atomic(path, &bytes)
+    write_temporary(path, |w| w.write_all(&bytes))
 }
 
 /// Reads a 3-D float32 little-endian NPY file (any version, C or Fortran order) into

@@ -1,7 +1,7 @@
 //! Particle frames as binary little-endian PLY (DESIGN §6): one vertex per particle with
 //! float `x y z vx vy vz mass radius`, uchar `kind` (0 grain, 1 dust) and uint `id`.
 
-use crate::atomic::write_atomic_with;
+use crate::atomic::{write_temporary, Temporary};
 use crate::IoError;
 use powder::{Kind, Particles, Vec3};
 use std::path::Path;
@@ -82,7 +82,17 @@ pub fn write_ply(
     grain_mass: f32,
     grain_radius: f32,
 ) -> Result<(), IoError> {
-    write_atomic_with(path, |w| encode_into(w, p, grain_mass, grain_radius))
+    write_ply_temporary(path, p, grain_mass, grain_radius)?.publish()
+}
+
+/// `write_ply`'s file, written but not yet in place (see `Temporary`).
+pub fn write_ply_temporary(
+    path: &Path,
+    p: &Particles,
+    grain_mass: f32,
+    grain_radius: f32,
+) -> Result<Temporary, IoError> {
+    write_temporary(path, |w| encode_into(w, p, grain_mass, grain_radius))
 }
 
 /// A frame read back: the particles (with `C = 0`, which PLY does not keep) and their

@@ -46,7 +46,7 @@
 //! The UUID is derived from the file's bytes rather than drawn at random, so the same
 //! smog gives the same file, bit for bit (DESIGN §4).
 
-use crate::atomic::write_atomic;
+use crate::atomic::{write_temporary, Temporary};
 use crate::IoError;
 use std::path::Path;
 
@@ -92,6 +92,11 @@ pub struct SmogVdb<'a> {
 
 /// Writes `smog` to `path` atomically.
 pub fn write_vdb(path: &Path, smog: &SmogVdb) -> Result<(), IoError> {
+    vdb_temporary(path, smog)?.publish()
+}
+
+/// `write_vdb`'s file, written but not yet in place (see `Temporary`).
+pub fn vdb_temporary(path: &Path, smog: &SmogVdb) -> Result<Temporary, IoError> {
     let bytes = encode_vdb(smog).map_err(|why| {
         IoError::new(
             "encode the VDB file",
@@ -99,7 +104,7 @@ pub fn write_vdb(path: &Path, smog: &SmogVdb) -> Result<(), IoError> {
             std::io::Error::new(std::io::ErrorKind::InvalidInput, why),
         )
     })?;
-    write_atomic(path, &bytes)
+    write_temporary(path, |w| w.write_all(&bytes))
 }
 
 /// The whole file in memory.

@@ -309,3 +309,83 @@ fn temporaries_of_a_killed_run_are_removed() {
     assert!(kept.iter().all(|p| p.exists()));
     assert_eq!(out.checkpoint_path(), dir.join("run/checkpoint.bin"));
 }
+
+/// Frames sent to the publisher go in place in order, each with its stats line and then
+/// its checkpoint. A frame that cannot be put in place stops it: the error says what was
+/// in place before, and neither that frame's other files nor a later frame appear.
+#[test]
+fn the_publisher_puts_frames_in_place_in_order_and_stops_at_a_failure() {
+    use powder_io::{write_temporary, FrameOutput, Published, Publisher};
+    let dir = scratch("publish");
+    let out = OutputDir::create(&dir).unwrap();
+    let line = |f: u32| {
+        let report = FrameReport {
+            frame: f,
+            ..Default::default()
+        };
+        FrameStats::new(&report, &sample(), &Ledger::new(&sample()))
+    };
+    let file = |path: &Path, text: String| {
+        write_temporary(path, |w| w.write_all(text.as_bytes())).unwrap()
+    };
+    let frame = |f: u32, checkpoint: bool| FrameOutput {
+        frame: f,
+        files: vec![file(&out.particles_path(f), format!("frame {f}"))],
+        stats: line(f),
+        checkpoint: checkpoint.then(|| file(&out.checkpoint_path(), format!("at {f}"))),
+    };
+    let stats = StatsWriter::create(&out.stats_path()).unwrap();
+    let mut p = Publisher::new(stats, Published::default(), 1);
+    for f in 1..=4 {
+        p.send(frame(f, f % 2 == 0)).unwrap();
+    }
+    let done = p.flush().unwrap();
+    assert_eq!(
+        done,
+        Published {
+            frames: 4,
+            checkpoint: Some(4)
+        }
+    );
+    for f in 1..=4 {
+        let text = std::fs::read_to_string(out.particles_path(f)).unwrap();
+        assert_eq!(text, format!("frame {f}"));
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.checkpoint_path()).unwrap(),
+        "at 4"
+    );
+    let stats = std::fs::read_to_string(out.stats_path()).unwrap();
+    assert_eq!(stats.lines().count(), 4);
+
+    // Frame 5's file cannot replace the folder in its place.
+    std::fs::create_dir_all(out.particles_path(5).join("in-the-way")).unwrap();
+    p.send(frame(5, true)).unwrap();
+    let late = frame(6, true);
+    let err = match p.send(late) {
+        Err(e) => e,
+        Ok(()) => p.flush().expect_err("frame 5 cannot be put in place"),
+    };
+    assert!(err.error.to_string().contains("0005.ply"), "{}", err.error);
+    assert_eq!(
+        err.published,
+        Published {
+            frames: 4,
+            checkpoint: Some(4)
+        }
+    );
+    drop(p);
+    assert!(!out.particles_path(6).exists());
+    assert_eq!(
+        std::fs::read_to_string(out.checkpoint_path()).unwrap(),
+        "at 4"
+    );
+    assert_eq!(std::fs::read_to_string(out.stats_path()).unwrap(), stats);
+    let left: Vec<_> = [out.root.clone(), out.particles_dir()]
+        .iter()
+        .flat_map(|d| std::fs::read_dir(d).unwrap().flatten())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .map(|e| e.path())
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}
