@@ -129,7 +129,11 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         frames: sim.frame,
         checkpoint: saved,
     };
-    let mut publisher = Publisher::new(stats, in_place, 1);
+    let mut publisher = Publisher::new(stats, in_place, 1).map_err(|e| {
+        Failure::Run(format!(
+            "cannot start the thread that writes the frames: {e}"
+        ))
+    })?;
     while sim.frame < scene.frames {
         let t = Instant::now();
         let report = sim.step_frame();

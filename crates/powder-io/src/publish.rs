@@ -53,8 +53,8 @@ pub struct Publisher {
 impl Publisher {
     /// Starts the thread. `start` is what is in place already (a resumed run's frames);
     /// `waiting` frames may queue behind the one being published before `send` blocks
-    /// (their files are on disk, not in memory).
-    pub fn new(mut stats: StatsWriter, start: Published, waiting: usize) -> Self {
+    /// (their files are on disk, not in memory). Fails only when no thread can be started.
+    pub fn new(mut stats: StatsWriter, start: Published, waiting: usize) -> std::io::Result<Self> {
         let (jobs, rx) = mpsc::sync_channel::<FrameOutput>(waiting);
         let (tx, done) = mpsc::channel();
         let thread = std::thread::Builder::new()
@@ -73,16 +73,15 @@ impl Publisher {
                         break;
                     }
                 }
-            })
-            .expect("cannot start the output thread");
-        Self {
+            })?;
+        Ok(Self {
             jobs: Some(jobs),
             done,
             thread: Some(thread),
             pending: 0,
             last: start,
             failed: None,
-        }
+        })
     }
 
     /// Queues a frame; blocks while the queue is full. Fails with the first frame that

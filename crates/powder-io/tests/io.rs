@@ -335,7 +335,7 @@ fn the_publisher_puts_frames_in_place_in_order_and_stops_at_a_failure() {
         checkpoint: checkpoint.then(|| file(&out.checkpoint_path(), format!("at {f}"))),
     };
     let stats = StatsWriter::create(&out.stats_path()).unwrap();
-    let mut p = Publisher::new(stats, Published::default(), 1);
+    let mut p = Publisher::new(stats, Published::default(), 1).unwrap();
     for f in 1..=4 {
         p.send(frame(f, f % 2 == 0)).unwrap();
     }
