@@ -9,8 +9,8 @@
 //! transitions rely on.
 
 use crate::forces::FaceWinds;
-use crate::grid::kernel::{gather8, trilinear, MacKernel, Stencil};
-use crate::grid::region::{for_each_in, for_each_row_in, Region, RowSpans};
+use crate::grid::kernel::{gather8_lanes, trilinear_lanes, MacKernel, Stencil};
+use crate::grid::region::{for_each_in, for_each_plane2, for_each_row_in, Region, RowSpans};
 use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
 use glam::Vec3;
 use powder_pressure::{Cell, PoissonSolver, SolveStats};
@@ -460,35 +460,46 @@ impl SmogField {
             region: self.region,
             dx,
         };
+        // Lane indices are u32 (`MacKernel::lattice_stencils`).
+        assert!(len < u32::MAX as usize, "lattice of {len} faces");
         for a in 0..3 {
             let (phi, dims) = (&src[a].data, src[a].dims);
-            let stencil = |x: Vec3| kernel.lattice_stencil(x, a);
             let (hat, bounds) = (&mut hat[..phi.len()], &mut bounds[..phi.len()]);
             hat.par_iter_mut().zip(phi).for_each(|(h, p)| *h = *p);
             // The step back, and the range of the values it interpolated.
-            moving.each2(a, hat, bounds, |_, x, u, h, b| {
-                let (base, w) = stencil(x - u * dt);
-                let around = gather8(phi, dims, base);
-                *h = trilinear(&around, &w);
-                let (lo, hi) = around
-                    .iter()
-                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
-                        (l.min(v), h.max(v))
-                    });
-                *b = [lo, hi];
+            moving.each_batch(a, hat, bounds, |c, hat, bounds| {
+                let (at, w) = kernel.lattice_stencils(&c.departure(dt, true), a, dims);
+                let around = gather8_lanes(phi, dims, &at);
+                let h = trilinear_lanes(&around, &w);
+                let (mut lo, mut hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
+                for v in &around {
+                    for q in 0..LANES {
+                        (lo[q], hi[q]) = (lo[q].min(v[q]), hi[q].max(v[q]));
+                    }
+                }
+                for q in 0..c.len {
+                    let l = c.at[q] as usize;
+                    hat[l] = h[q];
+                    bounds[l] = [lo[q], hi[q]];
+                }
             });
             let (hat, bounds) = (&*hat, &*bounds);
-            moving.each(a, &mut self.vel[a].data, |i, x, u, o| {
-                let (base, w) = stencil(x + u * dt);
-                let again = trilinear(&gather8(hat, dims, base), &w);
-                let corrected = hat[i] + 0.5 * (phi[i] - again);
-                let [lo, hi] = bounds[i];
-                // `lo > hi` only when the samples are NaN: leave that to the step's check.
-                *o = if lo <= hi {
-                    corrected.clamp(lo, hi)
-                } else {
-                    corrected
-                };
+            let mut none = vec![(); phi.len()];
+            moving.each_batch(a, &mut self.vel[a].data, &mut none, |c, out, _| {
+                let (at, w) = kernel.lattice_stencils(&c.departure(dt, false), a, dims);
+                let again = trilinear_lanes(&gather8_lanes(hat, dims, &at), &w);
+                for q in 0..c.len {
+                    let l = c.at[q] as usize;
+                    let i = c.plane + l;
+                    let corrected = hat[i] + 0.5 * (phi[i] - again[q]);
+                    let [lo, hi] = bounds[i];
+                    // `lo > hi` only when the samples are NaN: leave that to the step's check.
+                    out[l] = if lo <= hi {
+                        corrected.clamp(lo, hi)
+                    } else {
+                        corrected
+                    };
+                }
             });
         }
         (self.hat, self.bounds) = (hat, bounds);
@@ -1269,54 +1280,130 @@ struct MovingFaces<'a> {
 }
 
 impl MovingFaces<'_> {
-    /// `visit(index, position, velocity, out[index])` on each such face of lattice `a`, in
-    /// parallel; `out` has the lattice's layout.
-    fn each(&self, a: usize, out: &mut [f32], visit: impl Fn(usize, Vec3, Vec3, &mut f32) + Sync) {
-        let mut none = vec![(); out.len()];
-        self.each2(a, out, &mut none, |i, x, u, o, _| visit(i, x, u, o));
-    }
-
-    /// As `each`, on two arrays of the lattice's layout at once.
-    fn each2<B: Send>(
+    /// `visit(batch, out, aux)` on the moving faces of lattice `a`, `LANES` at a time (a
+    /// batch spans rows), in parallel over z planes: `out` and `aux`, of the lattice's
+    /// layout, are cut to the batch's plane.
+    fn each_batch<B: Send>(
         &self,
         a: usize,
         out: &mut [f32],
         aux: &mut [B],
-        visit: impl Fn(usize, Vec3, Vec3, &mut f32, &mut B) + Sync,
+        visit: impl Fn(&FaceBatch, &mut [f32], &mut [B]) + Sync,
     ) {
         let (n, band, dx) = (self.n, self.band, self.dx);
         let (dims, off) = (self.vel[a].dims, face_offset(a));
-        let faces = self.region.faces(a);
-        self.spans
-            .for_each_row2(out, aux, Some(a), dims, faces, |idx0, f0, row, aux| {
-                let h0 = cell_index(n, f0);
-                let mut u = [[0.0; ROW_CHUNK]; 3];
-                for (c, (row, aux)) in row
-                    .chunks_mut(ROW_CHUNK)
-                    .zip(aux.chunks_mut(ROW_CHUNK))
-                    .enumerate()
-                {
-                    let q0 = c * ROW_CHUNK;
-                    velocities_along_row(
-                        self.vel,
-                        a,
-                        [f0[0] + q0, f0[1], f0[2]],
-                        &mut u,
-                        row.len(),
-                    );
-                    for (q, (o, b)) in row.iter_mut().zip(aux).enumerate() {
-                        let (f, h) = ([f0[0] + q0 + q, f0[1], f0[2]], h0 + q0 + q);
-                        if !face_in_band_at(band, n, a, f[a], h) {
-                            continue;
+        let r = self.region.faces(a);
+        for_each_plane2(out, aux, dims, r, |k, out, aux| {
+            let mut batch = FaceBatch {
+                plane: k * dims[0] * dims[1],
+                len: 0,
+                at: [0; LANES],
+                x: [[0.0; LANES]; 3],
+                u: [[0.0; LANES]; 3],
+            };
+            // Whole chunks of moving faces go as they are; the rest gather in `batch`.
+            let mut whole = FaceBatch {
+                len: LANES,
+                ..batch
+            };
+            let cs = cell_stride(n, a);
+            for j in r.lo[1]..r.hi[1] {
+                let (lo, hi) = self.spans.row(Some(a), j, k);
+                let (lo, hi) = (lo.max(r.lo[0]), hi.min(r.hi[0]));
+                let (xj, xk) = ((j as f32 + off.y) * dx, (k as f32 + off.z) * dx);
+                whole.x[1] = [xj; LANES];
+                whole.x[2] = [xk; LANES];
+                for i0 in (lo..hi).step_by(ROW_CHUNK) {
+                    let len = ROW_CHUNK.min(hi - i0);
+                    let u = &mut whole.u;
+                    velocities_along_row(self.vel, a, [i0, j, k], u, len);
+                    let h0 = cell_index(n, [i0, j, k]);
+                    // `face_in_band_at` lane by lane: the cells above and below each face.
+                    let mut moving = [false; ROW_CHUNK];
+                    let fa = [i0, j, k][a];
+                    if a == 0 {
+                        for (q, m) in moving[..len].iter_mut().enumerate() {
+                            let i = i0 + q;
+                            *m = (i < n[0] && band[h0 + q]) || (i > 0 && band[h0 + q - 1]);
                         }
-                        let u = Vec3::new(u[0][q], u[1][q], u[2][q]);
-                        if u != Vec3::ZERO {
-                            let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
-                            visit(idx0 + q0 + q, x, u, o, b);
+                    } else {
+                        if fa < n[a] {
+                            moving[..len].copy_from_slice(&band[h0..][..len]);
+                        }
+                        if fa > 0 {
+                            let below = &band[h0 - cs..][..len];
+                            moving[..len]
+                                .iter_mut()
+                                .zip(below)
+                                .for_each(|(m, &b)| *m |= b);
+                        }
+                    }
+                    let mut count = 0;
+                    for (q, m) in moving.iter_mut().enumerate() {
+                        *m &= u[0][q] != 0.0 || u[1][q] != 0.0 || u[2][q] != 0.0;
+                        count += usize::from(*m);
+                    }
+                    if count == LANES {
+                        let at0 = (i0 + dims[0] * j) as u32;
+                        for q in 0..LANES {
+                            whole.at[q] = at0 + q as u32;
+                            whole.x[0][q] = ((i0 + q) as f32 + off.x) * dx;
+                        }
+                        visit(&whole, out, aux);
+                        continue;
+                    }
+                    for q in (0..len).filter(|&q| moving[q]) {
+                        let (i, l) = (i0 + q, batch.len);
+                        batch.at[l] = (i + dims[0] * j) as u32;
+                        [batch.x[0][l], batch.x[1][l], batch.x[2][l]] =
+                            [(i as f32 + off.x) * dx, xj, xk];
+                        [batch.u[0][l], batch.u[1][l], batch.u[2][l]] = [u[0][q], u[1][q], u[2][q]];
+                        batch.len += 1;
+                        if batch.len == LANES {
+                            visit(&batch, out, aux);
+                            batch.len = 0;
                         }
                     }
                 }
-            });
+            }
+            if batch.len > 0 {
+                visit(&batch, out, aux);
+            }
+        });
+    }
+}
+
+/// Faces per batch of `MovingFaces::each_batch`: a chunk of `velocities_along_row`.
+const LANES: usize = ROW_CHUNK;
+
+/// Up to `LANES` faces of one z plane of a lattice, lane by lane. Lanes past `len` hold
+/// stale faces (or zeros): computed, not written.
+struct FaceBatch {
+    /// Index of the plane's first face in the lattice.
+    plane: usize,
+    len: usize,
+    /// Index of each face in its plane.
+    at: [u32; LANES],
+    /// Position, m, and velocity of each face, by component.
+    x: [[f32; LANES]; 3],
+    u: [[f32; LANES]; 3],
+}
+
+impl FaceBatch {
+    /// `x - u * dt` (`back`) or `x + u * dt` per lane, as `Vec3` computes them.
+    #[inline(always)]
+    fn departure(&self, dt: f32, back: bool) -> [[f32; LANES]; 3] {
+        let mut p = self.x;
+        for (p, (x, u)) in p.iter_mut().zip(self.x.iter().zip(&self.u)) {
+            for q in 0..LANES {
+                p[q] = if back {
+                    x[q] - u[q] * dt
+                } else {
+                    x[q] + u[q] * dt
+                };
+            }
+        }
+        p
     }
 }
 
@@ -1344,6 +1431,16 @@ fn velocities_along_row(
             // Along the row the x neighbours shift with the face: clamped at the two ends.
             let top = d[0] - 1;
             let row0 = d[0] * (f[1] + d[1] * f[2]);
+            if f[0] >= 1 && f[0] + len <= top {
+                // Away from the ends the x neighbours are `i - 1` and `i`: two runs.
+                let r = |i: usize| &data[i..][..len];
+                let i0 = row0 + f[0] - 1;
+                let (p, q, s, t) = (r(i0), r(i0 + sb), r(i0 + 1), r(i0 + 1 + sb));
+                for (m, o) in out[b][..len].iter_mut().enumerate() {
+                    *o = 0.25 * (0.0 + p[m] + q[m] + s[m] + t[m]);
+                }
+                continue;
+            }
             for (q, o) in out[b][..len].iter_mut().enumerate() {
                 let i = f[0] + q;
                 let (lo, hi) = (i.saturating_sub(1).min(top), i.min(top));

@@ -90,6 +90,14 @@ fn axis_stencils(s: Vec3A, hi: Vec3A) -> (Vec3A, Vec3A) {
     (b, Vec3A::ONE.min(Vec3A::ZERO.max(s - b)))
 }
 
+/// `axis_stencil` with the base as u32 (the same `as i32` conversion, which is what
+/// vectorises).
+#[inline(always)]
+fn axis_stencil_u32(s: f32, hi: f32) -> (u32, f32) {
+    let b = s.max(0.0).min(hi) as i32;
+    (b as u32, (s - b as f32).clamp(0.0, 1.0))
+}
+
 /// An integer-valued f32 in [0, 2^23) as usize, without a float conversion: adding 2^23
 /// puts it in the mantissa exactly.
 #[inline(always)]
@@ -150,6 +158,41 @@ impl MacKernel {
             w[d] = [1.0 - f, f];
         }
         (base, w)
+    }
+
+    /// `lattice_stencil` of `N` points at once (`x` by component, lane by lane): per lane
+    /// the index of the base node in lattice `a` of `dims`, and the weights by axis. The
+    /// same arithmetic per lane, written lane-wise so that it vectorises.
+    #[inline(always)]
+    pub fn lattice_stencils<const N: usize>(
+        &self,
+        x: &[[f32; N]; 3],
+        a: usize,
+        dims: [usize; 3],
+    ) -> ([u32; N], [[[f32; N]; 2]; 3]) {
+        let mut base = [[0u32; N]; 3];
+        let mut w = [[[0.0f32; N]; 2]; 3];
+        for d in 0..3 {
+            let (off, hi) = if d == a {
+                (0.0, self.hi[d][0])
+            } else {
+                (0.5, self.hi[d][1])
+            };
+            for q in 0..N {
+                let s = x[d][q] * self.inv_dx - off;
+                let (b, f) = axis_stencil_u32(s, hi);
+                base[d][q] = b;
+                w[d][0][q] = 1.0 - f;
+                w[d][1][q] = f;
+            }
+        }
+        // Lattices hold under 2^32 nodes (checked by `gather8_lanes`'s caller).
+        let (nx, ny) = (dims[0] as u32, dims[1] as u32);
+        let mut at = [0u32; N];
+        for q in 0..N {
+            at[q] = base[0][q] + nx * (base[1][q] + ny * base[2][q]);
+        }
+        (at, w)
     }
 
     /// The trilinear interpolation of the three lattices at `x` (as `Stencil` per lattice).
@@ -237,6 +280,46 @@ pub fn gather8(data: &[f32], dims: [usize; 3], base: [usize; 3]) -> [f32; 8] {
     [a[0], a[1], b[0], b[1], c[0], c[1], d[0], d[1]]
 }
 
+/// `gather8` for `N` base nodes at once, given by index: `out[c][q]` is value `c` of
+/// lane `q`.
+#[inline(always)]
+pub fn gather8_lanes<const N: usize>(
+    data: &[f32],
+    dims: [usize; 3],
+    at: &[u32; N],
+) -> [[f32; N]; 8] {
+    let (sy, sz) = (dims[0], dims[0] * dims[1]);
+    let mut out = [[0.0; N]; 8];
+    for q in 0..N {
+        // One bounds check per lane: the 8 offsets lie within this slice.
+        let v = &data[at[q] as usize..][..sy + sz + 2];
+        let o = [0, 1, sy, sy + 1, sz, sz + 1, sy + sz, sy + sz + 1];
+        for c in 0..8 {
+            out[c][q] = v[o[c]];
+        }
+    }
+    out
+}
+
+/// `trilinear` of `N` lanes at once (`v` from `gather8_lanes`, `w` by axis and side):
+/// per lane the same products summed in the same order.
+#[inline(always)]
+pub fn trilinear_lanes<const N: usize>(v: &[[f32; N]; 8], w: &[[[f32; N]; 2]; 3]) -> [f32; N] {
+    let mut u = [0.0; N];
+    for dk in 0..2 {
+        for dj in 0..2 {
+            for di in 0..2 {
+                let c = di + 2 * dj + 4 * dk;
+                for q in 0..N {
+                    let wjk = w[1][dj][q] * w[2][dk][q];
+                    u[q] += w[0][di][q] * wjk * v[c][q];
+                }
+            }
+        }
+    }
+    u
+}
+
 /// Trilinear interpolation of `v` (from `gather8`) with weights `w`, summed in the order of
 /// the loops `dk, dj, di` as everywhere else (results are bit-identical to those loops).
 #[inline(always)]
@@ -298,6 +381,60 @@ mod tests {
                     let lanes = st.lanes(d);
                     assert_eq!([lanes[0][a], lanes[1][a]].map(f32::to_bits), bits(w)[d]);
                     assert_eq!(st.base_lanes(d)[a], base[d] as f32);
+                }
+            }
+        }
+    }
+
+    /// `lattice_stencils`, `gather8_lanes` and `trilinear_lanes`, 8 points at a time, give
+    /// the bits of `lattice_stencil`, `gather8` and `trilinear` point by point: inside, past
+    /// the walls, at `-0.0` and at NaN.
+    #[test]
+    fn lanes_are_the_scalar_stencil_and_interpolation() {
+        const N: usize = 8;
+        let n = [7, 5, 6];
+        let dx = 0.1f32;
+        let mut s = 3u64;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for a in 0..3 {
+            let mut dims = n;
+            dims[a] += 1;
+            let data: Vec<f32> = (0..dims.iter().product::<usize>())
+                .map(|_| next() - 0.5)
+                .collect();
+            let kernel = MacKernel::new(1.0 / dx, [0, 1, 2].map(|d| if d == a { dims } else { n }));
+            for _ in 0..2_000 {
+                let mut x = [[0.0; N]; 3];
+                for (d, x) in x.iter_mut().enumerate() {
+                    for v in x.iter_mut() {
+                        let r = next();
+                        *v = match (r * 1e4) as u32 % 7 {
+                            0 => -0.0,
+                            1 => f32::NAN,
+                            2 => (r - 0.5) * dx * (n[d] as f32 + 4.0),
+                            3 => ((r * 97.0) as usize % (n[d] + 1)) as f32 * dx,
+                            _ => r * dx * n[d] as f32,
+                        };
+                    }
+                }
+                let (at, w) = kernel.lattice_stencils(&x, a, dims);
+                let v = trilinear_lanes(&gather8_lanes(&data, dims, &at), &w);
+                for q in 0..N {
+                    let p = Vec3::new(x[0][q], x[1][q], x[2][q]);
+                    let (base, wq) = kernel.lattice_stencil(p, a);
+                    let want_at = base[0] + dims[0] * (base[1] + dims[1] * base[2]);
+                    assert_eq!(at[q] as usize, want_at, "{p:?} lattice {a}");
+                    for d in 0..3 {
+                        let got = [w[d][0][q], w[d][1][q]].map(f32::to_bits);
+                        assert_eq!(got, wq[d].map(f32::to_bits), "{p:?} lattice {a}");
+                    }
+                    let want = trilinear(&gather8(&data, dims, base), &wq);
+                    assert_eq!(v[q].to_bits(), want.to_bits(), "{p:?} lattice {a}");
                 }
             }
         }

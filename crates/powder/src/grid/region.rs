@@ -55,6 +55,28 @@ pub fn for_each_row_in<T: Send>(
     for_each_run_row(data, dims, r, |_, _| (r.lo[0], r.hi[0]), f);
 }
 
+/// Calls `f(k, plane_a, plane_b)` on each z plane `k` of `r` in two arrays of the layout
+/// of `dims` (the whole plane, not only `r`'s part), in parallel: for passes that batch
+/// their work across rows.
+pub fn for_each_plane2<A: Send, B: Send>(
+    a: &mut [A],
+    b: &mut [B],
+    dims: [usize; 3],
+    r: Region,
+    f: impl Fn(usize, &mut [A], &mut [B]) + Sync,
+) {
+    if r.is_empty() {
+        return;
+    }
+    let slab = dims[0] * dims[1];
+    let planes = r.lo[2] * slab..r.hi[2] * slab;
+    a[planes.clone()]
+        .par_chunks_mut(slab)
+        .zip(b[planes].par_chunks_mut(slab))
+        .enumerate()
+        .for_each(|(dk, (pa, pb))| f(r.lo[2] + dk, pa, pb));
+}
+
 /// As `for_each_in`, but in row `(j, k)` only `i` in `run(j, k)` (clipped to `r`).
 fn for_each_run<T: Send>(
     data: &mut [T],

@@ -618,3 +618,90 @@ fn velocity_on_face(vel: &[FaceField; 3], a: usize, f: [usize; 3]) -> Vec3 {
     }
     out
 }
+
+/// `advect_velocity` face by face, as it was before the lanes: per moving face of the
+/// band the step back and the range of its 8 values, then the step forward and the clamp.
+fn advect_velocity_reference(s: &mut SmogField, dt: f32) {
+    use crate::grid::kernel::{gather8, trilinear};
+    let src = s.vel.clone();
+    let (n, dx) = (s.n, s.dx);
+    let kernel = MacKernel::new(1.0 / dx, [src[0].dims, src[1].dims, src[2].dims]);
+    for a in 0..3 {
+        let (phi, dims) = (&src[a].data, src[a].dims);
+        let mut faces = Vec::new();
+        let r = s.region.faces(a);
+        for k in r.lo[2]..r.hi[2] {
+            for j in r.lo[1]..r.hi[1] {
+                let (lo, hi) = s.spans.row(Some(a), j, k);
+                for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
+                    let f = [i, j, k];
+                    let u = velocity_on_face(&src, a, f);
+                    if face_in_band(&s.band, n, a, f) && u != Vec3::ZERO {
+                        let x = (Vec3::new(i as f32, j as f32, k as f32) + face_offset(a)) * dx;
+                        faces.push((src[a].idx(i, j, k), x, u));
+                    }
+                }
+            }
+        }
+        let mut hat = phi.clone();
+        let mut bounds = vec![[0.0f32; 2]; phi.len()];
+        for &(i, x, u) in &faces {
+            let (base, w) = kernel.lattice_stencil(x - u * dt, a);
+            let around = gather8(phi, dims, base);
+            hat[i] = trilinear(&around, &w);
+            let (lo, hi) = around
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+                    (l.min(v), h.max(v))
+                });
+            bounds[i] = [lo, hi];
+        }
+        for &(i, x, u) in &faces {
+            let (base, w) = kernel.lattice_stencil(x + u * dt, a);
+            let again = trilinear(&gather8(&hat, dims, base), &w);
+            let corrected = hat[i] + 0.5 * (phi[i] - again);
+            let [lo, hi] = bounds[i];
+            s.vel[a].data[i] = if lo <= hi {
+                corrected.clamp(lo, hi)
+            } else {
+                corrected
+            };
+        }
+    }
+}
+
+/// `advect_velocity` by lanes gives the face-by-face bits: smog at the walls and away,
+/// velocities up to 1.5 cells a step, faces at rest, signed zeros and a NaN.
+#[test]
+fn velocity_advection_is_that_face_by_face() {
+    for (inset, seed) in [(0, 4), (5, 9), (9, 17), (0, 31)] {
+        let (_, mut base, dt) = random_smog(inset, seed);
+        if seed == 31 {
+            // Signed zeros, which min, max and clamp must treat as the reference does.
+            for (q, v) in base.vel[1].data.iter_mut().enumerate() {
+                if q % 3 == 0 {
+                    *v = -0.0;
+                }
+            }
+            for (q, v) in base.vel[0].data.iter_mut().enumerate() {
+                if q % 5 == 1 {
+                    *v = if q % 2 == 0 { 0.0 } else { -0.0 };
+                }
+            }
+            base.vel[2].data[200] = f32::NAN;
+        }
+        let (mut fast, mut slow) = (base.clone(), base.clone());
+        fast.advect_velocity(dt);
+        advect_velocity_reference(&mut slow, dt);
+        for a in 0..3 {
+            assert_ne!(fast.vel[a].data, base.vel[a].data, "lattice {a} unchanged");
+            for (i, (x, y)) in fast.vel[a].data.iter().zip(&slow.vel[a].data).enumerate() {
+                assert_eq!(
+                    x.to_bits(),
+                    y.to_bits(),
+                    "lattice {a}, face {i}, seed {seed}"
+                );
+            }
+        }
+    }
+}
