@@ -90,12 +90,16 @@ fn axis_stencils(s: Vec3A, hi: Vec3A) -> (Vec3A, Vec3A) {
     (b, Vec3A::ONE.min(Vec3A::ZERO.max(s - b)))
 }
 
-/// `axis_stencil` with the base as u32 (the same `as i32` conversion, which is what
-/// vectorises).
+/// `axis_stencil` with the base as u32, in float operations that vectorise (the
+/// saturating `as i32` took a third of the lanes' stencil).
 #[inline(always)]
 fn axis_stencil_u32(s: f32, hi: f32) -> (u32, f32) {
-    let b = s.max(0.0).min(hi) as i32;
-    (b as u32, (s - b as f32).clamp(0.0, 1.0))
+    let v = s.max(0.0).min(hi);
+    // `v as i32 as f32` on [0, 2^23): adding 2^23 rounds to an integer; a step down
+    // where it rounded up.
+    let r = (v + 8_388_608.0) - 8_388_608.0;
+    let b = if r > v { r - 1.0 } else { r };
+    (to_index(b) as u32, (s - b).clamp(0.0, 1.0))
 }
 
 /// An integer-valued f32 in [0, 2^23) as usize, without a float conversion: adding 2^23
