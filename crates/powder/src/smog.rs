@@ -10,7 +10,7 @@
 
 use crate::forces::FaceWinds;
 use crate::grid::kernel::{gather8_lanes, trilinear_lanes, MacKernel, Stencil};
-use crate::grid::region::{for_each_in, for_each_plane2, for_each_row_in, Region, RowSpans};
+use crate::grid::region::{for_each_plane2, for_each_row_in, Region, RowSpans};
 use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
 use glam::Vec3;
 use powder_pressure::{Cell, PoissonSolver, SolveStats};
@@ -275,16 +275,20 @@ impl SmogField {
             .into_par_iter()
             .map(|k| {
                 let mut b: Option<Region> = None;
-                for (l, &r) in rho[k * plane..(k + 1) * plane].iter().enumerate() {
-                    if r > QUIET_DENSITY {
-                        let (i, j) = (l % n[0], l / n[0]);
-                        let b = b.get_or_insert(Region {
-                            lo: [i, j, k],
-                            hi: [i + 1, j + 1, k + 1],
-                        });
-                        b.lo = [b.lo[0].min(i), b.lo[1].min(j), k];
-                        b.hi = [b.hi[0].max(i + 1), b.hi[1].max(j + 1), k + 1];
+                for (j, row) in rho[k * plane..(k + 1) * plane].chunks(n[0]).enumerate() {
+                    // Most rows are quiet: one test that vectorises, then the ends.
+                    let quiet = |r: &f64| *r <= QUIET_DENSITY || r.is_nan();
+                    if row.iter().fold(true, |q, r| q & quiet(r)) {
+                        continue;
                     }
+                    let lo = row.iter().position(|r| !quiet(r)).unwrap_or(0);
+                    let hi = row.iter().rposition(|r| !quiet(r)).unwrap_or(0) + 1;
+                    let b = b.get_or_insert(Region {
+                        lo: [lo, j, k],
+                        hi: [hi, j + 1, k + 1],
+                    });
+                    b.lo = [b.lo[0].min(lo), b.lo[1].min(j), k];
+                    b.hi = [b.hi[0].max(hi), b.hi[1].max(j + 1), k + 1];
                 }
                 b
             })
@@ -299,15 +303,18 @@ impl SmogField {
         }
         // Clear the old band, then fill the new one inside `grown`.
         let old = self.region;
-        for_each_in(&mut self.band, n, old, |_, _, b| *b = false);
+        for_each_row_in(&mut self.band, n, old, |_, _, row| row.fill(false));
         let Some(active) = active else {
             self.region = Region::default();
             self.spans.dilated(&self.band, self.region);
             return;
         };
         let grown = active.grown(BAND, n);
-        for_each_in(&mut self.band, n, grown, |c, _, b| {
-            *b = rho[c] > QUIET_DENSITY;
+        for_each_row_in(&mut self.band, n, grown, |c0, _, row| {
+            let rho = &rho[c0..][..row.len()];
+            row.iter_mut()
+                .zip(rho)
+                .for_each(|(b, &r)| *b = r > QUIET_DENSITY);
         });
         for a in 0..3 {
             let stride = [1, n[0], plane][a];
@@ -319,10 +326,13 @@ impl SmogField {
             };
             for_each_row_in(&mut self.band, n, grown, |c0, ijk, row| {
                 if a == 0 {
-                    let start = c0 - ijk[0];
-                    for (q, b) in row.iter_mut().enumerate() {
-                        let (lo, hi) = window(ijk[0] + q);
-                        *b = *b || prev[start + lo..=start + hi].contains(&true);
+                    // The row (all of `grown` along x) or-ed with itself shifted by up to
+                    // `BAND` either way.
+                    let p = &prev[c0..][..row.len()];
+                    for d in 1..=BAND.min(row.len().saturating_sub(1)) {
+                        let m = row.len() - d;
+                        row[..m].iter_mut().zip(&p[d..]).for_each(|(b, &o)| *b |= o);
+                        row[d..].iter_mut().zip(&p[..m]).for_each(|(b, &o)| *b |= o);
                     }
                 } else {
                     // The rows `BAND` either side along `a`, or-ed in whole.
@@ -411,13 +421,34 @@ impl SmogField {
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (band, n) = (&self.band, self.n);
+            let cs = cell_stride(n, a);
+            // `face_in_band_at` a row at a time: the cells above and below each face.
             for_each_row_in(&mut self.vel[a].data, dims, old.faces(a), |_, f0, row| {
-                let h0 = f0[0] + n[0] * (f0[1] + n[1] * f0[2]);
-                for (q, u) in row.iter_mut().enumerate() {
-                    let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
-                    if !face_in_band_at(band, n, a, fa, h) {
-                        *u = 0.0;
+                let h0 = cell_index(n, f0);
+                if a == 0 {
+                    let cells = &band[h0 - f0[0]..][..n[0]];
+                    for (q, u) in row.iter_mut().enumerate() {
+                        let i = f0[0] + q;
+                        if !((i < n[0] && cells[i]) || (i > 0 && cells[i - 1])) {
+                            *u = 0.0;
+                        }
                     }
+                    return;
+                }
+                let len = row.len();
+                let none = [false; 0];
+                let (above, below) = (f0[a] < n[a], f0[a] > 0);
+                let (hi, lo) = (
+                    if above { &band[h0..][..len] } else { &none[..] },
+                    if below {
+                        &band[h0 - cs..][..len]
+                    } else {
+                        &none[..]
+                    },
+                );
+                for (q, u) in row.iter_mut().enumerate() {
+                    let inside = (above && hi[q]) || (below && lo[q]);
+                    *u = if inside { *u } else { 0.0 };
                 }
             });
         }

@@ -2,6 +2,7 @@
 //! to the bit.
 
 use super::*;
+use crate::grid::region::nodes_of;
 
 /// `project` by rows gives the bits of the face-by-face reference: velocities and
 /// pressure, with walls and open sides, solids, sand and a partial band.
@@ -702,6 +703,78 @@ fn velocity_advection_is_that_face_by_face() {
                     "lattice {a}, face {i}, seed {seed}"
                 );
             }
+        }
+    }
+}
+
+/// The band cell by cell: within `BAND` cells (along each axis) of smog denser than
+/// `QUIET_DENSITY`, and the region its box grown by `BAND + 1`.
+fn band_reference(s: &SmogField) -> (Vec<bool>, Region) {
+    let n = s.n;
+    let dense: Vec<[usize; 3]> = (0..s.rho.len())
+        .filter(|&c| s.rho[c] > QUIET_DENSITY)
+        .map(|c| node_coords(n, c))
+        .collect();
+    let band = (0..s.rho.len())
+        .map(|c| {
+            let p = node_coords(n, c);
+            dense
+                .iter()
+                .any(|d| (0..3).all(|a| d[a].abs_diff(p[a]) <= BAND))
+        })
+        .collect();
+    let mut region = Region::default();
+    for d in &dense {
+        let one = Region {
+            lo: *d,
+            hi: d.map(|x| x + 1),
+        };
+        region = region.union(&one);
+    }
+    let region = if dense.is_empty() {
+        region
+    } else {
+        region.grown(BAND + 1, n)
+    };
+    (band, region)
+}
+
+/// `update_band` and `rest_outside_band` by rows give the band, region and faces at rest
+/// of the cell-by-cell and face-by-face references, as the smog moves (so that an old band
+/// is cleared) and when it is gone.
+#[test]
+fn band_and_rest_are_those_cell_by_cell() {
+    for (inset, seed) in [(0, 2), (5, 6), (9, 40)] {
+        let (_, mut s, _) = random_smog(inset, seed);
+        for step in 0..4 {
+            let (band, region) = band_reference(&s);
+            assert_eq!(s.band, band, "seed {seed}, step {step}");
+            assert_eq!(s.region, region, "seed {seed}, step {step}");
+            let mut want = s.vel.clone();
+            let (n, old) = (s.n, s.rested);
+            for (a, w) in want.iter_mut().enumerate() {
+                let r = old.faces(a);
+                for f in nodes_of(r).collect::<Vec<_>>() {
+                    if !face_in_band(&s.band, n, a, f) {
+                        let i = w.idx(f[0], f[1], f[2]);
+                        w.data[i] = 0.0;
+                    }
+                }
+            }
+            s.rest_outside_band();
+            for a in 0..3 {
+                let bits = |f: &FaceField| f.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&s.vel[a]), bits(&want[a]), "lattice {a}, step {step}");
+            }
+            // Move the smog: shift it along x, thin a part out, and at the end clear it.
+            let c = s.rho.len();
+            if step == 2 {
+                s.rho.iter_mut().for_each(|r| *r = 0.0);
+            } else {
+                s.rho.rotate_right(3 + step);
+                s.rho[..c / 3].iter_mut().for_each(|r| *r *= 1e-7);
+            }
+            s.update_band();
         }
     }
 }
