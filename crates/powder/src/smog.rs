@@ -59,6 +59,8 @@ pub struct SmogField {
     hat: Vec<f32>,
     /// Per face of that lattice, the range of the values its step back interpolated.
     bounds: Vec<[f32; 2]>,
+    /// Per z plane of that lattice, its moving faces in batches: found once for both steps.
+    kept: Vec<Vec<FaceBatch>>,
     /// One sweep's fluxes, in density units of the upwind cell, on the faces of its axis
     /// (the sweeps of the three axes take turns in it).
     flux: Vec<f64>,
@@ -88,6 +90,7 @@ impl SmogField {
             vel_src: [lattice(0), lattice(1), lattice(2)],
             hat: Vec::new(),
             bounds: Vec::new(),
+            kept: Vec::new(),
             open: grid.open,
             flux: vec![
                 0.0;
@@ -479,6 +482,7 @@ impl SmogField {
             std::mem::take(&mut self.hat),
             std::mem::take(&mut self.bounds),
         );
+        let mut kept = std::mem::take(&mut self.kept);
         let len = src.iter().map(|s| s.data.len()).max().unwrap_or(0);
         hat.resize(len, 0.0);
         bounds.resize(len, [0.0; 2]);
@@ -498,7 +502,10 @@ impl SmogField {
             let (hat, bounds) = (&mut hat[..phi.len()], &mut bounds[..phi.len()]);
             hat.par_iter_mut().zip(phi).for_each(|(h, p)| *h = *p);
             // The step back, and the range of the values it interpolated.
-            moving.each_batch(a, hat, bounds, |c, hat, bounds| {
+            if kept.len() < dims[2] {
+                kept.resize(dims[2], Vec::new());
+            }
+            moving.each_batch(a, hat, bounds, &mut kept, |c, hat, bounds| {
                 let (at, w) = kernel.lattice_stencils(&c.departure(dt, true), a, dims);
                 let around = gather8_lanes(phi, dims, &at);
                 let h = trilinear_lanes(&around, &w);
@@ -515,8 +522,7 @@ impl SmogField {
                 }
             });
             let (hat, bounds) = (&*hat, &*bounds);
-            let mut none = vec![(); phi.len()];
-            moving.each_batch(a, &mut self.vel[a].data, &mut none, |c, out, _| {
+            moving.each_kept(a, &mut self.vel[a].data, &mut kept, |c, out| {
                 let (at, w) = kernel.lattice_stencils(&c.departure(dt, false), a, dims);
                 let again = trilinear_lanes(&gather8_lanes(hat, dims, &at), &w);
                 for q in 0..c.len {
@@ -533,7 +539,7 @@ impl SmogField {
                 }
             });
         }
-        (self.hat, self.bounds) = (hat, bounds);
+        (self.hat, self.bounds, self.kept) = (hat, bounds, kept);
         self.vel_src = src;
     }
 
@@ -1313,18 +1319,25 @@ struct MovingFaces<'a> {
 impl MovingFaces<'_> {
     /// `visit(batch, out, aux)` on the moving faces of lattice `a`, `LANES` at a time (a
     /// batch spans rows), in parallel over z planes: `out` and `aux`, of the lattice's
-    /// layout, are cut to the batch's plane.
+    /// layout, are cut to the batch's plane. The batches of plane `k` are kept in
+    /// `kept[k]`, for `each_kept`.
     fn each_batch<B: Send>(
         &self,
         a: usize,
         out: &mut [f32],
         aux: &mut [B],
+        kept: &mut [Vec<FaceBatch>],
         visit: impl Fn(&FaceBatch, &mut [f32], &mut [B]) + Sync,
     ) {
         let (n, band, dx) = (self.n, self.band, self.dx);
         let (dims, off) = (self.vel[a].dims, face_offset(a));
         let r = self.region.faces(a);
-        for_each_plane2(out, aux, dims, r, |k, out, aux| {
+        let visit = |b: &FaceBatch, out: &mut [f32], aux: &mut [B], kept: &mut Vec<FaceBatch>| {
+            visit(b, out, aux);
+            kept.push(*b);
+        };
+        for_each_plane2(out, aux, kept, dims, r, |k, out, aux, kept| {
+            kept.clear();
             let mut batch = FaceBatch {
                 plane: k * dims[0] * dims[1],
                 len: 0,
@@ -1380,7 +1393,7 @@ impl MovingFaces<'_> {
                             whole.at[q] = at0 + q as u32;
                             whole.x[0][q] = ((i0 + q) as f32 + off.x) * dx;
                         }
-                        visit(&whole, out, aux);
+                        visit(&whole, out, aux, kept);
                         continue;
                     }
                     for q in (0..len).filter(|&q| moving[q]) {
@@ -1391,15 +1404,30 @@ impl MovingFaces<'_> {
                         [batch.u[0][l], batch.u[1][l], batch.u[2][l]] = [u[0][q], u[1][q], u[2][q]];
                         batch.len += 1;
                         if batch.len == LANES {
-                            visit(&batch, out, aux);
+                            visit(&batch, out, aux, kept);
                             batch.len = 0;
                         }
                     }
                 }
             }
             if batch.len > 0 {
-                visit(&batch, out, aux);
+                visit(&batch, out, aux, kept);
             }
+        });
+    }
+
+    /// `visit(batch, out)` again on the batches `each_batch` kept, in parallel over planes.
+    fn each_kept(
+        &self,
+        a: usize,
+        out: &mut [f32],
+        kept: &mut [Vec<FaceBatch>],
+        visit: impl Fn(&FaceBatch, &mut [f32]) + Sync,
+    ) {
+        let mut none = vec![(); out.len()];
+        let (dims, r) = (self.vel[a].dims, self.region.faces(a));
+        for_each_plane2(out, &mut none, kept, dims, r, |_, out, _, kept| {
+            kept.iter().for_each(|b| visit(b, out));
         });
     }
 }
@@ -1409,6 +1437,7 @@ const LANES: usize = ROW_CHUNK;
 
 /// Up to `LANES` faces of one z plane of a lattice, lane by lane. Lanes past `len` hold
 /// stale faces (or zeros): computed, not written.
+#[derive(Clone, Copy)]
 struct FaceBatch {
     /// Index of the plane's first face in the lattice.
     plane: usize,

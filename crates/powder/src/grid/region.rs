@@ -55,15 +55,16 @@ pub fn for_each_row_in<T: Send>(
     for_each_run_row(data, dims, r, |_, _| (r.lo[0], r.hi[0]), f);
 }
 
-/// Calls `f(k, plane_a, plane_b)` on each z plane `k` of `r` in two arrays of the layout
-/// of `dims` (the whole plane, not only `r`'s part), in parallel: for passes that batch
-/// their work across rows.
-pub fn for_each_plane2<A: Send, B: Send>(
+/// Calls `f(k, plane_a, plane_b, per_plane[k])` on each z plane `k` of `r` in two arrays
+/// of the layout of `dims` (the whole plane, not only `r`'s part), in parallel: for passes
+/// that batch their work across rows.
+pub fn for_each_plane2<A: Send, B: Send, C: Send>(
     a: &mut [A],
     b: &mut [B],
+    per_plane: &mut [C],
     dims: [usize; 3],
     r: Region,
-    f: impl Fn(usize, &mut [A], &mut [B]) + Sync,
+    f: impl Fn(usize, &mut [A], &mut [B], &mut C) + Sync,
 ) {
     if r.is_empty() {
         return;
@@ -73,8 +74,9 @@ pub fn for_each_plane2<A: Send, B: Send>(
     a[planes.clone()]
         .par_chunks_mut(slab)
         .zip(b[planes].par_chunks_mut(slab))
+        .zip(&mut per_plane[r.lo[2]..r.hi[2]])
         .enumerate()
-        .for_each(|(dk, (pa, pb))| f(r.lo[2] + dk, pa, pb));
+        .for_each(|(dk, ((pa, pb), c))| f(r.lo[2] + dk, pa, pb, c));
 }
 
 /// As `for_each_in`, but in row `(j, k)` only `i` in `run(j, k)` (clipped to `r`).
