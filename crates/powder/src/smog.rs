@@ -428,30 +428,44 @@ impl SmogField {
             // `face_in_band_at` a row at a time: the cells above and below each face.
             for_each_row_in(&mut self.vel[a].data, dims, old.faces(a), |_, f0, row| {
                 let h0 = cell_index(n, f0);
+                // Branch-free selects over whole runs, so that they vectorise.
+                let keep = |u: &mut f32, inside: bool| *u = if inside { *u } else { 0.0 };
                 if a == 0 {
                     let cells = &band[h0 - f0[0]..][..n[0]];
-                    for (q, u) in row.iter_mut().enumerate() {
-                        let i = f0[0] + q;
-                        if !((i < n[0] && cells[i]) || (i > 0 && cells[i - 1])) {
-                            *u = 0.0;
+                    // Faces 1..n_x lie between two cells; the first and last face, on one.
+                    let (i0, i1) = (f0[0], f0[0] + row.len());
+                    let (lo, hi) = (i0.max(1), i1.min(n[0]));
+                    if lo < hi {
+                        let (l, r) = (&cells[lo - 1..hi - 1], &cells[lo..hi]);
+                        let inner = &mut row[lo - i0..hi - i0];
+                        for ((u, &l), &r) in inner.iter_mut().zip(l).zip(r) {
+                            keep(u, l | r);
                         }
+                    }
+                    if i0 == 0 {
+                        keep(&mut row[0], cells[0]);
+                    }
+                    if i1 > n[0] {
+                        keep(&mut row[n[0] - i0], cells[n[0] - 1]);
                     }
                     return;
                 }
                 let len = row.len();
-                let none = [false; 0];
                 let (above, below) = (f0[a] < n[a], f0[a] > 0);
-                let (hi, lo) = (
-                    if above { &band[h0..][..len] } else { &none[..] },
-                    if below {
-                        &band[h0 - cs..][..len]
-                    } else {
-                        &none[..]
-                    },
-                );
-                for (q, u) in row.iter_mut().enumerate() {
-                    let inside = (above && hi[q]) || (below && lo[q]);
-                    *u = if inside { *u } else { 0.0 };
+                let cells = |h: usize| &band[h..][..len];
+                match (above, below) {
+                    (true, true) => {
+                        let (hi, lo) = (cells(h0), cells(h0 - cs));
+                        for ((u, &h), &l) in row.iter_mut().zip(hi).zip(lo) {
+                            keep(u, h | l);
+                        }
+                    }
+                    (true, false) => row.iter_mut().zip(cells(h0)).for_each(|(u, &h)| keep(u, h)),
+                    (false, true) => row
+                        .iter_mut()
+                        .zip(cells(h0 - cs))
+                        .for_each(|(u, &l)| keep(u, l)),
+                    (false, false) => row.fill(0.0),
                 }
             });
         }
