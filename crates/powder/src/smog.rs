@@ -9,8 +9,8 @@
 //! transitions rely on.
 
 use crate::forces::FaceWinds;
-use crate::grid::kernel::{gather8, trilinear, MacKernel, Stencil};
-use crate::grid::region::{for_each_in, for_each_row_in, Region, RowSpans};
+use crate::grid::kernel::{gather8_lanes, trilinear_lanes, MacKernel, Stencil};
+use crate::grid::region::{for_each_plane2, for_each_row_in, Region, RowSpans};
 use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
 use glam::Vec3;
 use powder_pressure::{Cell, PoissonSolver, SolveStats};
@@ -62,6 +62,8 @@ pub struct SmogField {
     hat: Vec<f32>,
     /// Per face of that lattice, the range of the values its step back interpolated.
     bounds: Vec<[f32; 2]>,
+    /// Per z plane of that lattice, its moving faces in batches: found once for both steps.
+    kept: Vec<Vec<FaceBatch>>,
     /// One sweep's fluxes, in density units of the upwind cell, on the faces of its axis
     /// (the sweeps of the three axes take turns in it).
     flux: Vec<f64>,
@@ -91,6 +93,7 @@ impl SmogField {
             vel_src: [lattice(0), lattice(1), lattice(2)],
             hat: Vec::new(),
             bounds: Vec::new(),
+            kept: Vec::new(),
             open: grid.open,
             flux: vec![
                 0.0;
@@ -278,16 +281,20 @@ impl SmogField {
             .into_par_iter()
             .map(|k| {
                 let mut b: Option<Region> = None;
-                for (l, &r) in rho[k * plane..(k + 1) * plane].iter().enumerate() {
-                    if r > QUIET_DENSITY {
-                        let (i, j) = (l % n[0], l / n[0]);
-                        let b = b.get_or_insert(Region {
-                            lo: [i, j, k],
-                            hi: [i + 1, j + 1, k + 1],
-                        });
-                        b.lo = [b.lo[0].min(i), b.lo[1].min(j), k];
-                        b.hi = [b.hi[0].max(i + 1), b.hi[1].max(j + 1), k + 1];
+                for (j, row) in rho[k * plane..(k + 1) * plane].chunks(n[0]).enumerate() {
+                    // Most rows are quiet: one test that vectorises, then the ends.
+                    let quiet = |r: &f64| *r <= QUIET_DENSITY || r.is_nan();
+                    if row.iter().fold(true, |q, r| q & quiet(r)) {
+                        continue;
                     }
+                    let lo = row.iter().position(|r| !quiet(r)).unwrap_or(0);
+                    let hi = row.iter().rposition(|r| !quiet(r)).unwrap_or(0) + 1;
+                    let b = b.get_or_insert(Region {
+                        lo: [lo, j, k],
+                        hi: [hi, j + 1, k + 1],
+                    });
+                    b.lo = [b.lo[0].min(lo), b.lo[1].min(j), k];
+                    b.hi = [b.hi[0].max(hi), b.hi[1].max(j + 1), k + 1];
                 }
                 b
             })
@@ -302,15 +309,18 @@ impl SmogField {
         }
         // Clear the old band, then fill the new one inside `grown`.
         let old = self.region;
-        for_each_in(&mut self.band, n, old, |_, _, b| *b = false);
+        for_each_row_in(&mut self.band, n, old, |_, _, row| row.fill(false));
         let Some(active) = active else {
             self.region = Region::default();
             self.spans.dilated(&self.band, self.region);
             return;
         };
         let grown = active.grown(BAND, n);
-        for_each_in(&mut self.band, n, grown, |c, _, b| {
-            *b = rho[c] > QUIET_DENSITY;
+        for_each_row_in(&mut self.band, n, grown, |c0, _, row| {
+            let rho = &rho[c0..][..row.len()];
+            row.iter_mut()
+                .zip(rho)
+                .for_each(|(b, &r)| *b = r > QUIET_DENSITY);
         });
         for a in 0..3 {
             let stride = [1, n[0], plane][a];
@@ -322,10 +332,13 @@ impl SmogField {
             };
             for_each_row_in(&mut self.band, n, grown, |c0, ijk, row| {
                 if a == 0 {
-                    let start = c0 - ijk[0];
-                    for (q, b) in row.iter_mut().enumerate() {
-                        let (lo, hi) = window(ijk[0] + q);
-                        *b = *b || prev[start + lo..=start + hi].contains(&true);
+                    // The row (all of `grown` along x) or-ed with itself shifted by up to
+                    // `BAND` either way.
+                    let p = &prev[c0..][..row.len()];
+                    for d in 1..=BAND.min(row.len().saturating_sub(1)) {
+                        let m = row.len() - d;
+                        row[..m].iter_mut().zip(&p[d..]).for_each(|(b, &o)| *b |= o);
+                        row[d..].iter_mut().zip(&p[..m]).for_each(|(b, &o)| *b |= o);
                     }
                 } else {
                     // The rows `BAND` either side along `a`, or-ed in whole.
@@ -414,13 +427,48 @@ impl SmogField {
         for a in 0..3 {
             let dims = self.vel[a].dims;
             let (band, n) = (&self.band, self.n);
+            let cs = cell_stride(n, a);
+            // `face_in_band_at` a row at a time: the cells above and below each face.
             for_each_row_in(&mut self.vel[a].data, dims, old.faces(a), |_, f0, row| {
-                let h0 = f0[0] + n[0] * (f0[1] + n[1] * f0[2]);
-                for (q, u) in row.iter_mut().enumerate() {
-                    let (fa, h) = (f0[a] + if a == 0 { q } else { 0 }, h0 + q);
-                    if !face_in_band_at(band, n, a, fa, h) {
-                        *u = 0.0;
+                let h0 = cell_index(n, f0);
+                // Branch-free selects over whole runs, so that they vectorise.
+                let keep = |u: &mut f32, inside: bool| *u = if inside { *u } else { 0.0 };
+                if a == 0 {
+                    let cells = &band[h0 - f0[0]..][..n[0]];
+                    // Faces 1..n_x lie between two cells; the first and last face, on one.
+                    let (i0, i1) = (f0[0], f0[0] + row.len());
+                    let (lo, hi) = (i0.max(1), i1.min(n[0]));
+                    if lo < hi {
+                        let (l, r) = (&cells[lo - 1..hi - 1], &cells[lo..hi]);
+                        let inner = &mut row[lo - i0..hi - i0];
+                        for ((u, &l), &r) in inner.iter_mut().zip(l).zip(r) {
+                            keep(u, l | r);
+                        }
                     }
+                    if i0 == 0 {
+                        keep(&mut row[0], cells[0]);
+                    }
+                    if i1 > n[0] {
+                        keep(&mut row[n[0] - i0], cells[n[0] - 1]);
+                    }
+                    return;
+                }
+                let len = row.len();
+                let (above, below) = (f0[a] < n[a], f0[a] > 0);
+                let cells = |h: usize| &band[h..][..len];
+                match (above, below) {
+                    (true, true) => {
+                        let (hi, lo) = (cells(h0), cells(h0 - cs));
+                        for ((u, &h), &l) in row.iter_mut().zip(hi).zip(lo) {
+                            keep(u, h | l);
+                        }
+                    }
+                    (true, false) => row.iter_mut().zip(cells(h0)).for_each(|(u, &h)| keep(u, h)),
+                    (false, true) => row
+                        .iter_mut()
+                        .zip(cells(h0 - cs))
+                        .for_each(|(u, &l)| keep(u, l)),
+                    (false, false) => row.fill(0.0),
                 }
             });
         }
@@ -451,6 +499,7 @@ impl SmogField {
             std::mem::take(&mut self.hat),
             std::mem::take(&mut self.bounds),
         );
+        let mut kept = std::mem::take(&mut self.kept);
         let len = src.iter().map(|s| s.data.len()).max().unwrap_or(0);
         hat.resize(len, 0.0);
         bounds.resize(len, [0.0; 2]);
@@ -463,38 +512,51 @@ impl SmogField {
             region: self.region,
             dx,
         };
+        // Lane indices are u32 (`MacKernel::lattice_stencils`).
+        assert!(len < u32::MAX as usize, "lattice of {len} faces");
         for a in 0..3 {
             let (phi, dims) = (&src[a].data, src[a].dims);
-            let stencil = |x: Vec3| kernel.lattice_stencil(x, a);
             let (hat, bounds) = (&mut hat[..phi.len()], &mut bounds[..phi.len()]);
             hat.par_iter_mut().zip(phi).for_each(|(h, p)| *h = *p);
             // The step back, and the range of the values it interpolated.
-            moving.each2(a, hat, bounds, |_, x, u, h, b| {
-                let (base, w) = stencil(x - u * dt);
-                let around = gather8(phi, dims, base);
-                *h = trilinear(&around, &w);
-                let (lo, hi) = around
-                    .iter()
-                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
-                        (l.min(v), h.max(v))
-                    });
-                *b = [lo, hi];
+            if kept.len() < dims[2] {
+                kept.resize(dims[2], Vec::new());
+            }
+            moving.each_batch(a, hat, bounds, &mut kept, |c, hat, bounds| {
+                let (at, w) = kernel.lattice_stencils(&c.departure(dt, true), a, dims);
+                let around = gather8_lanes(phi, dims, &at);
+                let h = trilinear_lanes(&around, &w);
+                let (mut lo, mut hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
+                for v in &around {
+                    for q in 0..LANES {
+                        (lo[q], hi[q]) = (lo[q].min(v[q]), hi[q].max(v[q]));
+                    }
+                }
+                for q in 0..c.len {
+                    let l = c.at[q] as usize;
+                    hat[l] = h[q];
+                    bounds[l] = [lo[q], hi[q]];
+                }
             });
             let (hat, bounds) = (&*hat, &*bounds);
-            moving.each(a, &mut self.vel[a].data, |i, x, u, o| {
-                let (base, w) = stencil(x + u * dt);
-                let again = trilinear(&gather8(hat, dims, base), &w);
-                let corrected = hat[i] + 0.5 * (phi[i] - again);
-                let [lo, hi] = bounds[i];
-                // `lo > hi` only when the samples are NaN: leave that to the step's check.
-                *o = if lo <= hi {
-                    corrected.clamp(lo, hi)
-                } else {
-                    corrected
-                };
+            moving.each_kept(a, &mut self.vel[a].data, &mut kept, |c, out| {
+                let (at, w) = kernel.lattice_stencils(&c.departure(dt, false), a, dims);
+                let again = trilinear_lanes(&gather8_lanes(hat, dims, &at), &w);
+                for q in 0..c.len {
+                    let l = c.at[q] as usize;
+                    let i = c.plane + l;
+                    let corrected = hat[i] + 0.5 * (phi[i] - again[q]);
+                    let [lo, hi] = bounds[i];
+                    // `lo > hi` only when the samples are NaN: leave that to the step's check.
+                    out[l] = if lo <= hi {
+                        corrected.clamp(lo, hi)
+                    } else {
+                        corrected
+                    };
+                }
             });
         }
-        (self.hat, self.bounds) = (hat, bounds);
+        (self.hat, self.bounds, self.kept) = (hat, bounds, kept);
         self.vel_src = src;
     }
 
@@ -1327,54 +1389,153 @@ struct MovingFaces<'a> {
 }
 
 impl MovingFaces<'_> {
-    /// `visit(index, position, velocity, out[index])` on each such face of lattice `a`, in
-    /// parallel; `out` has the lattice's layout.
-    fn each(&self, a: usize, out: &mut [f32], visit: impl Fn(usize, Vec3, Vec3, &mut f32) + Sync) {
-        let mut none = vec![(); out.len()];
-        self.each2(a, out, &mut none, |i, x, u, o, _| visit(i, x, u, o));
-    }
-
-    /// As `each`, on two arrays of the lattice's layout at once.
-    fn each2<B: Send>(
+    /// `visit(batch, out, aux)` on the moving faces of lattice `a`, `LANES` at a time (a
+    /// batch spans rows), in parallel over z planes: `out` and `aux`, of the lattice's
+    /// layout, are cut to the batch's plane. The batches of plane `k` are kept in
+    /// `kept[k]`, for `each_kept`.
+    fn each_batch<B: Send>(
         &self,
         a: usize,
         out: &mut [f32],
         aux: &mut [B],
-        visit: impl Fn(usize, Vec3, Vec3, &mut f32, &mut B) + Sync,
+        kept: &mut [Vec<FaceBatch>],
+        visit: impl Fn(&FaceBatch, &mut [f32], &mut [B]) + Sync,
     ) {
         let (n, band, dx) = (self.n, self.band, self.dx);
         let (dims, off) = (self.vel[a].dims, face_offset(a));
-        let faces = self.region.faces(a);
-        self.spans
-            .for_each_row2(out, aux, Some(a), dims, faces, |idx0, f0, row, aux| {
-                let h0 = cell_index(n, f0);
-                let mut u = [[0.0; ROW_CHUNK]; 3];
-                for (c, (row, aux)) in row
-                    .chunks_mut(ROW_CHUNK)
-                    .zip(aux.chunks_mut(ROW_CHUNK))
-                    .enumerate()
-                {
-                    let q0 = c * ROW_CHUNK;
-                    velocities_along_row(
-                        self.vel,
-                        a,
-                        [f0[0] + q0, f0[1], f0[2]],
-                        &mut u,
-                        row.len(),
-                    );
-                    for (q, (o, b)) in row.iter_mut().zip(aux).enumerate() {
-                        let (f, h) = ([f0[0] + q0 + q, f0[1], f0[2]], h0 + q0 + q);
-                        if !face_in_band_at(band, n, a, f[a], h) {
-                            continue;
+        let r = self.region.faces(a);
+        let visit = |b: &FaceBatch, out: &mut [f32], aux: &mut [B], kept: &mut Vec<FaceBatch>| {
+            visit(b, out, aux);
+            kept.push(*b);
+        };
+        for_each_plane2(out, aux, kept, dims, r, |k, out, aux, kept| {
+            kept.clear();
+            let mut batch = FaceBatch {
+                plane: k * dims[0] * dims[1],
+                len: 0,
+                at: [0; LANES],
+                x: [[0.0; LANES]; 3],
+                u: [[0.0; LANES]; 3],
+            };
+            // Whole chunks of moving faces go as they are; the rest gather in `batch`.
+            let mut whole = FaceBatch {
+                len: LANES,
+                ..batch
+            };
+            let cs = cell_stride(n, a);
+            for j in r.lo[1]..r.hi[1] {
+                let (lo, hi) = self.spans.row(Some(a), j, k);
+                let (lo, hi) = (lo.max(r.lo[0]), hi.min(r.hi[0]));
+                let (xj, xk) = ((j as f32 + off.y) * dx, (k as f32 + off.z) * dx);
+                whole.x[1] = [xj; LANES];
+                whole.x[2] = [xk; LANES];
+                for i0 in (lo..hi).step_by(ROW_CHUNK) {
+                    let len = ROW_CHUNK.min(hi - i0);
+                    let u = &mut whole.u;
+                    velocities_along_row(self.vel, a, [i0, j, k], u, len);
+                    let h0 = cell_index(n, [i0, j, k]);
+                    // `face_in_band_at` lane by lane: the cells above and below each face.
+                    let mut moving = [false; ROW_CHUNK];
+                    let fa = [i0, j, k][a];
+                    if a == 0 {
+                        for (q, m) in moving[..len].iter_mut().enumerate() {
+                            let i = i0 + q;
+                            *m = (i < n[0] && band[h0 + q]) || (i > 0 && band[h0 + q - 1]);
                         }
-                        let u = Vec3::new(u[0][q], u[1][q], u[2][q]);
-                        if u != Vec3::ZERO {
-                            let x = (Vec3::new(f[0] as f32, f[1] as f32, f[2] as f32) + off) * dx;
-                            visit(idx0 + q0 + q, x, u, o, b);
+                    } else {
+                        if fa < n[a] {
+                            moving[..len].copy_from_slice(&band[h0..][..len]);
+                        }
+                        if fa > 0 {
+                            let below = &band[h0 - cs..][..len];
+                            moving[..len]
+                                .iter_mut()
+                                .zip(below)
+                                .for_each(|(m, &b)| *m |= b);
+                        }
+                    }
+                    let mut count = 0;
+                    for (q, m) in moving.iter_mut().enumerate() {
+                        *m &= u[0][q] != 0.0 || u[1][q] != 0.0 || u[2][q] != 0.0;
+                        count += usize::from(*m);
+                    }
+                    if count == LANES {
+                        let at0 = (i0 + dims[0] * j) as u32;
+                        for q in 0..LANES {
+                            whole.at[q] = at0 + q as u32;
+                            whole.x[0][q] = ((i0 + q) as f32 + off.x) * dx;
+                        }
+                        visit(&whole, out, aux, kept);
+                        continue;
+                    }
+                    for q in (0..len).filter(|&q| moving[q]) {
+                        let (i, l) = (i0 + q, batch.len);
+                        batch.at[l] = (i + dims[0] * j) as u32;
+                        [batch.x[0][l], batch.x[1][l], batch.x[2][l]] =
+                            [(i as f32 + off.x) * dx, xj, xk];
+                        [batch.u[0][l], batch.u[1][l], batch.u[2][l]] = [u[0][q], u[1][q], u[2][q]];
+                        batch.len += 1;
+                        if batch.len == LANES {
+                            visit(&batch, out, aux, kept);
+                            batch.len = 0;
                         }
                     }
                 }
-            });
+            }
+            if batch.len > 0 {
+                visit(&batch, out, aux, kept);
+            }
+        });
+    }
+
+    /// `visit(batch, out)` again on the batches `each_batch` kept, in parallel over planes.
+    fn each_kept(
+        &self,
+        a: usize,
+        out: &mut [f32],
+        kept: &mut [Vec<FaceBatch>],
+        visit: impl Fn(&FaceBatch, &mut [f32]) + Sync,
+    ) {
+        let mut none = vec![(); out.len()];
+        let (dims, r) = (self.vel[a].dims, self.region.faces(a));
+        for_each_plane2(out, &mut none, kept, dims, r, |_, out, _, kept| {
+            kept.iter().for_each(|b| visit(b, out));
+        });
+    }
+}
+
+/// Faces per batch of `MovingFaces::each_batch`: a chunk of `velocities_along_row`.
+const LANES: usize = ROW_CHUNK;
+
+/// Up to `LANES` faces of one z plane of a lattice, lane by lane. Lanes past `len` hold
+/// stale faces (or zeros): computed, not written.
+#[derive(Clone, Copy)]
+struct FaceBatch {
+    /// Index of the plane's first face in the lattice.
+    plane: usize,
+    len: usize,
+    /// Index of each face in its plane.
+    at: [u32; LANES],
+    /// Position, m, and velocity of each face, by component.
+    x: [[f32; LANES]; 3],
+    u: [[f32; LANES]; 3],
+}
+
+impl FaceBatch {
+    /// `x - u * dt` (`back`) or `x + u * dt` per lane, as `Vec3` computes them.
+    #[inline(always)]
+    fn departure(&self, dt: f32, back: bool) -> [[f32; LANES]; 3] {
+        let mut p = self.x;
+        for (p, (x, u)) in p.iter_mut().zip(self.x.iter().zip(&self.u)) {
+            for q in 0..LANES {
+                p[q] = if back {
+                    x[q] - u[q] * dt
+                } else {
+                    x[q] + u[q] * dt
+                };
+            }
+        }
+        p
     }
 }
 
@@ -1402,6 +1563,16 @@ fn velocities_along_row(
             // Along the row the x neighbours shift with the face: clamped at the two ends.
             let top = d[0] - 1;
             let row0 = d[0] * (f[1] + d[1] * f[2]);
+            if f[0] >= 1 && f[0] + len <= top {
+                // Away from the ends the x neighbours are `i - 1` and `i`: two runs.
+                let r = |i: usize| &data[i..][..len];
+                let i0 = row0 + f[0] - 1;
+                let (p, q, s, t) = (r(i0), r(i0 + sb), r(i0 + 1), r(i0 + 1 + sb));
+                for (m, o) in out[b][..len].iter_mut().enumerate() {
+                    *o = 0.25 * (0.0 + p[m] + q[m] + s[m] + t[m]);
+                }
+                continue;
+            }
             for (q, o) in out[b][..len].iter_mut().enumerate() {
                 let i = f[0] + q;
                 let (lo, hi) = (i.saturating_sub(1).min(top), i.min(top));

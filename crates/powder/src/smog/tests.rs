@@ -2,6 +2,7 @@
 //! to the bit.
 
 use super::*;
+use crate::grid::region::nodes_of;
 
 /// `project` by rows gives the bits of the face-by-face reference: velocities and
 /// pressure, with walls and open sides, solids, sand and a partial band.
@@ -700,4 +701,162 @@ fn a_moving_solid_pushes_the_smog() {
     still.project(&g_still, &mut solver(), 1e-8, 200);
     let ahead = still.vel[0].data[still.vel[0].idx(11, 6, 6)];
     assert!(ahead.abs() < 1e-6, "{ahead}");
+
+/// `advect_velocity` face by face, as it was before the lanes: per moving face of the
+/// band the step back and the range of its 8 values, then the step forward and the clamp.
+fn advect_velocity_reference(s: &mut SmogField, dt: f32) {
+    use crate::grid::kernel::{gather8, trilinear};
+    let src = s.vel.clone();
+    let (n, dx) = (s.n, s.dx);
+    let kernel = MacKernel::new(1.0 / dx, [src[0].dims, src[1].dims, src[2].dims]);
+    for a in 0..3 {
+        let (phi, dims) = (&src[a].data, src[a].dims);
+        let mut faces = Vec::new();
+        let r = s.region.faces(a);
+        for k in r.lo[2]..r.hi[2] {
+            for j in r.lo[1]..r.hi[1] {
+                let (lo, hi) = s.spans.row(Some(a), j, k);
+                for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
+                    let f = [i, j, k];
+                    let u = velocity_on_face(&src, a, f);
+                    if face_in_band(&s.band, n, a, f) && u != Vec3::ZERO {
+                        let x = (Vec3::new(i as f32, j as f32, k as f32) + face_offset(a)) * dx;
+                        faces.push((src[a].idx(i, j, k), x, u));
+                    }
+                }
+            }
+        }
+        let mut hat = phi.clone();
+        let mut bounds = vec![[0.0f32; 2]; phi.len()];
+        for &(i, x, u) in &faces {
+            let (base, w) = kernel.lattice_stencil(x - u * dt, a);
+            let around = gather8(phi, dims, base);
+            hat[i] = trilinear(&around, &w);
+            let (lo, hi) = around
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+                    (l.min(v), h.max(v))
+                });
+            bounds[i] = [lo, hi];
+        }
+        for &(i, x, u) in &faces {
+            let (base, w) = kernel.lattice_stencil(x + u * dt, a);
+            let again = trilinear(&gather8(&hat, dims, base), &w);
+            let corrected = hat[i] + 0.5 * (phi[i] - again);
+            let [lo, hi] = bounds[i];
+            s.vel[a].data[i] = if lo <= hi {
+                corrected.clamp(lo, hi)
+            } else {
+                corrected
+            };
+        }
+    }
+}
+
+/// `advect_velocity` by lanes gives the face-by-face bits: smog at the walls and away,
+/// velocities up to 1.5 cells a step, faces at rest, signed zeros and a NaN.
+#[test]
+fn velocity_advection_is_that_face_by_face() {
+    for (inset, seed) in [(0, 4), (5, 9), (9, 17), (0, 31)] {
+        let (_, mut base, dt) = random_smog(inset, seed);
+        if seed == 31 {
+            // Signed zeros, which min, max and clamp must treat as the reference does.
+            for (q, v) in base.vel[1].data.iter_mut().enumerate() {
+                if q % 3 == 0 {
+                    *v = -0.0;
+                }
+            }
+            for (q, v) in base.vel[0].data.iter_mut().enumerate() {
+                if q % 5 == 1 {
+                    *v = if q % 2 == 0 { 0.0 } else { -0.0 };
+                }
+            }
+            base.vel[2].data[200] = f32::NAN;
+        }
+        let (mut fast, mut slow) = (base.clone(), base.clone());
+        fast.advect_velocity(dt);
+        advect_velocity_reference(&mut slow, dt);
+        for a in 0..3 {
+            assert_ne!(fast.vel[a].data, base.vel[a].data, "lattice {a} unchanged");
+            for (i, (x, y)) in fast.vel[a].data.iter().zip(&slow.vel[a].data).enumerate() {
+                assert_eq!(
+                    x.to_bits(),
+                    y.to_bits(),
+                    "lattice {a}, face {i}, seed {seed}"
+                );
+            }
+        }
+    }
+}
+
+/// The band cell by cell: within `BAND` cells (along each axis) of smog denser than
+/// `QUIET_DENSITY`, and the region its box grown by `BAND + 1`.
+fn band_reference(s: &SmogField) -> (Vec<bool>, Region) {
+    let n = s.n;
+    let dense: Vec<[usize; 3]> = (0..s.rho.len())
+        .filter(|&c| s.rho[c] > QUIET_DENSITY)
+        .map(|c| node_coords(n, c))
+        .collect();
+    let band = (0..s.rho.len())
+        .map(|c| {
+            let p = node_coords(n, c);
+            dense
+                .iter()
+                .any(|d| (0..3).all(|a| d[a].abs_diff(p[a]) <= BAND))
+        })
+        .collect();
+    let mut region = Region::default();
+    for d in &dense {
+        let one = Region {
+            lo: *d,
+            hi: d.map(|x| x + 1),
+        };
+        region = region.union(&one);
+    }
+    let region = if dense.is_empty() {
+        region
+    } else {
+        region.grown(BAND + 1, n)
+    };
+    (band, region)
+}
+
+/// `update_band` and `rest_outside_band` by rows give the band, region and faces at rest
+/// of the cell-by-cell and face-by-face references, as the smog moves (so that an old band
+/// is cleared) and when it is gone.
+#[test]
+fn band_and_rest_are_those_cell_by_cell() {
+    for (inset, seed) in [(0, 2), (5, 6), (9, 40)] {
+        let (_, mut s, _) = random_smog(inset, seed);
+        for step in 0..4 {
+            let (band, region) = band_reference(&s);
+            assert_eq!(s.band, band, "seed {seed}, step {step}");
+            assert_eq!(s.region, region, "seed {seed}, step {step}");
+            let mut want = s.vel.clone();
+            let (n, old) = (s.n, s.rested);
+            for (a, w) in want.iter_mut().enumerate() {
+                let r = old.faces(a);
+                for f in nodes_of(r).collect::<Vec<_>>() {
+                    if !face_in_band(&s.band, n, a, f) {
+                        let i = w.idx(f[0], f[1], f[2]);
+                        w.data[i] = 0.0;
+                    }
+                }
+            }
+            s.rest_outside_band();
+            for a in 0..3 {
+                let bits = |f: &FaceField| f.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&s.vel[a]), bits(&want[a]), "lattice {a}, step {step}");
+            }
+            // Move the smog: shift it along x, thin a part out, and at the end clear it.
+            let c = s.rho.len();
+            if step == 2 {
+                s.rho.iter_mut().for_each(|r| *r = 0.0);
+            } else {
+                s.rho.rotate_right(3 + step);
+                s.rho[..c / 3].iter_mut().for_each(|r| *r *= 1e-7);
+            }
+            s.update_band();
+        }
+    }
 }
