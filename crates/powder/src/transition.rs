@@ -5,7 +5,7 @@
 //! Decisions are made in parallel from a snapshot; the changes to the particle store are
 //! applied afterwards in particle order, so the result does not depend on thread count.
 
-use crate::grid::kernel::MacKernel;
+use crate::grid::kernel::{MacKernel, MacStencil};
 use crate::grid::{Label, MacGrid};
 use crate::params::{Material, Transition};
 use crate::particles::{Kind, Particles};
@@ -120,31 +120,52 @@ fn cell_at_surface(grid: &MacGrid, c: usize) -> bool {
 /// Eq. 15 and the rule table of DESIGN §2.9: each particle's fate. The neighbourhood's
 /// mean velocity is the grid's velocity before projection at the particle (`vel_old`,
 /// the mass-weighted average the transfer made).
+///
+/// Most particles are slow in still grid: a bound on `|v - mean|` from the largest
+/// `vel_old` around the particle's cell (shared by the cell's particles, which are sorted
+/// by cell) settles them without the interpolation; the rest take the same test as ever.
 pub fn decide(particles: &Particles, grid: &MacGrid, t: &Transition, grain_mass: f32) -> Vec<Fate> {
     let vel = &grid.vel_old;
     let kernel = MacKernel::new(1.0 / grid.dx, [vel[0].dims, vel[1].dims, vel[2].dims]);
-    particles
-        .x
-        .par_iter()
-        .zip(particles.v.par_iter())
-        .zip(particles.m.par_iter().zip(particles.kind.par_iter()))
-        // Particles are sorted by cell: remember the last cell's surface test (a pure
-        // memo, so the result does not depend on how rayon splits the work).
-        .map_init(
-            || (usize::MAX, false),
-            |memo, ((&x, &v), (&m, &kind))| {
+    let p = particles;
+    let mut fates = vec![Fate::Stays; p.len()];
+    // In plain loops over chunks: rayon's per-item closure was not inlined. Both memos are
+    // pure (the last cell's surface test and speed bound), so the chunks cannot change
+    // the result.
+    fates
+        .par_chunks_mut(DECIDE_CHUNK)
+        .enumerate()
+        .for_each(|(chunk, fates)| {
+            let (mut memo, mut near) = ((usize::MAX, false), NearBound::default());
+            let first = chunk * DECIDE_CHUNK;
+            let range = first..first + fates.len();
+            let (x, v, m, kind) = (
+                &p.x[range.clone()],
+                &p.v[range.clone()],
+                &p.m[range.clone()],
+                &p.kind[range],
+            );
+            for (q, fate) in fates.iter_mut().enumerate() {
+                let (x, v, m, kind) = (x[q], v[q], m[q], kind[q]);
                 let scale = size_scale(t, m, grain_mass);
                 let speed = v.length();
                 // A fast particle moves on whatever its relative velocity.
                 if speed < t.u_max * scale {
+                    // No bound settles a particle as fast as `u_rel` itself.
+                    if speed < t.u_rel * scale
+                        && near.settles(grid, grid.cell_of(x), speed, t.u_rel * scale)
+                    {
+                        debug_assert!(near.covers(&kernel.stencil(x)), "{x}");
+                        continue;
+                    }
                     let mean = kernel.interpolate(vel, x);
                     if (v - mean).length() < t.u_rel * scale {
-                        return Fate::Stays;
+                        continue;
                     }
                 }
                 let c = grid.cell_of(x);
                 if memo.0 != c {
-                    *memo = (c, cell_at_surface(grid, c));
+                    memo = (c, cell_at_surface(grid, c));
                 }
                 let surface = memo.1;
                 let split = || {
@@ -153,14 +174,170 @@ pub fn decide(particles: &Particles, grid: &MacGrid, t: &Transition, grain_mass:
                         .clamp(2.0, t.split_max.max(2) as f32);
                     Fate::Split(n as u32)
                 };
-                match (kind, surface) {
+                *fate = match (kind, surface) {
                     (_, true) if t.smog => Fate::ToSmog,
                     (Kind::Grain, _) if t.split => split(),
                     _ => Fate::Stays,
+                };
+            }
+        });
+    fates
+}
+
+/// Particles per task of `decide`.
+const DECIDE_CHUNK: usize = 4096;
+
+/// Columns of the row bound at a time, at most: a row is filled in a few goes as the
+/// sorted particles walk along it, 4 columns first and twice as many each time after, so
+/// that a sparse row costs little.
+const SPAN: usize = 32;
+
+/// A bound on `|mean|` for the particles of one cell `(i, j, k)`: the norm of the three
+/// lattices' largest `|u|` over the faces their stencils can reach. A particle's stencil
+/// has node base `(i, j, k)` (`cell_of` is its arithmetic) and cell-centred base `i - 1`
+/// or `i` along x (`fl(s - 0.5)` lies in `[i - 0.5, s]`), clamped alike: lattice `d`
+/// takes nodes `i..=i + 1` along `d` and centres `i - 1..=i + 1` along the others.
+///
+/// Per lattice, the largest `|u|` over each x column of the box of row `(j, k)` is kept
+/// for `SPAN` columns from `x0`, filled a row slice at a time.
+#[derive(Clone, Debug)]
+struct NearBound {
+    cell: usize,
+    coords: [usize; 3],
+    /// Cells per axis.
+    n: [usize; 3],
+    /// NaN when any face is NaN, so that no bound settles anything.
+    norm: f32,
+    /// The row `j + n[1] k` whose columns are held, from x `x0`, `len` per lattice.
+    row: usize,
+    x0: usize,
+    len: [usize; 3],
+    /// Columns of the last fill.
+    span: usize,
+    /// As the bits of `|u|`: ordered as the values, and NaN above infinity.
+    columns: [[u32; SPAN]; 3],
+}
+
+impl Default for NearBound {
+    fn default() -> Self {
+        Self {
+            cell: usize::MAX,
+            coords: [usize::MAX; 3],
+            n: [1; 3],
+            norm: f32::NAN,
+            row: usize::MAX,
+            x0: 0,
+            len: [0; 3],
+            span: 0,
+            columns: [[0; SPAN]; 3],
+        }
+    }
+}
+
+impl NearBound {
+    /// Whether `|v - mean| < limit` for certain, `mean` the interpolation of `vel_old` at a
+    /// particle of cell `c` and `speed` the computed `|v|`: `|v - mean| <= |v| + |mean|`,
+    /// each lattice's interpolation is at most its largest `|u|` (weights in [0, 1] summing
+    /// to 1), and the margin covers the rounding of both sides many times over.
+    #[inline(always)]
+    fn settles(&mut self, grid: &MacGrid, c: usize, speed: f32, limit: f32) -> bool {
+        if c != self.cell {
+            self.update(grid, c);
+        }
+        (speed + self.norm) * (1.0 + 1e-4) + 1e-30 < limit
+    }
+
+    /// The box of `update` holds the stencil `st` (for the debug check).
+    fn covers(&self, st: &MacStencil) -> bool {
+        let (lo, hi) = self.centres(self.coords);
+        (0..3).all(|a| {
+            let base = st.lattice(a).0;
+            (0..3).all(|d| {
+                if d == a {
+                    base[d] == self.coords[d]
+                } else {
+                    base[d] >= lo[d] && base[d] < hi[d]
                 }
-            },
+            })
+        })
+    }
+
+    /// The cell centres of the box of cell `ijk` along each axis, inclusive.
+    #[inline(always)]
+    fn centres(&self, ijk: [usize; 3]) -> ([usize; 3], [usize; 3]) {
+        let n = self.n;
+        (
+            ijk.map(|i| i.saturating_sub(1)),
+            [0, 1, 2].map(|d| (ijk[d] + 1).min(n[d] - 1)),
         )
-        .collect()
+    }
+
+    #[inline(never)]
+    fn update(&mut self, grid: &MacGrid, c: usize) {
+        // The next cell of a row mostly: no divisions for its coordinates.
+        let [i, j, k] = self.coords;
+        let ijk = if c > 0 && c - 1 == self.cell && i + 1 < grid.n[0] {
+            [i + 1, j, k]
+        } else {
+            grid.cell_coords(c)
+        };
+        (self.cell, self.coords, self.n) = (c, ijk, grid.n);
+        let (lo, hi) = self.centres(ijk);
+        // Columns `ijk[0]..=ijk[0] + 1` of lattice 0, `lo[0]..=hi[0]` of the others.
+        let last = [ijk[0] + 1, hi[0], hi[0]];
+        let row = ijk[1] + grid.n[1] * ijk[2];
+        if row != self.row || lo[0] < self.x0 || (0..3).any(|a| last[a] >= self.x0 + self.len[a]) {
+            self.fill(grid, row, ijk, lo, hi);
+        }
+        let mut largest = [0.0f32; 3];
+        for a in 0..3 {
+            let first = if a == 0 { ijk[0] } else { lo[0] };
+            let top = self.columns[a][first - self.x0..=last[a] - self.x0]
+                .iter()
+                .fold(0, |m, &c| m.max(c));
+            largest[a] = f32::from_bits(top);
+        }
+        self.norm = Vec3::from(largest).length();
+    }
+
+    /// Columns from x `lo[0]` of row `(ijk[1], ijk[2])`, `lo` and `hi` its box's centres.
+    #[cold]
+    fn fill(
+        &mut self,
+        grid: &MacGrid,
+        row: usize,
+        ijk: [usize; 3],
+        lo: [usize; 3],
+        hi: [usize; 3],
+    ) {
+        self.span = if row == self.row {
+            (2 * self.span).min(SPAN)
+        } else {
+            4
+        };
+        (self.row, self.x0) = (row, lo[0]);
+        for (a, f) in grid.vel_old.iter().enumerate() {
+            let len = self.span.min(f.dims[0] - lo[0]);
+            let range = |d: usize| {
+                if d == a {
+                    ijk[d]..ijk[d] + 2
+                } else {
+                    lo[d]..hi[d] + 1
+                }
+            };
+            let columns = &mut self.columns[a][..len];
+            columns.fill(0);
+            for z in range(2) {
+                for y in range(1) {
+                    let at = lo[0] + f.dims[0] * (y + f.dims[1] * z);
+                    for (m, u) in columns.iter_mut().zip(&f.data[at..at + len]) {
+                        *m = (*m).max(u.to_bits() & 0x7fff_ffff);
+                    }
+                }
+            }
+            self.len[a] = len;
+        }
+    }
 }
 
 /// Sec. 5.1: carries out the fates. Smog gets its mass and momentum at once; particles
@@ -415,4 +592,145 @@ pub fn drag_particles(
         })
         .collect();
     smog.add_momenta(&given);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::{Domain, Params};
+
+    /// `decide` as it was before the speed bound: the interpolation for every slow particle.
+    fn decide_reference(
+        particles: &Particles,
+        grid: &MacGrid,
+        t: &Transition,
+        grain_mass: f32,
+    ) -> Vec<Fate> {
+        let vel = &grid.vel_old;
+        let kernel = MacKernel::new(1.0 / grid.dx, [vel[0].dims, vel[1].dims, vel[2].dims]);
+        (0..particles.len())
+            .map(|p| {
+                let (x, v, m) = (particles.x[p], particles.v[p], particles.m[p]);
+                let scale = size_scale(t, m, grain_mass);
+                let speed = v.length();
+                if speed < t.u_max * scale {
+                    let mean = kernel.interpolate(vel, x);
+                    if (v - mean).length() < t.u_rel * scale {
+                        return Fate::Stays;
+                    }
+                }
+                let surface = cell_at_surface(grid, grid.cell_of(x));
+                match (particles.kind[p], surface) {
+                    (_, true) if t.smog => Fate::ToSmog,
+                    (Kind::Grain, _) if t.split => {
+                        let n = (speed / (t.u_max * scale) * t.split_gain)
+                            .round()
+                            .clamp(2.0, t.split_max.max(2) as f32);
+                        Fate::Split(n as u32)
+                    }
+                    _ => Fate::Stays,
+                }
+            })
+            .collect()
+    }
+
+    /// The bounded `decide` gives the reference's fates: on a grid of small velocities with
+    /// sparse spikes (a face the bound missed would let a particle by a spike stay) and
+    /// NaNs, a uniform patch where `|v - mean|` sits just either side of `u_rel`, particles
+    /// in cell order and scattered, on walls and outside the domain, of two masses with
+    /// size-dependent thresholds and without.
+    #[test]
+    fn bounded_decide_is_the_reference() {
+        let domain = Domain {
+            resolution: [14, 11, 9],
+            cell_size: 0.1,
+            open: [true, false, false, true, false, false],
+        };
+        let mut grid = MacGrid::new(&domain, &[], 0.5);
+        let mut s = 11u64;
+        let mut unit = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for c in 0..grid.cell_count() {
+            if unit() < 0.7 {
+                grid.label[c] = Label::Fluid;
+            }
+        }
+        let patch = |x: Vec3| x.cmplt(Vec3::splat(0.6)).all() && x.cmpgt(Vec3::splat(0.2)).all();
+        for a in 0..3 {
+            let dims = grid.vel_old[a].dims;
+            for k in 0..dims[2] {
+                for j in 0..dims[1] {
+                    for i in 0..dims[0] {
+                        let at = (Vec3::new(i as f32, j as f32, k as f32)
+                            + crate::grid::face_offset(a))
+                            * 0.1;
+                        let r = unit();
+                        let u = if patch(at) {
+                            [0.3, 0.0, 0.0][a]
+                        } else if r < 0.02 {
+                            (unit() - 0.5) * 6.0
+                        } else if r < 0.021 {
+                            f32::NAN
+                        } else {
+                            (unit() - 0.5) * 0.1
+                        };
+                        grid.vel_old[a].data[i + dims[0] * (j + dims[1] * k)] = u;
+                    }
+                }
+            }
+        }
+        let size = grid.size();
+        let mut p = Particles::default();
+        let cells = grid.cell_count();
+        for q in 0..40_000u32 {
+            let x = match q % 8 {
+                // In cell order, a few per cell.
+                0..=4 => {
+                    let [i, j, k] = grid.cell_coords(q as usize * cells / 25_000 % cells);
+                    (Vec3::new(i as f32, j as f32, k as f32) + Vec3::new(unit(), unit(), unit()))
+                        * 0.1
+                }
+                5 => (Vec3::new(unit(), unit(), unit()) * 1.2 - 0.1) * size,
+                6 => Vec3::new(0.0, -0.0, unit() * size.z),
+                _ => Vec3::new(0.3, 0.3, 0.3) + Vec3::new(unit(), unit(), unit()) * 0.2,
+            };
+            let dir = Vec3::new(unit() - 0.5, unit() - 0.5, unit() - 0.5).normalize_or_zero();
+            let v = match q % 5 {
+                0 => dir * unit() * 0.5,
+                1 => dir * unit() * 5.0,
+                2 => dir * 1e-6,
+                // Against the patch's 0.3: |v - mean| about 0.3 + 0.2 (1 +- 1e-3).
+                3 => Vec3::new(-0.2 * (1.0 + (unit() - 0.5) * 2e-3), 0.0, 0.0),
+                _ => Vec3::new(-0.2 * (1.0 + (unit() - 0.5) * 2e-6), 0.0, 0.0),
+            };
+            let m = if q % 3 == 0 { 0.25 } else { 1.0 };
+            let kind = if q % 2 == 0 { Kind::Grain } else { Kind::Dust };
+            p.push(x, v, m, kind, q);
+        }
+        // Every particle's stencil lies in its cell's box (what `debug_assert` checks).
+        let kernel = MacKernel::new(1.0 / grid.dx, [0, 1, 2].map(|a| grid.vel_old[a].dims));
+        let mut near = NearBound::default();
+        for &x in &p.x {
+            near.settles(&grid, grid.cell_of(x), 0.0, 1.0);
+            let st = kernel.stencil(x);
+            assert!(near.covers(&st), "{x} in {:?}", near.coords);
+        }
+        let mut rules = Params::default().transition;
+        for beta in [0.0, 0.5] {
+            rules.size_exponent = beta;
+            let want = decide_reference(&p, &grid, &rules, 1.0);
+            let got = decide(&p, &grid, &rules, 1.0);
+            let stays = want.iter().filter(|f| **f == Fate::Stays).count();
+            assert!(stays > 10_000 && stays < 39_000, "{stays} stay");
+            let wrong = (0..p.len()).find(|&q| got[q] != want[q]);
+            assert_eq!(
+                wrong, None,
+                "beta {beta}: the first particle decided otherwise"
+            );
+        }
+    }
 }
