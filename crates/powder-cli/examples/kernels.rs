@@ -8,12 +8,15 @@
 //!     scenes/throwing.toml /tmp/ck/checkpoint.bin [KERNEL]
 //! ```
 //!
-//! Prints the best of 10 runs (`KERNEL_RUNS`) of each kernel (or of `KERNEL` alone), in CPU ms. The smog
-//! kernels start from the checkpoint's state each time (`rebuild` is `project` on a solver
-//! that last solved on other cells, so that it rebuilds); the grain stages (`advect`, `sort`,
-//! `p2g`, `pressure`, `granular`, `friction`, `extrapolate`, `decide`, `g2p`) run after one
+//! Prints the best of 10 runs (`KERNEL_RUNS`) of each kernel (or of `KERNEL` alone), in CPU ms
+//! (wall-clock ms with `KERNEL_WALL` set, for thread scaling). The smog kernels start from
+//! the checkpoint's state each time (`rebuild` is `project` on a solver that last solved on
+//! other cells, so that it rebuilds); the grain stages (`advect`, `sort`, `p2g`, `pressure`,
+//! `pressure-warm`, `granular`, `friction`, `extrapolate`, `decide`, `g2p`) run after one
 //! substep, so that the grid holds that substep's velocities. `pressure` starts each run
-//! from a fresh solver, as a substep whose cells changed does.
+//! from a fresh solver, as a substep whose cells changed does; `pressure-warm` keeps the
+//! projection's buffers between runs, as the step does (its solver rebuilds each run all the
+//! same, since every run starts on other cells than the last one ended on).
 
 use powder::smog::SmogField;
 use powder::Simulation;
@@ -30,8 +33,18 @@ fn runs() -> usize {
         .unwrap_or(10)
 }
 
-/// CPU time of the whole process, ms (all threads).
+/// CPU time of the whole process, ms (all threads); with `KERNEL_WALL` set, wall-clock ms
+/// instead (CPU time adds up the threads, so it cannot show a speed-up from them).
 fn cpu_ms() -> f64 {
+    if std::env::var_os("KERNEL_WALL").is_some() {
+        use std::sync::OnceLock;
+        static T0: OnceLock<std::time::Instant> = OnceLock::new();
+        return T0
+            .get_or_init(std::time::Instant::now)
+            .elapsed()
+            .as_secs_f64()
+            * 1e3;
+    }
     let mut t = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
@@ -154,6 +167,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         "sort",
         "p2g",
         "pressure",
+        "pressure-warm",
         "granular",
         "friction",
         "extrapolate",
@@ -226,6 +240,20 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
             },
         );
         report("pressure", t);
+    }
+    if want("pressure-warm") {
+        // As a substep runs it: the projection's buffers kept from the last substep.
+        let mut proj = powder::pressure::Projection::new(&grid);
+        let tol = (s.pressure_tolerance, s.pressure_max_iterations);
+        let t = best(
+            || grid.clone(),
+            |g| {
+                std::hint::black_box(rayon::scope(|_| {
+                    powder::pressure::project(g, &mut proj, rho, dt, tol.0, tol.1)
+                }));
+            },
+        );
+        report("pressure-warm", t);
     }
     project(&mut grid);
     let material = &sim.params.material;
