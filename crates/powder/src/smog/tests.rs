@@ -701,6 +701,7 @@ fn a_moving_solid_pushes_the_smog() {
     still.project(&g_still, &mut solver(), 1e-8, 200);
     let ahead = still.vel[0].data[still.vel[0].idx(11, 6, 6)];
     assert!(ahead.abs() < 1e-6, "{ahead}");
+}
 
 /// `advect_velocity` face by face, as it was before the lanes: per moving face of the
 /// band the step back and the range of its 8 values, then the step forward and the clamp.
