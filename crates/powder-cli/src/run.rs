@@ -150,8 +150,6 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         let frame = report.frame;
         let mut line = FrameStats::new(&report, &sim.particles, &sim.ledger);
         line.smog_momentum = sim.smog.momentum();
-        let signal = stop.received();
-        let checkpoint_due = frame % every == 0 || frame == scene.frames || signal.is_some();
         let files = (|| {
             let mut files = vec![write_ply_temporary(
                 &out.particles_path(frame),
@@ -164,6 +162,8 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             }
             Ok(files)
         })();
+        let signal = stop.received();
+        let checkpoint_due = frame % every == 0 || frame == scene.frames || signal.is_some();
         // Streamed into the file: no copy of the whole state is held.
         let checkpoint = files
             .as_ref()
