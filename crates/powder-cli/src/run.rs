@@ -124,12 +124,13 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     let first = sim.frame;
     let progress = Progress::new(args.quiet, scene.frames, first, &scene.name, &root);
     let start = Instant::now();
-    // The fsyncs and renames run beside the next frame; one frame may wait behind them.
+    // The fsyncs and renames run beside the next frame: none waits behind them, so at most
+    // one frame's files are not yet in place.
     let in_place = Published {
         frames: sim.frame,
         checkpoint: saved,
     };
-    let mut publisher = Publisher::new(stats, in_place, 1).map_err(|e| {
+    let mut publisher = Publisher::new(stats, in_place, 0).map_err(|e| {
         Failure::Run(format!(
             "cannot start the thread that writes the frames: {e}"
         ))

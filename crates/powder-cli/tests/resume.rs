@@ -21,7 +21,7 @@ seed = 3
 resolution = [16, 16, 16]
 cell_size = 0.02
 [time]
-frames = 15
+frames = 20
 [solver]
 # Loose, so that the pressure solves' warm starts show in the frames.
 pressure_tolerance = 1e-4
@@ -38,7 +38,7 @@ velocity = [0.0, 0.0, 0.5]
 start = 0.0
 end = 10.0
 "#;
-const FRAMES: u32 = 15;
+const FRAMES: u32 = 20;
 
 fn root() -> &'static Path {
     static ROOT: OnceLock<PathBuf> = OnceLock::new();
@@ -213,11 +213,12 @@ fn killed_runs_resume_to_identical_files() {
     // after a seeded 0-40 ms: mid-step, mid-write or mid-checkpoint.
     for t in 0..6 {
         let done = if resumed { checkpoint_frame(&b) } else { 0 };
-        // Never the last frame, so that the kill lands before the run ends.
-        if done + 2 > FRAMES - 1 {
+        // Two frames short of the end at least, so that the kill lands before the run ends:
+        // a frame appears while the next one is computed.
+        if done + 2 > FRAMES - 2 {
             break;
         }
-        let target = done + 2 + rng.below(3.min(FRAMES - done - 2) as u64) as u32;
+        let target = done + 2 + rng.below(3.min(FRAMES - done - 3) as u64) as u32;
         let extra = rng.below(if t == 0 { 150 } else { 40 });
         let mut cmd = powder(&b, if resumed { &["--resume"] } else { &[] });
         let mut child = cmd.spawn().unwrap();
