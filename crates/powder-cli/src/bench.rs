@@ -848,19 +848,16 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
             (format!("ppc={p}"), job)
         })
         .collect();
-    // A thread count the particle runs already used at the scene's own count is not rerun.
-    let own_threads = args
-        .threads
-        .map_or(rayon::current_num_threads(), |n| n as usize);
-    let reuse = ppcs.contains(&base_ppc);
-    for &t in &threads {
-        if !(reuse && t as usize == own_threads) {
+    // The thread counts in turn, twice (1, 2, 1, 2): the host's speed drifts within
+    // minutes, and runs one after the other put that drift into the ratio.
+    for round in 0..THREAD_ROUNDS {
+        for &t in &threads {
             let job = Job {
                 path: path.clone(),
                 ppc: None,
                 threads: Some(t),
             };
-            jobs.push((format!("threads={t}"), job));
+            jobs.push((thread_label(t, round), job));
         }
     }
     let w = Window::of(args, None);
@@ -911,15 +908,22 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
             "ms_frame": s.ms_frame_median, "ms_substep": s.ms_substep,
             "linear_frame": rf, "linear_substep": rsub}));
     }
-    // The thread runs, with the particle run that stands for the scene's own count.
+    // Per thread count, the means over its rounds of the median ms/frame and the mean
+    // ms/substep; none if a round failed.
     let thread_run = |t: u16| {
-        let own = by_label(&format!("ppc={base_ppc}"))
-            .filter(|o| o.record.as_ref().is_ok_and(|r| r.threads == t as usize));
-        by_label(&format!("threads={t}"))
-            .or(own)
-            .and_then(Outcome::done)
+        let runs: Option<Vec<&Summary>> = (0..THREAD_ROUNDS)
+            .map(|r| {
+                by_label(&thread_label(t, r))
+                    .and_then(Outcome::done)
+                    .map(|d| d.1)
+            })
+            .collect();
+        let runs = runs?;
+        let mean =
+            |f: fn(&Summary) -> f64| runs.iter().map(|s| f(s)).sum::<f64>() / runs.len() as f64;
+        Some((mean(|s| s.ms_frame_median), mean(|s| s.ms_substep)))
     };
-    writeln!(out, "\nthreads at ppc={base_ppc} (speed-up against {} thread(s); bar {BAR_SPEEDUP}x for 2 against 1)", threads[0]).unwrap();
+    writeln!(out, "\nthreads at ppc={base_ppc}, the mean of {THREAD_ROUNDS} alternated rounds (speed-up against {} thread(s); bar {BAR_SPEEDUP}x for 2 against 1)", threads[0]).unwrap();
     writeln!(
         out,
         "{:>7} {:>9} {:>10} {:>8}",
@@ -929,20 +933,18 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
     let base = thread_run(threads[0]);
     let mut speed = Vec::new();
     for &t in &threads {
-        let Some((_, s)) = thread_run(t) else {
+        let Some((frame, substep)) = thread_run(t) else {
             writeln!(out, "{t:>7} failed").unwrap();
             continue;
         };
-        let up = base.map(|(_, b)| b.ms_frame_median / s.ms_frame_median);
+        let up = base.map(|(b, _)| b / frame);
         writeln!(
             out,
-            "{t:>7} {:>9.1} {:>10.2} {:>8}",
-            s.ms_frame_median,
-            s.ms_substep,
+            "{t:>7} {frame:>9.1} {substep:>10.2} {:>8}",
             up.map_or_else(|| "-".into(), |u| format!("{u:.2}x"))
         )
         .unwrap();
-        speed.push(serde_json::json!({"threads": t, "ms_frame": s.ms_frame_median, "speedup": up}));
+        speed.push(serde_json::json!({"threads": t, "ms_frame": frame, "speedup": up}));
     }
     let clipped = outcomes
         .iter()
@@ -971,10 +973,10 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
         BAR_LINEAR * 100.0,
     )
     .unwrap();
-    if let (Some((_, one)), Some((_, two))) = (thread_run(1), thread_run(2)) {
+    if let (Some(one), Some(two)) = (thread_run(1), thread_run(2)) {
         // The lower of the two speed-ups: a median of a few frames can land on the one
         // frame that was slow at one thread (it gave 1.84x where frames 2-8 gave 1.3-1.5x).
-        let up = (one.ms_frame_median / two.ms_frame_median).min(one.ms_substep / two.ms_substep);
+        let up = (one.0 / two.0).min(one.1 / two.1);
         let verdict = if up >= BAR_SPEEDUP { "met" } else { "NOT met" };
         writeln!(
             out,
@@ -989,6 +991,17 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
     print!("{out}");
     let extra = serde_json::json!({"particles": linear, "threads": speed});
     finish(args, w, &outcomes, Some(extra))
+}
+
+/// Rounds of the thread runs of `--scaling`.
+const THREAD_ROUNDS: usize = 2;
+
+/// `threads=T` for the first round, `threads=T #2` for the second.
+fn thread_label(t: u16, round: usize) -> String {
+    match round {
+        0 => format!("threads={t}"),
+        r => format!("threads={t} #{}", r + 1),
+    }
 }
 
 fn grid_of(s: &Scene) -> String {

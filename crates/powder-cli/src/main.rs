@@ -77,7 +77,7 @@ pub struct BenchArgs {
     /// Folder of the Table 1 scene files [default: scenes/].
     #[arg(long = "scenes", value_name = "DIR")]
     pub scenes_dir: Option<PathBuf>,
-    /// Throwing (or SCENE) at 1, 8 and 27 particles per cell, then at 1 and 2 threads.
+    /// Throwing (or SCENE) at 1, 8 and 27 particles per cell, then at 1 and 2 threads, twice.
     #[arg(long)]
     pub scaling: bool,
     /// Particles per cell for --scaling (cubes) [default: 1,8,27].

@@ -180,8 +180,12 @@ fn scaling_reports_the_ratio_to_linear_and_the_speed_up() {
         &s,
         &["ppc=1", "ppc=8", "threads=1", "linear (frame)", "speed-up"],
     );
-    // The 8-per-cell run at 2 threads stands for threads=2: not run twice.
-    assert!(!s.contains("threads=2 "), "{s}");
+    // The thread counts in turn, twice, each round its own run.
+    let at = |l: &str| s.find(l).unwrap_or_else(|| panic!("no {l} in {s}"));
+    assert!(at("threads=1 ") < at("threads=2 "), "{s}");
+    assert!(at("threads=2 ") < at("threads=1 #2"), "{s}");
+    assert!(at("threads=1 #2") < at("threads=2 #2"), "{s}");
+    has_all(&s, &["mean of 2 alternated rounds"]);
     has_all(&s, &["lower of median ms/frame and mean ms/substep"]);
 }
 
