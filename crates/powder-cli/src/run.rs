@@ -163,34 +163,35 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             }
             Ok(files)
         })();
+        // A write that fails is said with what this frame and those before it left in place.
+        let failed = |publisher: &mut Publisher, error| match publisher.flush() {
+            Ok(published) => fault(PublishFailure { error, published }),
+            Err(f) => fault(f),
+        };
+        let files = match files {
+            Ok(files) => files,
+            Err(e) => return Err(failed(&mut publisher, e)),
+        };
         let signal = stop.received();
         let checkpoint_due = frame % every == 0 || frame == scene.frames || signal.is_some();
         // Streamed into the file: no copy of the whole state is held.
-        let checkpoint = files
-            .as_ref()
-            .ok()
-            .filter(|_| checkpoint_due)
-            .map(|_| write_temporary(&checkpoint, |w| sim.write_checkpoint(hash, w)));
-        let (files, checkpoint, error) = match (files, checkpoint.transpose()) {
-            (Ok(f), Ok(c)) => (f, c, None),
-            // The frame's files go in place without the checkpoint that failed.
-            (Ok(f), Err(e)) => (f, None, Some(e)),
-            (Err(e), _) => (Vec::new(), None, Some(e)),
+        let (checkpoint, error) = match checkpoint_due
+            .then(|| write_temporary(&checkpoint, |w| sim.write_checkpoint(hash, w)))
+            .transpose()
+        {
+            Ok(c) => (c, None),
+            Err(e) => (None, Some(e)),
         };
-        if !files.is_empty() {
-            let stats = line.clone();
-            let output = FrameOutput {
-                frame,
-                files,
-                stats,
-                checkpoint,
-            };
-            publisher.send(output).map_err(fault)?;
-        }
+        // The frame's files go in place even without the checkpoint that failed.
+        let output = FrameOutput {
+            frame,
+            files,
+            stats: line.clone(),
+            checkpoint,
+        };
+        publisher.send(output).map_err(fault)?;
         if let Some(error) = error {
-            // Said with what this frame and those before it left in place.
-            let published = publisher.flush().map_err(fault)?;
-            return Err(fault(PublishFailure { error, published }));
+            return Err(failed(&mut publisher, error));
         }
         if preview.is_some() {
             // The preview reads the frame's files.

@@ -60,11 +60,6 @@ pub fn write_temporary(
 }
 
 impl Temporary {
-    /// The target.
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
     /// Flushes the file to disk and renames it over its target, then makes the rename
     /// durable too.
     pub fn publish(mut self) -> Result<(), IoError> {
