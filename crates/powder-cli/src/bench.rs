@@ -5,6 +5,7 @@
 //! binary (`bench --one`, one JSON line out), so that the peak RSS it reports is that
 //! scene's alone, and prints one row per scene.
 
+use crate::machine::{triad_gbps, Machine, TRIAD_LEN};
 use crate::{set_threads, transfer_name, BenchArgs, Failure};
 use powder::{BodyFill, Kind, Params, Shape, Simulation, StageTimes, Vec3};
 use powder_scene::Scene;
@@ -506,8 +507,10 @@ fn header(args: &BenchArgs, w: Window, what: &str, frames: u32) -> String {
     );
     let load = load_average().map_or_else(String::new, |l| format!(", load average {l:.1}"));
     format!(
-        "powder bench: {what}, {frames} frames each, median ms/frame over frames {}-{} (clipped to what ran), {threads}{load}",
-        w.from, w.to
+        "powder bench: {what}, {frames} frames each, median ms/frame over frames {}-{} (clipped to what ran), {threads}{load}\nmachine: {}",
+        w.from,
+        w.to,
+        Machine::describe().line()
     )
 }
 
@@ -576,6 +579,7 @@ fn finish(
             "from": w.from,
             "to": w.to,
             "load_average": load_average(),
+            "machine": Machine::describe(),
             "runs": runs,
             "scaling": extra,
         });
@@ -985,11 +989,39 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
         )
         .unwrap();
     }
+    // What the host's memory allows: stages that stream their arrays through memory cannot
+    // speed up more than its bandwidth does.
+    let triad: Vec<(u16, f64)> = threads
+        .iter()
+        .filter_map(|&t| Some((t, triad_gbps(t as usize, TRIAD_LEN, 5)?)))
+        .collect();
+    if let Some(&(t0, g0)) = triad.first() {
+        writeln!(
+            out,
+            "  memory bandwidth (STREAM triad, 3 x 64 MiB): {}",
+            triad
+                .iter()
+                .map(|&(t, g)| format!("{g:.1} GB/s at {t} thread(s) ({:.2}x)", g / g0))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+        .unwrap();
+        writeln!(
+            out,
+            "    (against {t0} thread(s): the most that threads can gain in a stage bound by memory)"
+        )
+        .unwrap();
+    }
     if args.markdown {
         out += &markdown(&outcomes);
     }
     print!("{out}");
-    let extra = serde_json::json!({"particles": linear, "threads": speed});
+    let bandwidth: Vec<_> = triad
+        .iter()
+        .map(|&(t, g)| serde_json::json!({"threads": t, "triad_gbps": g}))
+        .collect();
+    let extra =
+        serde_json::json!({"particles": linear, "threads": speed, "memory_bandwidth": bandwidth});
     finish(args, w, &outcomes, Some(extra))
 }
 

@@ -5,6 +5,7 @@
 //! Ctrl-C (SIGTERM) after writing its frame and a checkpoint (one line: how to resume).
 
 mod bench;
+mod machine;
 mod render;
 mod run;
 mod validate;

@@ -142,6 +142,10 @@ fn a_scene_file_gets_one_row_markdown_and_raw_json() {
     );
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("r.json")).unwrap()).unwrap();
+    // The machine it ran on, in the header and the JSON.
+    has_all(&s, &["machine:", "logical CPUs"]);
+    assert!(v["machine"]["cpu"].is_string(), "{v}");
+    assert!(v["machine"]["logical_cpus"].as_u64() >= Some(1), "{v}");
     let run = &v["runs"][0];
     assert_eq!(run["record"]["particles_per_cell"], 1);
     assert_eq!(run["record"]["frames"].as_array().unwrap().len(), 2);
@@ -187,6 +191,15 @@ fn scaling_reports_the_ratio_to_linear_and_the_speed_up() {
     assert!(at("threads=1 #2") < at("threads=2 #2"), "{s}");
     has_all(&s, &["mean of 2 alternated rounds"]);
     has_all(&s, &["lower of median ms/frame and mean ms/substep"]);
+    // The memory bandwidth at each thread count, the ceiling of stages bound by memory.
+    has_all(
+        &s,
+        &[
+            "memory bandwidth (STREAM triad",
+            "GB/s at 1 thread(s) (1.00x)",
+            "GB/s at 2 thread(s)",
+        ],
+    );
 }
 
 /// One particle count is no measure of linearity: no verdict is given on it.
