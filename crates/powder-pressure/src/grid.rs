@@ -351,6 +351,22 @@ pub(crate) fn fine_labels(
         })
 }
 
+/// Whether the interior of padded `labels` is `cells` (the caller's layout), as
+/// [`fine_labels`] left it.
+pub(crate) fn holds_cells(lay: &Layout, labels: &[Cell], cells: &[Cell]) -> bool {
+    let [n0, n1, n2] = lay.n;
+    let (sy, sz) = (lay.sy(), lay.sz());
+    let (l, c) = (crate::as_bytes(labels), crate::as_bytes(cells));
+    let plane = |k: usize| {
+        (1..=n1).all(|j| l[sy * j + sz * k + 1..][..n0] == c[n0 * ((j - 1) + n1 * (k - 1))..][..n0])
+    };
+    if lay.par(lay.len()) {
+        (1..=n2).into_par_iter().all(plane)
+    } else {
+        (1..=n2).all(plane)
+    }
+}
+
 /// Coarse cells per chunk of a row in [`coarse_labels`] (its stack buffer).
 const LABEL_CHUNK: usize = 128;
 
@@ -509,26 +525,59 @@ pub(crate) fn code_row(labels: &[Cell], c: usize, sy: usize, sz: usize, out: &mu
     }
 }
 
-/// `diag0` codes on the runs of `sp`; cells outside them are not touched.
-pub(crate) fn diag_codes(lay: &Layout, labels: &[Cell], sp: &Span, codes: &mut [u8]) {
-    let (sy, sz) = (lay.sy(), lay.sz());
+/// Row summary of [`diag_codes`]: the row has a Fluid cell.
+pub(crate) const ROW_FLUID: u8 = FLUID_BIT;
+/// Row summary: a cell of the row's run has an Air neighbour.
+pub(crate) const ROW_AIR: u8 = AIR_BIT;
+/// Row summary: every cell of the row's run is Fluid (it is one run of Fluid cells).
+pub(crate) const ROW_ONE_RUN: u8 = FLUID_BIT << 1;
+
+/// `diag0` codes on the runs of `sp` (cells outside them are not touched), and a summary of
+/// each padded row `j + s[1] k` of `sp.wb` in `rows` (`ROW_*` bits, 0 for a row without
+/// Fluid cells).
+pub(crate) fn diag_codes(
+    lay: &Layout,
+    labels: &[Cell],
+    sp: &Span,
+    codes: &mut [u8],
+    rows: &mut [u8],
+) {
+    let (s1, sy, sz) = (lay.s[1], lay.sy(), lay.sz());
     let wb = sp.wb;
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
-    let f = |(d, plane): (usize, &mut [u8])| {
+    let f = |(d, (plane, rows)): (usize, (&mut [u8], &mut [u8]))| {
         let k = k0 + d;
-        for j in wb.lo[1]..=wb.hi[1] {
+        for (j, row) in rows
+            .iter_mut()
+            .enumerate()
+            .take(wb.hi[1] + 1)
+            .skip(wb.lo[1])
+        {
             let Some((i0, n)) = sp.row(j, k) else {
+                *row = 0;
                 continue;
             };
             let l = i0 + sy * j;
-            code_row(labels, l + sz * k, sy, sz, &mut plane[l..l + n]);
+            let out = &mut plane[l..l + n];
+            code_row(labels, l + sz * k, sy, sz, out);
+            let (and, or) = out.iter().fold((u8::MAX, 0), |(a, o), &c| (a & c, o | c));
+            *row = (or & (ROW_FLUID | ROW_AIR)) | ((and & FLUID_BIT) << 1);
         }
     };
     let codes = &mut codes[k0 * sz..(k1 + 1) * sz];
+    let rows = &mut rows[k0 * s1..(k1 + 1) * s1];
     if lay.par(wb.cells()) {
-        codes.par_chunks_mut(sz).enumerate().for_each(f);
+        codes
+            .par_chunks_mut(sz)
+            .zip(rows.par_chunks_mut(s1))
+            .enumerate()
+            .for_each(f);
     } else {
-        codes.chunks_mut(sz).enumerate().for_each(f);
+        codes
+            .chunks_mut(sz)
+            .zip(rows.chunks_mut(s1))
+            .enumerate()
+            .for_each(f);
     }
 }
 
@@ -572,7 +621,7 @@ pub(crate) fn diag_codes_reference(lay: &Layout, labels: &[Cell], sp: &Span, cod
 ///
 /// Every buffer that a kernel reads off the runs (a stencil's neighbours, a transfer's
 /// window) is 0 there: nothing else is ever written, and a rebuild clears what the old runs
-/// left ([`zero_runs`], [`zero_stale`]). Outside them the true values are 0 too (0 off the
+/// left ([`zero_stale`]). Outside them the true values are 0 too (0 off the
 /// Fluid cells, or a transfer of such zeros), so reading there needs no mask. Buffers read
 /// only on the runs, where they are written first, may keep old values off them.
 pub(crate) type Runs = Vec<[u32; 2]>;
@@ -601,33 +650,26 @@ pub(crate) fn fluid_runs(lay: &Layout, labels: &[Cell], bx: &Box3, runs: &mut Ru
     }
 }
 
-/// Sets `v` to 0 on `runs` (rows of `row_len` entries, `rows` rows per plane; a run may
-/// index past a shorter row, which is clipped).
-pub(crate) fn zero_runs<T: Copy + Send + Sync>(
-    runs: &[[u32; 2]],
-    row_len: usize,
-    rows: usize,
-    v: &mut [T],
-    zero: T,
-) {
-    if v.is_empty() || runs.is_empty() {
+/// Sets `row` to 0 on the run `old` off the run `new` (clipped to the row).
+#[inline]
+pub(crate) fn clear_stale_row<T: Copy>(row: &mut [T], old: [u32; 2], new: [u32; 2], zero: T) {
+    let (a, b) = (old[0] as usize, (old[1] as usize).min(row.len()));
+    if a >= b {
         return;
     }
-    v.par_chunks_mut(row_len * rows)
-        .zip(runs.par_chunks(rows))
-        .for_each(|(plane, runs)| {
-            for (j, &[lo, hi]) in runs.iter().enumerate() {
-                let hi = (hi as usize).min(row_len);
-                if (lo as usize) < hi {
-                    plane[row_len * j + lo as usize..row_len * j + hi].fill(zero);
-                }
-            }
-        });
+    let (c, d) = (new[0] as usize, new[1] as usize);
+    if c >= d {
+        row[a..b].fill(zero);
+        return;
+    }
+    row[a..b.min(c).max(a)].fill(zero);
+    row[d.max(a).min(b)..b].fill(zero);
 }
 
-/// Sets `v` to 0 on the parts of the runs `old` that are not in the runs `new` (as
-/// [`zero_runs`]): where a buffer is written on all of its runs before it is read, this
-/// restores "0 outside the runs" at less cost.
+/// Sets `v` to 0 on the parts of the runs `old` that are not in the runs `new` (rows of
+/// `row_len` entries, `rows` rows per plane; a run may index past a shorter row, which is
+/// clipped): where a buffer is written on all of its runs before it is read, this restores
+/// "0 outside the runs".
 pub(crate) fn zero_stale<T: Copy + Send + Sync>(
     old: &[[u32; 2]],
     new: &[[u32; 2]],
@@ -639,26 +681,25 @@ pub(crate) fn zero_stale<T: Copy + Send + Sync>(
     if v.is_empty() || old.is_empty() {
         return;
     }
-    v.par_chunks_mut(row_len * rows)
-        .zip(old.par_chunks(rows))
-        .enumerate()
-        .for_each(|(k, (plane, old))| {
-            for (j, &[a, b]) in old.iter().enumerate() {
-                let (a, b) = (a as usize, (b as usize).min(row_len));
-                if a >= b {
-                    continue;
-                }
-                let [c, d] = new.get(j + rows * k).copied().unwrap_or([0, 0]);
-                let (c, d) = (c as usize, d as usize);
-                let row = &mut plane[row_len * j..row_len * (j + 1)];
-                if c >= d {
-                    row[a..b].fill(zero);
-                    continue;
-                }
-                row[a..b.min(c).max(a)].fill(zero);
-                row[d.max(a).min(b)..b].fill(zero);
+    let f = |(k, (plane, old)): (usize, (&mut [T], &[[u32; 2]]))| {
+        for (j, &o) in old.iter().enumerate() {
+            if o[0] < o[1] {
+                let n = new.get(j + rows * k).copied().unwrap_or([0, 0]);
+                clear_stale_row(&mut plane[row_len * j..row_len * (j + 1)], o, n, zero);
             }
-        });
+        }
+    };
+    if v.len() >= PAR_MIN_CELLS {
+        v.par_chunks_mut(row_len * rows)
+            .zip(old.par_chunks(rows))
+            .enumerate()
+            .for_each(f);
+    } else {
+        v.chunks_mut(row_len * rows)
+            .zip(old.chunks(rows))
+            .enumerate()
+            .for_each(f);
+    }
 }
 
 /// A level's box `wb` (its planes and rows) with the runs of each row.
@@ -800,7 +841,8 @@ mod tests {
                 let mut want = vec![0xffu8; lay.len()];
                 let mut got = want.clone();
                 diag_codes_reference(&lay, &labels, &sp, &mut want);
-                diag_codes(&lay, &labels, &sp, &mut got);
+                let mut rows = vec![0xffu8; lay.s[1] * lay.s[2]];
+                diag_codes(&lay, &labels, &sp, &mut got, &mut rows);
                 assert!(got == want, "{dims:?} {fluid}%");
             }
         }

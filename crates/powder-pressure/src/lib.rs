@@ -91,12 +91,14 @@ pub struct PoissonSolver {
     precond: Preconditioner,
     /// Padded labels of the last `solve`.
     labels: Vec<Cell>,
-    /// The caller's cells `prepare` last ran on, and whether they had a Fluid cell (`None`:
-    /// nothing prepared): a solve on the same cells reuses the hierarchy.
-    prepared_cells: Vec<Cell>,
+    /// Whether the cells `prepare` last ran on had a Fluid cell (`None`: nothing prepared).
+    /// Those cells are the interior of `labels`: a solve on the same cells reuses the
+    /// hierarchy.
     prepared: Option<bool>,
-    /// Per-cell codes (see `grid::diag_codes`), valid on the runs (only read there).
+    /// Per-cell codes (see `grid::diag_codes`), valid on the runs (only read there), and
+    /// the summary of each row of `wb`.
     codes: Vec<u8>,
+    row_codes: Vec<u8>,
     plane_boxes: Vec<Option<Box3>>,
     /// Bounding box of the Fluid cells, and that grown by 2: everything is computed on `wb`.
     bx: Box3,
@@ -135,9 +137,9 @@ impl PoissonSolver {
             lay,
             precond: Preconditioner::Jacobi,
             labels: vec![Cell::Air; n],
-            prepared_cells: vec![Cell::Air; dims.iter().product()],
             prepared: None,
             codes: vec![0; n],
+            row_codes: vec![0; lay.s[1] * lay.s[2]],
             plane_boxes: vec![None; lay.s[2]],
             bx: unit,
             wb: unit,
@@ -340,11 +342,10 @@ impl PoissonSolver {
     /// solve polishing an earlier one on the same cells).
     fn prepare(&mut self, cells: &[Cell]) -> bool {
         if let Some(fluid) = self.prepared {
-            if as_bytes(cells) == as_bytes(&self.prepared_cells) {
+            if grid::holds_cells(&self.lay, &self.labels, cells) {
                 return fluid;
             }
         }
-        self.prepared_cells.copy_from_slice(cells);
         let fluid = self.rebuild(cells);
         self.prepared = Some(fluid);
         fluid
@@ -374,9 +375,15 @@ impl PoissonSolver {
         };
         self.bx = bx;
         self.wb = bx.grow(2, &lay);
-        grid::diag_codes(&lay, &self.labels, &span!(self), &mut self.codes);
+        grid::diag_codes(
+            &lay,
+            &self.labels,
+            &span!(self),
+            &mut self.codes,
+            &mut self.row_codes,
+        );
         self.comps
-            .analyze(&lay, &self.bx, &self.codes, &span!(self));
+            .analyze(&lay, &self.bx, &self.codes, &self.row_codes, &span!(self));
         if let Some(mg) = &mut self.mg32 {
             mg.setup(&self.labels, &self.codes, bx, &self.runs, &self.boundary);
         }

@@ -160,11 +160,10 @@ impl<T: Real> Level<T> {
         self.lay.par(self.wb.cells())
     }
 
-    /// `diag` and `inv` over `wb` from the codes of each cell (see [`grid::diag_codes`]):
-    /// `codes(c, out)` gives those of the `out.len()` cells from padded index `c`. A cell
-    /// that is not Fluid has code 0, which gives the same `diag = inv = 0` as a Fluid cell
-    /// with no non-Solid neighbour.
-    fn set_diag(&mut self, codes: impl Fn(usize, &mut [u8]) + Sync) {
+    /// `diag` and `inv` on the runs from the codes of each cell (see [`grid::diag_codes`]).
+    /// A cell that is not Fluid has code 0, which gives the same `diag = inv = 0` as a Fluid
+    /// cell with no non-Solid neighbour.
+    fn set_diag(&mut self, codes: Codes) {
         let (sy, sz) = (self.lay.sy(), self.lay.sz());
         let wb = self.wb;
         let sp = Span::new(&self.lay, wb, &self.runs);
@@ -182,11 +181,17 @@ impl<T: Real> Level<T> {
                 while i < i0 + len {
                     let n = (i0 + len - i).min(CHUNK);
                     let l = i + sy * j;
-                    let cd = &mut buf[..n];
-                    codes(l + sz * k, cd);
+                    let c = l + sz * k;
+                    let cd: &[u8] = match codes {
+                        Codes::Given(codes) => &codes[c..c + n],
+                        Codes::Labels(labels) => {
+                            grid::code_row(labels, c, sy, sz, &mut buf[..n]);
+                            &buf[..n]
+                        }
+                    };
                     // A division (`1 / c` rounds alike in f32 and, narrowed, in f64: see
                     // the tests) vectorises where a table lookup does not.
-                    for ((dg, iv), c) in dg[l..l + n].iter_mut().zip(&mut iv[l..l + n]).zip(&*cd) {
+                    for ((dg, iv), c) in dg[l..l + n].iter_mut().zip(&mut iv[l..l + n]).zip(cd) {
                         let c = c & COUNT_MASK;
                         let v = T::from_f64(c as f64);
                         // Divided unconditionally (1 / 0 is only discarded): no branch.
@@ -264,6 +269,15 @@ impl<T: Real> Level<T> {
     }
 }
 
+/// Where [`Level::set_diag`] finds the codes of a level.
+#[derive(Clone, Copy)]
+enum Codes<'a> {
+    /// Stored (level 0's, from the solver).
+    Given(&'a [u8]),
+    /// Computed from the level's labels, a chunk at a time.
+    Labels(&'a [Cell]),
+}
+
 /// Cells per chunk of a row in [`Pass::plane`] (its stack buffer).
 const CHUNK: usize = 256;
 
@@ -323,47 +337,67 @@ fn window(lo: usize, hi: usize, s: usize) -> std::ops::RangeInclusive<usize> {
 /// parent of its first cell minus 1 to that of its last plus 1 (every coarse cell whose
 /// window of fine cells `2i - 2 ..= 2i + 1` reaches the run, and every one that
 /// `prolong_add` reads for it); row `(J, k)` the union of the fine rows `2J - 2 ..= 2J + 1`.
+///
+/// Also clears what the last runs left in `t1` and `t2` off the new ones (see
+/// [`grid::Runs`]): the transfers write every cell of these runs before reading it.
 fn transfer_runs<T: Real>(f: &mut Level<T>, c: &Level<T>) {
     let (fs1, fs2) = (f.lay.s[1], f.lay.s[2]);
-    let cs1 = c.lay.s[1];
-    let par = f.par();
-    let runs = &f.runs;
-    f.t1r.clear();
-    f.t1r.resize(fs1 * fs2, [0, 0]);
-    let g = |(r, out): (usize, &mut [u32; 2])| {
-        let [lo, hi] = runs[r];
-        if lo < hi {
-            let p = |i: u32| (i - 1) / 2 + 1;
-            *out = [p(lo) - 1, p(hi - 1) + 2];
-        }
-    };
-    if par {
-        f.t1r.par_iter_mut().enumerate().for_each(g);
-    } else {
-        f.t1r.iter_mut().enumerate().for_each(g);
+    let (cs0, cs1) = (c.lay.s[0], c.lay.s[1]);
+    // Sized on the first setup; empty runs until then, as `t1` and `t2` are 0.
+    if f.t1r.len() != fs1 * fs2 {
+        f.t1r.clear();
+        f.t1r.resize(fs1 * fs2, [0, 0]);
+        f.t2r.clear();
+        f.t2r.resize(cs1 * fs2, [0, 0]);
     }
-    let t1r = &f.t1r;
-    f.t2r.clear();
-    f.t2r.resize(cs1 * fs2, [0, 0]);
-    let g = |(r, out): (usize, &mut [u32; 2])| {
-        let (jc, k) = (r % cs1, r / cs1);
-        let (mut lo, mut hi) = (u32::MAX, 0);
-        for j in (2 * jc).saturating_sub(2)..(2 * jc + 2).min(fs1) {
-            let [l, h] = t1r[j + fs1 * k];
-            if l < h {
-                (lo, hi) = (lo.min(l), hi.max(h));
-            }
+    let par = f.par();
+    let g = |(((runs, t1r), t1), (t2r, t2)): PlaneRuns<T>| {
+        let p = |i: u32| (i - 1) / 2 + 1;
+        for (j, (&[lo, hi], old)) in runs.iter().zip(t1r.iter_mut()).enumerate() {
+            let new = if lo < hi {
+                [p(lo) - 1, p(hi - 1) + 2]
+            } else {
+                [0, 0]
+            };
+            grid::clear_stale_row(&mut t1[cs0 * j..cs0 * (j + 1)], *old, new, T::ZERO);
+            *old = new;
         }
-        if lo < hi {
-            *out = [lo, hi];
+        let t1r = &*t1r;
+        for (jc, old) in t2r.iter_mut().enumerate() {
+            let (mut lo, mut hi) = (u32::MAX, 0);
+            for &[l, h] in &t1r[(2 * jc).saturating_sub(2)..(2 * jc + 2).min(fs1)] {
+                if l < h {
+                    (lo, hi) = (lo.min(l), hi.max(h));
+                }
+            }
+            let new = if lo < hi { [lo, hi] } else { [0, 0] };
+            grid::clear_stale_row(&mut t2[cs0 * jc..cs0 * (jc + 1)], *old, new, T::ZERO);
+            *old = new;
         }
     };
+    let (t1p, t2p) = (cs0 * fs1, cs0 * cs1);
     if par {
-        f.t2r.par_iter_mut().enumerate().for_each(g);
+        f.runs
+            .par_chunks(fs1)
+            .zip(f.t1r.par_chunks_mut(fs1))
+            .zip(f.t1.par_chunks_mut(t1p))
+            .zip(f.t2r.par_chunks_mut(cs1).zip(f.t2.par_chunks_mut(t2p)))
+            .for_each(g);
     } else {
-        f.t2r.iter_mut().enumerate().for_each(g);
+        f.runs
+            .chunks(fs1)
+            .zip(f.t1r.chunks_mut(fs1))
+            .zip(f.t1.chunks_mut(t1p))
+            .zip(f.t2r.chunks_mut(cs1).zip(f.t2.chunks_mut(t2p)))
+            .for_each(g);
     }
 }
+
+/// A plane of [`transfer_runs`]: the runs, `t1r` and `t1`, `t2r` and `t2`.
+type PlaneRuns<'a, T> = (
+    ((&'a [[u32; 2]], &'a mut [[u32; 2]]), &'a mut [T]),
+    (&'a mut [[u32; 2]], &'a mut [T]),
+);
 
 /// The run `r` clipped to `lo..=hi`, as (first, length).
 #[inline]
@@ -657,18 +691,7 @@ impl<T: Real> Multigrid<T> {
         runs0: &[[u32; 2]],
         boundary: &[Cell; 6],
     ) {
-        // What the last setup's runs hold (see `grid::Runs`).
         let nl = self.levels.len();
-        for l in 0..nl {
-            let (head, tail) = self.levels.split_at_mut(l + 1);
-            let lv = &mut head[l];
-            let s1 = lv.lay.s[1];
-            if let Some(c) = tail.first() {
-                let cs0 = c.lay.s[0];
-                grid::zero_runs(&lv.t1r, cs0, s1, &mut lv.t1, T::ZERO);
-                grid::zero_runs(&lv.t2r, cs0, c.lay.s[1], &mut lv.t2, T::ZERO);
-            }
-        }
         let l0 = &mut self.levels[0];
         l0.bx = bx0;
         l0.wb = bx0.grow(2, &l0.lay);
@@ -677,7 +700,7 @@ impl<T: Real> Multigrid<T> {
         l0.runs.extend_from_slice(runs0);
         l0.zero_stale();
         // The code of a cell that is not Fluid is 0.
-        l0.set_diag(|c, out| out.copy_from_slice(&diag0[c..c + out.len()]));
+        l0.set_diag(Codes::Given(diag0));
         for l in 1..self.levels.len() {
             let (head, tail) = self.levels.split_at_mut(l);
             let (f, c) = (&head[l - 1], &mut tail[0]);
@@ -688,9 +711,8 @@ impl<T: Real> Multigrid<T> {
             std::mem::swap(&mut c.runs, &mut c.old_runs);
             grid::fluid_runs(&c.lay, &c.labels, &c.bx, &mut c.runs);
             c.zero_stale();
-            let (sy, sz) = (c.lay.sy(), c.lay.sz());
             let labels = std::mem::take(&mut c.labels);
-            c.set_diag(|i, out| grid::code_row(&labels, i, sy, sz, out));
+            c.set_diag(Codes::Labels(&labels));
             c.set_weights(&self.w, &labels);
             c.labels = labels;
         }
