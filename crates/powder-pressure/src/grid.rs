@@ -304,9 +304,11 @@ pub(crate) fn fine_labels(
                 |row| {
                     let src = &cells[n0 * ((j - 1) + n1 * (k - 1))..][..n0];
                     row.copy_from_slice(src);
-                    let Some(a) = first_fluid(src) else {
+                    // Most rows have no Fluid cell: one fold over the row finds them.
+                    if crate::as_bytes(src).iter().fold(u8::MAX, |m, &v| m.min(v)) != 0 {
                         return;
-                    };
+                    }
+                    let a = first_fluid(src).unwrap();
                     let b = last_fluid(&src[a..]).unwrap() + a;
                     let (a, b) = (a + 1, b + 1);
                     pr[j] = [a as u32, b as u32 + 1];

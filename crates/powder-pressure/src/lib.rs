@@ -366,30 +366,40 @@ impl PoissonSolver {
         // `x` and `p` by the stencil, `x` and `z` by `copy_out` over all of `wb`. Each is
         // written on all of the runs before it is read, so only the old runs' cells off the
         // new ones need clearing. The others are only read on the runs.
-        let (s0, s1) = (lay.s[0], lay.s[1]);
-        for v in [&mut self.x, &mut self.z, &mut self.p] {
-            grid::zero_stale(&self.old_runs, &self.runs, s0, s1, v, 0.0);
-        }
+        let (old, runs) = (&self.old_runs, &self.runs);
+        let (x, z, p) = (&mut self.x, &mut self.z, &mut self.p);
+        let clear = || {
+            for v in [x, z, p] {
+                grid::zero_stale(old, runs, lay.s[0], lay.s[1], v, 0.0);
+            }
+        };
         let Some(bx) = found else {
+            clear();
             return false;
         };
         self.bx = bx;
         self.wb = bx.grow(2, &lay);
-        grid::diag_codes(
-            &lay,
-            &self.labels,
-            &span!(self),
-            &mut self.codes,
-            &mut self.row_codes,
-        );
-        self.comps
-            .analyze(&lay, &self.bx, &self.codes, &self.row_codes, &span!(self));
-        if let Some(mg) = &mut self.mg32 {
-            mg.setup(&self.labels, &self.codes, bx, &self.runs, &self.boundary);
-        }
-        if let Some(mg) = &mut self.mg64 {
-            mg.setup(&self.labels, &self.codes, bx, &self.runs, &self.boundary);
-        }
+        let sp = Span::new(&lay, self.wb, runs);
+        let (labels, boundary) = (&self.labels, &self.boundary);
+        let (codes, rows) = (&mut self.codes, &mut self.row_codes);
+        let (comps, mg32, mg64) = (&mut self.comps, &mut self.mg32, &mut self.mg64);
+        // The steps below write disjoint data: in parallel, so that the serial and the
+        // memory-bound ones overlap with the rest.
+        rayon::join(clear, || {
+            grid::diag_codes(&lay, labels, &sp, codes, rows);
+            let (codes, rows) = (&*codes, &*rows);
+            rayon::join(
+                || comps.analyze(&lay, &bx, codes, rows, &sp),
+                || {
+                    if let Some(mg) = mg32 {
+                        mg.setup(labels, codes, bx, runs, boundary);
+                    }
+                    if let Some(mg) = mg64 {
+                        mg.setup(labels, codes, bx, runs, boundary);
+                    }
+                },
+            )
+        });
         true
     }
 
