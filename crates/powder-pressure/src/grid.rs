@@ -369,6 +369,13 @@ pub(crate) fn holds_cells(lay: &Layout, labels: &[Cell], cells: &[Cell]) -> bool
     }
 }
 
+/// `v` as bytes.
+fn u16_bytes_mut(v: &mut [u16]) -> &mut [u8] {
+    // SAFETY: every byte is a valid `u8`, which has no alignment requirement; the slice
+    // covers the memory of `v` and borrows it as `v` is borrowed.
+    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<u8>(), 2 * v.len()) }
+}
+
 /// Coarse cells per chunk of a row in [`coarse_labels`] (its stack buffer).
 const LABEL_CHUNK: usize = 128;
 
@@ -392,7 +399,7 @@ pub(crate) fn coarse_labels(
     // One bit per label, `1 << Cell` (Fluid 1, Air 2, Solid 4), without a variable shift.
     let bit = |c: u8| (c + 1) + (c >> 1);
     let f = |(k, plane): (usize, &mut [Cell])| {
-        let mut acc = [0u8; 2 * LABEL_CHUNK];
+        let mut acc = [0u16; LABEL_CHUNK];
         for j in 0..lay.s[1] {
             label_row(
                 lay,
@@ -418,7 +425,8 @@ pub(crate) fn coarse_labels(
                         // Fine cells `2 i0 + 1 ..` (padded): both children of each coarse
                         // cell but the last one's second beyond an odd grid (left 0).
                         let nf = (n0 - 2 * i0).min(2 * m);
-                        let acc = &mut acc[..2 * m];
+                        let pairs = &mut acc[..m];
+                        let acc = u16_bytes_mut(pairs);
                         acc[nf..].fill(0);
                         let first = &fb[rows[0] + 2 * i0 + 1..][..nf];
                         for (a, &c) in acc.iter_mut().zip(first) {
@@ -430,8 +438,10 @@ pub(crate) fn coarse_labels(
                                 *a |= bit(c);
                             }
                         }
-                        for (out, pair) in row[i0..i0 + m].iter_mut().zip(acc.chunks_exact(2)) {
-                            let m = pair[0] | pair[1];
+                        // Both children of a coarse cell in one 16-bit lane, which
+                        // vectorises where pairs of bytes do not.
+                        for (out, &w) in row[i0..i0 + m].iter_mut().zip(&*pairs) {
+                            let m = (w | (w >> 8)) as u8;
                             *out = if m & 2 != 0 {
                                 Cell::Air
                             } else if m & 1 != 0 {

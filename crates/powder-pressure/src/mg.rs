@@ -237,7 +237,9 @@ impl<T: Real> Level<T> {
         let (sy, sz) = (self.lay.sy(), self.lay.sz());
         let (lo, hi) = (self.bx.lo.map(|p| p - 1), self.bx.hi.map(|p| p + 1));
         let (i0, n) = (lo[0], hi[0] + 1 - lo[0]);
-        let f = |(d, (wp, wq)): (usize, (&mut [T], &mut [T]))| {
+        let at = |c: Cell| (w.wp[c as usize], w.wq[c as usize]);
+        let (fluid, air, solid) = (at(Cell::Fluid), at(Cell::Air), at(Cell::Solid));
+        let f = move |(d, (wp, wq)): (usize, (&mut [T], &mut [T]))| {
             let k = lo[2] + d;
             for j in lo[1]..=hi[1] {
                 let l = i0 + sy * j;
@@ -247,8 +249,13 @@ impl<T: Real> Level<T> {
                     .zip(&mut wq[l..l + n])
                     .zip(&labels[c..c + n])
                 {
-                    let i = (*lab as usize) & 3;
-                    (*wp, *wq) = (w.wp[i], w.wq[i]);
+                    // The weights of the label as a sum of each label's times 0 or 1
+                    // (exact), which vectorises where a table lookup does not.
+                    let l = *lab as u8;
+                    let is = |c: Cell| T::from_f64(u8::from(l == c as u8) as f64);
+                    let (f, a, s) = (is(Cell::Fluid), is(Cell::Air), is(Cell::Solid));
+                    *wp = fluid.0 * f + air.0 * a + solid.0 * s;
+                    *wq = fluid.1 * f + air.1 * a + solid.1 * s;
                 }
             }
         };
