@@ -244,34 +244,42 @@ fn label_row(
     }
 }
 
-/// Bytes per chunk of the Fluid scans: a chunk's minimum is 0 (`Cell::Fluid`) only if it
-/// holds a Fluid cell, which vectorises where a search for the first one does not.
-const SCAN: usize = 32;
-
-/// Index of the first Fluid cell of `row`.
-fn first_fluid(row: &[Cell]) -> Option<usize> {
-    let b = crate::as_bytes(row);
-    let mut at = 0;
-    for c in b.chunks(SCAN) {
-        if c.iter().fold(u8::MAX, |m, &v| m.min(v)) == 0 {
-            return Some(at + c.iter().position(|&v| v == 0).unwrap());
-        }
-        at += c.len();
-    }
-    None
+/// Bit 0 of each byte of `w` set where that byte is `Cell::Fluid` (0), for bytes that are
+/// `Cell`s (0 to 2): exact, with no carry between bytes.
+#[inline]
+fn fluid_bits(w: u64) -> u64 {
+    const ONES: u64 = 0x0101_0101_0101_0101;
+    ((w | (w >> 1)) & ONES) ^ ONES
 }
 
-/// Index of the last Fluid cell of `row`.
-fn last_fluid(row: &[Cell]) -> Option<usize> {
+/// Index of the first Fluid cell of `row`, 8 cells at a time.
+fn first_fluid(row: &[Cell]) -> Option<usize> {
     let b = crate::as_bytes(row);
-    let mut end = b.len();
-    for c in b.rchunks(SCAN) {
-        end -= c.len();
-        if c.iter().fold(u8::MAX, |m, &v| m.min(v)) == 0 {
-            return Some(end + c.iter().rposition(|&v| v == 0).unwrap());
+    let mut words = b.chunks_exact(8);
+    for (at, w) in (0..).step_by(8).zip(&mut words) {
+        let z = fluid_bits(u64::from_le_bytes(w.try_into().unwrap()));
+        if z != 0 {
+            return Some(at + z.trailing_zeros() as usize / 8);
         }
     }
-    None
+    let tail = words.remainder();
+    let at = b.len() - tail.len();
+    tail.iter().position(|&v| v == 0).map(|i| at + i)
+}
+
+/// Index of the last Fluid cell of `row`, 8 cells at a time.
+fn last_fluid(row: &[Cell]) -> Option<usize> {
+    let b = crate::as_bytes(row);
+    let mut words = b.rchunks_exact(8);
+    let mut end = b.len();
+    for w in &mut words {
+        end -= 8;
+        let z = fluid_bits(u64::from_le_bytes(w.try_into().unwrap()));
+        if z != 0 {
+            return Some(end + (63 - z.leading_zeros() as usize) / 8);
+        }
+    }
+    words.remainder().iter().rposition(|&v| v == 0)
 }
 
 /// A plane of [`fine_labels`]: its labels, runs and box.
