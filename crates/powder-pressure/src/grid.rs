@@ -674,7 +674,8 @@ pub(crate) fn fluid_runs(lay: &Layout, labels: &[Cell], bx: &Box3, runs: &mut Ru
 #[inline]
 pub(crate) fn clear_stale_row<T: Copy>(row: &mut [T], old: [u32; 2], new: [u32; 2], zero: T) {
     let (a, b) = (old[0] as usize, (old[1] as usize).min(row.len()));
-    if a >= b {
+    // Most rows keep their run.
+    if a >= b || old == new {
         return;
     }
     let (c, d) = (new[0] as usize, new[1] as usize);
