@@ -395,11 +395,12 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
     let jw = window(bx.lo[1], bx.hi[1], fl.s[1]);
     let kw = window(bx.lo[2], bx.hi[2], fl.s[2]);
     let par = fl.par(f.wb.cells());
-    // t1[I, j, k]: x restricted.
-    let t1_plane = cs0 * fl.s[1];
+    let (t1_plane, t2_plane) = (cs0 * fs1, cs0 * cs1);
+    // t1[I, j, k]: x restricted, then t2[I, J, k]: y, a fine plane at a time (y reads the
+    // plane of t1 that x has just left in cache).
     {
         let res = &f.res;
-        let g = |(d, t1): (usize, &mut [T])| {
+        let g = |(d, (t1, t2)): (usize, (&mut [T], &mut [T]))| {
             let k = kw.start() + d;
             let pk = parents(k).0;
             for j in jw.clone() {
@@ -412,36 +413,27 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
                     &wp[w0 - 1..w0 - 1 + n],
                     &wp[w0 + 1..w0 + 1 + n],
                 );
-                // Coarse `i` reads fine `2i - 2 ..= 2i + 1`.
+                // Coarse `i` reads fine `2i - 2 ..= 2i + 1`: the pairs `a` from `2i - 2` and
+                // `b` from `2i`. Pairs, not `r[2t + d]`, so that it vectorises.
                 let r = &res[fsy * j + fsz * k + 2 * i0 - 2..][..2 * n + 2];
                 let out = &mut t1[cs0 * j + i0..][..n];
-                for t in 0..n {
-                    let q = 2 * t;
-                    out[t] = wq0[t] * (r[q] + r[q + 3]) + wpm[t] * r[q + 1] + wpp[t] * r[q + 2];
+                for ((((o, a), b), (wq0, wpm)), wpp) in out
+                    .iter_mut()
+                    .zip(r.chunks_exact(2))
+                    .zip(r[2..].chunks_exact(2))
+                    .zip(wq0.iter().zip(wpm))
+                    .zip(wpp)
+                {
+                    *o = *wq0 * (a[0] + b[1]) + *wpm * a[1] + *wpp * b[0];
                 }
             }
-        };
-        let t1 = &mut f.t1[kw.start() * t1_plane..(kw.end() + 1) * t1_plane];
-        if par {
-            t1.par_chunks_mut(t1_plane).enumerate().for_each(g);
-        } else {
-            t1.chunks_mut(t1_plane).enumerate().for_each(g);
-        }
-    }
-    // t2[I, J, k]: then y.
-    let t2_plane = cs0 * cl.s[1];
-    {
-        let t1 = &f.t1;
-        let g = |(d, t2): (usize, &mut [T])| {
-            let k = kw.start() + d;
-            let pk = parents(k).0;
             for j in bx.lo[1]..=bx.hi[1] {
                 let Some((i0, n)) = clip(t2r[j + cs1 * k], ilo, ihi) else {
                     continue;
                 };
                 let (w0, wm, wpl) = (wrow(j, pk, i0), wrow(j - 1, pk, i0), wrow(j + 1, pk, i0));
                 let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
-                let r = |dj: usize| &t1[cs0 * (2 * j - 2 + dj) + t1_plane * k + i0..][..n];
+                let r = |dj: usize| &t1[cs0 * (2 * j - 2 + dj) + i0..][..n];
                 let (a, b, c, e) = (r(0), r(1), r(2), r(3));
                 let out = &mut t2[cs0 * j + i0..][..n];
                 for t in 0..n {
@@ -449,11 +441,18 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
                 }
             }
         };
+        let t1 = &mut f.t1[kw.start() * t1_plane..(kw.end() + 1) * t1_plane];
         let t2 = &mut f.t2[kw.start() * t2_plane..(kw.end() + 1) * t2_plane];
         if par {
-            t2.par_chunks_mut(t2_plane).enumerate().for_each(g);
+            t1.par_chunks_mut(t1_plane)
+                .zip(t2.par_chunks_mut(t2_plane))
+                .enumerate()
+                .for_each(g);
         } else {
-            t2.chunks_mut(t2_plane).enumerate().for_each(g);
+            t1.chunks_mut(t1_plane)
+                .zip(t2.chunks_mut(t2_plane))
+                .enumerate()
+                .for_each(g);
         }
     }
     // b[I, J, K]: then z, masked.
@@ -511,107 +510,86 @@ fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
     let crow = |j: usize, k: usize, ci0: usize| csy * j + csz * k + ci0;
     let par = fl.par(f.wb.cells());
     let (t1_plane, t2_plane) = (cs0 * fl.s[1], cs0 * cl.s[1]);
-    // t2[I, J, k] from z.
-    {
-        let cx = &c.x;
-        let g = |(d, t2): (usize, &mut [T])| {
-            let k = fb.lo[2] + d;
-            let (kp, kq) = parents(k);
-            for j in cb.lo[1]..=cb.hi[1] {
-                let Some((ci0, cn)) = clip(t2r[j + cs1 * k], clo, chi) else {
-                    continue;
-                };
-                let (rp, rq) = (crow(j, kp, ci0), crow(j, kq, ci0));
-                let (wpq, wqq) = (&wp[rq..rq + cn], &wq[rq..rq + cn]);
-                let (xp, xq) = (&cx[rp..rp + cn], &cx[rq..rq + cn]);
-                let out = &mut t2[cs0 * j + ci0..][..cn];
-                for t in 0..cn {
-                    out[t] = wpq[t] * xp[t] + wqq[t] * xq[t];
-                }
+    // A fine plane at a time, each pass reading what the one before has just left in cache:
+    // t2[I, J, k] from z, then row by row t1[I, j, k] from y and x += from x, masked.
+    let (cx, inv) = (&c.x, &f.inv);
+    let g = |d: usize, x: &mut [T], t1: &mut [T], t2: &mut [T]| {
+        let k = fb.lo[2] + d;
+        let (kp, kq) = parents(k);
+        for j in cb.lo[1]..=cb.hi[1] {
+            let Some((ci0, cn)) = clip(t2r[j + cs1 * k], clo, chi) else {
+                continue;
+            };
+            let (rp, rq) = (crow(j, kp, ci0), crow(j, kq, ci0));
+            let (wpq, wqq) = (&wp[rq..rq + cn], &wq[rq..rq + cn]);
+            let (xp, xq) = (&cx[rp..rp + cn], &cx[rq..rq + cn]);
+            let out = &mut t2[cs0 * j + ci0..][..cn];
+            for t in 0..cn {
+                out[t] = wpq[t] * xp[t] + wqq[t] * xq[t];
             }
-        };
-        let t2 = &mut f.t2[fb.lo[2] * t2_plane..(fb.hi[2] + 1) * t2_plane];
-        if par {
-            t2.par_chunks_mut(t2_plane).enumerate().for_each(g);
-        } else {
-            t2.chunks_mut(t2_plane).enumerate().for_each(g);
         }
-    }
-    // t1[I, j, k] from y.
-    {
-        let t2 = &f.t2;
-        let g = |(d, t1): (usize, &mut [T])| {
-            let k = fb.lo[2] + d;
-            let kp = parents(k).0;
-            for j in fb.lo[1]..=fb.hi[1] {
-                let Some((ci0, cn)) = clip(t1r[j + fs1 * k], clo, chi) else {
-                    continue;
-                };
-                let (jp, jq) = parents(j);
-                let w = crow(jq, kp, ci0);
-                let (wpq, wqq) = (&wp[w..w + cn], &wq[w..w + cn]);
-                let a = &t2[cs0 * jp + t2_plane * k + ci0..][..cn];
-                let b = &t2[cs0 * jq + t2_plane * k + ci0..][..cn];
-                let out = &mut t1[cs0 * j + ci0..][..cn];
-                for t in 0..cn {
-                    out[t] = wpq[t] * a[t] + wqq[t] * b[t];
-                }
+        let mut tmp = [T::ZERO; 2 * PAIRS];
+        for j in fb.lo[1]..=fb.hi[1] {
+            let Some((ci0, cn)) = clip(t1r[j + fs1 * k], clo, chi) else {
+                continue;
+            };
+            let (jp, jq) = parents(j);
+            let w = crow(jq, kp, ci0);
+            let (wpq, wqq) = (&wp[w..w + cn], &wq[w..w + cn]);
+            let a = &t2[cs0 * jp + ci0..][..cn];
+            let b = &t2[cs0 * jq + ci0..][..cn];
+            let out = &mut t1[cs0 * j + ci0..][..cn];
+            for t in 0..cn {
+                out[t] = wpq[t] * a[t] + wqq[t] * b[t];
             }
-        };
-        let t1 = &mut f.t1[fb.lo[2] * t1_plane..(fb.hi[2] + 1) * t1_plane];
-        if par {
-            t1.par_chunks_mut(t1_plane).enumerate().for_each(g);
-        } else {
-            t1.chunks_mut(t1_plane).enumerate().for_each(g);
-        }
-    }
-    // x += from x, masked.
-    {
-        let (t1, inv) = (&f.t1, &f.inv);
-        let g = |(d, x): (usize, &mut [T])| {
-            let k = fb.lo[2] + d;
-            let kp = parents(k).0;
-            let mut tmp = [T::ZERO; 2 * PAIRS];
-            for j in fb.lo[1]..=fb.hi[1] {
-                let Some((i_lo, n)) = sp.row(j, k) else {
-                    continue;
-                };
-                let i_hi = i_lo + n - 1;
-                let (q_lo, q_hi) = (parents(i_lo).0, parents(i_hi).0);
-                let w = csy * parents(j).0 + csz * kp;
-                let (wpr, wqr) = (&wp[w..w + cs0], &wq[w..w + cs0]);
-                let tr = &t1[cs0 * j + t1_plane * k..][..cs0];
-                let row = fsy * j;
-                let (xr, ir) = (&mut x[row..row + fl.s[0]], &inv[row + fsz * k..][..fl.s[0]]);
-                // By coarse cell `q`: fine `2q - 1` reads `q` and `q - 1`, fine `2q` reads `q`
-                // and `q + 1` (see `parents`); contiguous slices, so it vectorises.
-                let mut q0 = q_lo;
-                while q0 <= q_hi {
-                    let m = (q_hi + 1 - q0).min(PAIRS);
-                    let (tc, tm, tp) = (&tr[q0..][..m], &tr[q0 - 1..][..m], &tr[q0 + 1..][..m]);
-                    let (pm, qm) = (&wpr[q0 - 1..][..m], &wqr[q0 - 1..][..m]);
-                    let (pp, qp) = (&wpr[q0 + 1..][..m], &wqr[q0 + 1..][..m]);
-                    for t in 0..m {
-                        tmp[2 * t] = pm[t] * tc[t] + qm[t] * tm[t];
-                        tmp[2 * t + 1] = pp[t] * tc[t] + qp[t] * tp[t];
-                    }
-                    // Fine cells `2 q0 - 1 ..= 2 (q0 + m) - 2`, clipped to the box.
-                    let base = 2 * q0 - 1;
-                    let (f0, f1) = (base.max(i_lo), (base + 2 * m - 1).min(i_hi));
-                    let v = &tmp[f0 - base..=f1 - base];
-                    for ((x, iv), v) in xr[f0..=f1].iter_mut().zip(&ir[f0..=f1]).zip(v) {
-                        *x = if *iv > T::ZERO { *x + *v } else { *x };
-                    }
-                    q0 += m;
+            let Some((i_lo, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let i_hi = i_lo + n - 1;
+            let (q_lo, q_hi) = (parents(i_lo).0, parents(i_hi).0);
+            let w = csy * parents(j).0 + csz * kp;
+            let (wpr, wqr) = (&wp[w..w + cs0], &wq[w..w + cs0]);
+            let tr = &t1[cs0 * j..][..cs0];
+            let row = fsy * j;
+            let (xr, ir) = (&mut x[row..row + fl.s[0]], &inv[row + fsz * k..][..fl.s[0]]);
+            // By coarse cell `q`: fine `2q - 1` reads `q` and `q - 1`, fine `2q` reads `q`
+            // and `q + 1` (see `parents`); contiguous slices, so it vectorises.
+            let mut q0 = q_lo;
+            while q0 <= q_hi {
+                let m = (q_hi + 1 - q0).min(PAIRS);
+                let (tc, tm, tp) = (&tr[q0..][..m], &tr[q0 - 1..][..m], &tr[q0 + 1..][..m]);
+                let (pm, qm) = (&wpr[q0 - 1..][..m], &wqr[q0 - 1..][..m]);
+                let (pp, qp) = (&wpr[q0 + 1..][..m], &wqr[q0 + 1..][..m]);
+                for t in 0..m {
+                    tmp[2 * t] = pm[t] * tc[t] + qm[t] * tm[t];
+                    tmp[2 * t + 1] = pp[t] * tc[t] + qp[t] * tp[t];
                 }
+                // Fine cells `2 q0 - 1 ..= 2 (q0 + m) - 2`, clipped to the box.
+                let base = 2 * q0 - 1;
+                let (f0, f1) = (base.max(i_lo), (base + 2 * m - 1).min(i_hi));
+                let v = &tmp[f0 - base..=f1 - base];
+                for ((x, iv), v) in xr[f0..=f1].iter_mut().zip(&ir[f0..=f1]).zip(v) {
+                    // The sum outside the branch: a select, which vectorises.
+                    let s = *x + *v;
+                    *x = if *iv > T::ZERO { s } else { *x };
+                }
+                q0 += m;
             }
-        };
-        let x = &mut f.x[fb.lo[2] * fsz..(fb.hi[2] + 1) * fsz];
-        if par {
-            x.par_chunks_mut(fsz).enumerate().for_each(g);
-        } else {
-            x.chunks_mut(fsz).enumerate().for_each(g);
         }
+    };
+    let x = &mut f.x[fb.lo[2] * fsz..(fb.hi[2] + 1) * fsz];
+    let t1 = &mut f.t1[fb.lo[2] * t1_plane..(fb.hi[2] + 1) * t1_plane];
+    let t2 = &mut f.t2[fb.lo[2] * t2_plane..(fb.hi[2] + 1) * t2_plane];
+    if par {
+        x.par_chunks_mut(fsz)
+            .zip(t1.par_chunks_mut(t1_plane).zip(t2.par_chunks_mut(t2_plane)))
+            .enumerate()
+            .for_each(|(d, (x, (t1, t2)))| g(d, x, t1, t2));
+    } else {
+        x.chunks_mut(fsz)
+            .zip(t1.chunks_mut(t1_plane).zip(t2.chunks_mut(t2_plane)))
+            .enumerate()
+            .for_each(|(d, (x, (t1, t2)))| g(d, x, t1, t2));
     }
 }
 

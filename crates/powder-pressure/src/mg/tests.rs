@@ -287,3 +287,322 @@ fn residual<T: Real>(lv: &mut Level<T>) {
         res.chunks_mut(sz).enumerate().for_each(f);
     }
 }
+
+/// The transfers give the bits of their passes one after another, on every level and any
+/// number of threads.
+fn transfers_match<T: Real>(mg: &mut Multigrid<T>, rng: &mut Rng) {
+    let pools: Vec<rayon::ThreadPool> = [1, 2, 3]
+        .into_iter()
+        .map(|n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+        })
+        .collect();
+    let seven = T::from_f64(7.0);
+    for l in 0..mg.levels.len() - 1 {
+        let (head, tail) = mg.levels.split_at_mut(l + 1);
+        let (f, c) = (&mut head[l], &mut tail[0]);
+        let mut res = std::mem::take(&mut f.res);
+        fill_runs(f, &mut res, rng);
+        f.res = res;
+        c.b.iter_mut().for_each(|b| *b = seven);
+        restrict_passes(f, c);
+        let want = bits(&c.b);
+        // Not all-Air (which coarsening tends to on these labels).
+        let fluid = c.inv.iter().any(|&v| v > T::ZERO);
+        assert!(
+            !fluid
+                || want
+                    .iter()
+                    .any(|&b| b != 0 && b != seven.to_f64().to_bits())
+        );
+        for pool in &pools {
+            c.b.iter_mut().for_each(|b| *b = seven);
+            pool.install(|| restrict(f, c));
+            assert!(bits(&c.b) == want, "restrict, level {l}");
+        }
+        let mut cx = std::mem::take(&mut c.x);
+        fill_runs(c, &mut cx, rng);
+        c.x = cx;
+        let mut x0 = f.x.clone();
+        fill_runs(f, &mut x0, rng);
+        f.x.copy_from_slice(&x0);
+        prolong_add_passes(c, f);
+        let want = bits(&f.x);
+        assert!(!fluid || want != bits(&x0));
+        for pool in &pools {
+            f.x.copy_from_slice(&x0);
+            pool.install(|| prolong_add(c, f));
+            assert!(bits(&f.x) == want, "prolong_add, level {l}");
+        }
+    }
+}
+
+#[test]
+fn transfers_are_their_passes_one_after_another() {
+    let boundary = [
+        Cell::Solid,
+        Cell::Air,
+        Cell::Solid,
+        Cell::Air,
+        Cell::Solid,
+        Cell::Solid,
+    ];
+    let mut rng = Rng(0x2545_f491_4f6c_dd1d);
+    // Short runs, and runs longer than a chunk of `prolong_add`.
+    for (dims, solid, air) in [([37, 29, 61], 10, 10), ([530, 6, 9], 1, 1)] {
+        let cells: Vec<Cell> = (0..dims.iter().product::<usize>())
+            .map(|_| match rng.next() % 100 {
+                r if r < solid => Cell::Solid,
+                r if r < solid + air => Cell::Air,
+                _ => Cell::Fluid,
+            })
+            .collect();
+        for precond in [Preconditioner::Multigrid, Preconditioner::MultigridF64] {
+            let mut solver = PoissonSolver::new(dims, boundary).with_preconditioner(precond);
+            assert!(solver.prepare(&cells));
+            if let Some(mg) = &mut solver.mg32 {
+                transfers_match(mg, &mut rng);
+            }
+            if let Some(mg) = &mut solver.mg64 {
+                transfers_match(mg, &mut rng);
+            }
+        }
+    }
+}
+
+/// [`restrict`] as three whole-level passes, x then y then z, through `t1` and `t2`: the
+/// reference.
+fn restrict_passes<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
+    let (fl, cl) = (f.lay, c.lay);
+    let (fsy, fsz) = (fl.sy(), fl.sz());
+    let (csy, csz) = (cl.sy(), cl.sz());
+    let cs0 = cl.s[0];
+    let (fs1, cs1) = (fl.s[1], cl.s[1]);
+    let bx = c.bx;
+    let (ilo, ihi) = (bx.lo[0], bx.hi[0]);
+    let (wp, wq) = (&c.wp, &c.wq);
+    // The weights of coarse row (j, k) from `i0`.
+    let wrow = |j: usize, k: usize, i0: usize| csy * j + csz * k + i0;
+    let (t1r, t2r) = (&f.t1r, &f.t2r);
+    let sp = Span::new(&c.lay, c.wb, &c.runs);
+    let jw = window(bx.lo[1], bx.hi[1], fl.s[1]);
+    let kw = window(bx.lo[2], bx.hi[2], fl.s[2]);
+    let par = fl.par(f.wb.cells());
+    // t1[I, j, k]: x restricted.
+    let t1_plane = cs0 * fl.s[1];
+    {
+        let res = &f.res;
+        let g = |(d, t1): (usize, &mut [T])| {
+            let k = kw.start() + d;
+            let pk = parents(k).0;
+            for j in jw.clone() {
+                let Some((i0, n)) = clip(t1r[j + fs1 * k], ilo, ihi) else {
+                    continue;
+                };
+                let w0 = wrow(parents(j).0, pk, i0);
+                let (wq0, wpm, wpp) = (
+                    &wq[w0..w0 + n],
+                    &wp[w0 - 1..w0 - 1 + n],
+                    &wp[w0 + 1..w0 + 1 + n],
+                );
+                // Coarse `i` reads fine `2i - 2 ..= 2i + 1`.
+                let r = &res[fsy * j + fsz * k + 2 * i0 - 2..][..2 * n + 2];
+                let out = &mut t1[cs0 * j + i0..][..n];
+                for t in 0..n {
+                    let q = 2 * t;
+                    out[t] = wq0[t] * (r[q] + r[q + 3]) + wpm[t] * r[q + 1] + wpp[t] * r[q + 2];
+                }
+            }
+        };
+        let t1 = &mut f.t1[kw.start() * t1_plane..(kw.end() + 1) * t1_plane];
+        if par {
+            t1.par_chunks_mut(t1_plane).enumerate().for_each(g);
+        } else {
+            t1.chunks_mut(t1_plane).enumerate().for_each(g);
+        }
+    }
+    // t2[I, J, k]: then y.
+    let t2_plane = cs0 * cl.s[1];
+    {
+        let t1 = &f.t1;
+        let g = |(d, t2): (usize, &mut [T])| {
+            let k = kw.start() + d;
+            let pk = parents(k).0;
+            for j in bx.lo[1]..=bx.hi[1] {
+                let Some((i0, n)) = clip(t2r[j + cs1 * k], ilo, ihi) else {
+                    continue;
+                };
+                let (w0, wm, wpl) = (wrow(j, pk, i0), wrow(j - 1, pk, i0), wrow(j + 1, pk, i0));
+                let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
+                let r = |dj: usize| &t1[cs0 * (2 * j - 2 + dj) + t1_plane * k + i0..][..n];
+                let (a, b, c, e) = (r(0), r(1), r(2), r(3));
+                let out = &mut t2[cs0 * j + i0..][..n];
+                for t in 0..n {
+                    out[t] = wq0[t] * (a[t] + e[t]) + wpm[t] * b[t] + wpp[t] * c[t];
+                }
+            }
+        };
+        let t2 = &mut f.t2[kw.start() * t2_plane..(kw.end() + 1) * t2_plane];
+        if par {
+            t2.par_chunks_mut(t2_plane).enumerate().for_each(g);
+        } else {
+            t2.chunks_mut(t2_plane).enumerate().for_each(g);
+        }
+    }
+    // b[I, J, K]: then z, masked.
+    {
+        let (t2, inv) = (&f.t2, &c.inv);
+        let half = T::from_f64(0.5);
+        let g = |(d, b): (usize, &mut [T])| {
+            let k = bx.lo[2] + d;
+            for j in bx.lo[1]..=bx.hi[1] {
+                let Some((i0, n)) = sp.row(j, k) else {
+                    continue;
+                };
+                let (w0, wm, wpl) = (wrow(j, k, i0), wrow(j, k - 1, i0), wrow(j, k + 1, i0));
+                let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
+                let r = |dk: usize| &t2[cs0 * j + t2_plane * (2 * k - 2 + dk) + i0..][..n];
+                let (a, bb, cc, e) = (r(0), r(1), r(2), r(3));
+                let iv = &inv[w0..w0 + n];
+                let out = &mut b[csy * j + i0..][..n];
+                for t in 0..n {
+                    let v = half * (wq0[t] * (a[t] + e[t]) + wpm[t] * bb[t] + wpp[t] * cc[t]);
+                    out[t] = if iv[t] > T::ZERO { v } else { T::ZERO };
+                }
+            }
+        };
+        let b = &mut c.b[bx.lo[2] * csz..(bx.hi[2] + 1) * csz];
+        if par {
+            b.par_chunks_mut(csz).enumerate().for_each(g);
+        } else {
+            b.chunks_mut(csz).enumerate().for_each(g);
+        }
+    }
+}
+
+/// [`prolong_add`] as three whole-level passes, z then y then x: the reference.
+fn prolong_add_passes<T: Real>(c: &Level<T>, f: &mut Level<T>) {
+    let (fl, cl) = (f.lay, c.lay);
+    let (fsy, fsz) = (fl.sy(), fl.sz());
+    let (csy, csz) = (cl.sy(), cl.sz());
+    let cs0 = cl.s[0];
+    let fb = f.bx;
+    // Coarse cells read by the fine box: its parents and their neighbours.
+    let cb = Box3 {
+        lo: fb.parents().lo.map(|p| p - 1),
+        hi: fb.parents().hi.map(|p| p + 1),
+    };
+    let (clo, chi) = (cb.lo[0], cb.hi[0]);
+    let (fs1, cs1) = (fl.s[1], cl.s[1]);
+    let (t1r, t2r) = (&f.t1r, &f.t2r);
+    let sp = Span::new(&f.lay, f.wb, &f.runs);
+    let (wp, wq) = (&c.wp, &c.wq);
+    let crow = |j: usize, k: usize, ci0: usize| csy * j + csz * k + ci0;
+    let par = fl.par(f.wb.cells());
+    let (t1_plane, t2_plane) = (cs0 * fl.s[1], cs0 * cl.s[1]);
+    // t2[I, J, k] from z.
+    {
+        let cx = &c.x;
+        let g = |(d, t2): (usize, &mut [T])| {
+            let k = fb.lo[2] + d;
+            let (kp, kq) = parents(k);
+            for j in cb.lo[1]..=cb.hi[1] {
+                let Some((ci0, cn)) = clip(t2r[j + cs1 * k], clo, chi) else {
+                    continue;
+                };
+                let (rp, rq) = (crow(j, kp, ci0), crow(j, kq, ci0));
+                let (wpq, wqq) = (&wp[rq..rq + cn], &wq[rq..rq + cn]);
+                let (xp, xq) = (&cx[rp..rp + cn], &cx[rq..rq + cn]);
+                let out = &mut t2[cs0 * j + ci0..][..cn];
+                for t in 0..cn {
+                    out[t] = wpq[t] * xp[t] + wqq[t] * xq[t];
+                }
+            }
+        };
+        let t2 = &mut f.t2[fb.lo[2] * t2_plane..(fb.hi[2] + 1) * t2_plane];
+        if par {
+            t2.par_chunks_mut(t2_plane).enumerate().for_each(g);
+        } else {
+            t2.chunks_mut(t2_plane).enumerate().for_each(g);
+        }
+    }
+    // t1[I, j, k] from y.
+    {
+        let t2 = &f.t2;
+        let g = |(d, t1): (usize, &mut [T])| {
+            let k = fb.lo[2] + d;
+            let kp = parents(k).0;
+            for j in fb.lo[1]..=fb.hi[1] {
+                let Some((ci0, cn)) = clip(t1r[j + fs1 * k], clo, chi) else {
+                    continue;
+                };
+                let (jp, jq) = parents(j);
+                let w = crow(jq, kp, ci0);
+                let (wpq, wqq) = (&wp[w..w + cn], &wq[w..w + cn]);
+                let a = &t2[cs0 * jp + t2_plane * k + ci0..][..cn];
+                let b = &t2[cs0 * jq + t2_plane * k + ci0..][..cn];
+                let out = &mut t1[cs0 * j + ci0..][..cn];
+                for t in 0..cn {
+                    out[t] = wpq[t] * a[t] + wqq[t] * b[t];
+                }
+            }
+        };
+        let t1 = &mut f.t1[fb.lo[2] * t1_plane..(fb.hi[2] + 1) * t1_plane];
+        if par {
+            t1.par_chunks_mut(t1_plane).enumerate().for_each(g);
+        } else {
+            t1.chunks_mut(t1_plane).enumerate().for_each(g);
+        }
+    }
+    // x += from x, masked.
+    {
+        let (t1, inv) = (&f.t1, &f.inv);
+        let g = |(d, x): (usize, &mut [T])| {
+            let k = fb.lo[2] + d;
+            let kp = parents(k).0;
+            let mut tmp = [T::ZERO; 2 * PAIRS];
+            for j in fb.lo[1]..=fb.hi[1] {
+                let Some((i_lo, n)) = sp.row(j, k) else {
+                    continue;
+                };
+                let i_hi = i_lo + n - 1;
+                let (q_lo, q_hi) = (parents(i_lo).0, parents(i_hi).0);
+                let w = csy * parents(j).0 + csz * kp;
+                let (wpr, wqr) = (&wp[w..w + cs0], &wq[w..w + cs0]);
+                let tr = &t1[cs0 * j + t1_plane * k..][..cs0];
+                let row = fsy * j;
+                let (xr, ir) = (&mut x[row..row + fl.s[0]], &inv[row + fsz * k..][..fl.s[0]]);
+                // By coarse cell `q`: fine `2q - 1` reads `q` and `q - 1`, fine `2q` reads `q`
+                // and `q + 1` (see `parents`); contiguous slices, so it vectorises.
+                let mut q0 = q_lo;
+                while q0 <= q_hi {
+                    let m = (q_hi + 1 - q0).min(PAIRS);
+                    let (tc, tm, tp) = (&tr[q0..][..m], &tr[q0 - 1..][..m], &tr[q0 + 1..][..m]);
+                    let (pm, qm) = (&wpr[q0 - 1..][..m], &wqr[q0 - 1..][..m]);
+                    let (pp, qp) = (&wpr[q0 + 1..][..m], &wqr[q0 + 1..][..m]);
+                    for t in 0..m {
+                        tmp[2 * t] = pm[t] * tc[t] + qm[t] * tm[t];
+                        tmp[2 * t + 1] = pp[t] * tc[t] + qp[t] * tp[t];
+                    }
+                    // Fine cells `2 q0 - 1 ..= 2 (q0 + m) - 2`, clipped to the box.
+                    let base = 2 * q0 - 1;
+                    let (f0, f1) = (base.max(i_lo), (base + 2 * m - 1).min(i_hi));
+                    let v = &tmp[f0 - base..=f1 - base];
+                    for ((x, iv), v) in xr[f0..=f1].iter_mut().zip(&ir[f0..=f1]).zip(v) {
+                        *x = if *iv > T::ZERO { *x + *v } else { *x };
+                    }
+                    q0 += m;
+                }
+            }
+        };
+        let x = &mut f.x[fb.lo[2] * fsz..(fb.hi[2] + 1) * fsz];
+        if par {
+            x.par_chunks_mut(fsz).enumerate().for_each(g);
+        } else {
+            x.chunks_mut(fsz).enumerate().for_each(g);
+        }
+    }
+}
