@@ -486,9 +486,6 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
     }
 }
 
-/// Coarse cells per chunk of a row in the last pass of [`prolong_add`] (its stack buffer).
-const PAIRS: usize = 128;
-
 /// `f.x += P c.x` on the Fluid cells of `f`'s runs: the transpose of [`restrict`] (without
 /// the 1/2).
 fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
@@ -528,7 +525,6 @@ fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
                 out[t] = wpq[t] * xp[t] + wqq[t] * xq[t];
             }
         }
-        let mut tmp = [T::ZERO; 2 * PAIRS];
         for j in fb.lo[1]..=fb.hi[1] {
             let Some((ci0, cn)) = clip(t1r[j + fs1 * k], clo, chi) else {
                 continue;
@@ -552,28 +548,37 @@ fn prolong_add<T: Real>(c: &Level<T>, f: &mut Level<T>) {
             let tr = &t1[cs0 * j..][..cs0];
             let row = fsy * j;
             let (xr, ir) = (&mut x[row..row + fl.s[0]], &inv[row + fsz * k..][..fl.s[0]]);
-            // By coarse cell `q`: fine `2q - 1` reads `q` and `q - 1`, fine `2q` reads `q`
-            // and `q + 1` (see `parents`); contiguous slices, so it vectorises.
-            let mut q0 = q_lo;
-            while q0 <= q_hi {
-                let m = (q_hi + 1 - q0).min(PAIRS);
-                let (tc, tm, tp) = (&tr[q0..][..m], &tr[q0 - 1..][..m], &tr[q0 + 1..][..m]);
-                let (pm, qm) = (&wpr[q0 - 1..][..m], &wqr[q0 - 1..][..m]);
-                let (pp, qp) = (&wpr[q0 + 1..][..m], &wqr[q0 + 1..][..m]);
-                for t in 0..m {
-                    tmp[2 * t] = pm[t] * tc[t] + qm[t] * tm[t];
-                    tmp[2 * t + 1] = pp[t] * tc[t] + qp[t] * tp[t];
-                }
-                // Fine cells `2 q0 - 1 ..= 2 (q0 + m) - 2`, clipped to the box.
-                let base = 2 * q0 - 1;
-                let (f0, f1) = (base.max(i_lo), (base + 2 * m - 1).min(i_hi));
-                let v = &tmp[f0 - base..=f1 - base];
-                for ((x, iv), v) in xr[f0..=f1].iter_mut().zip(&ir[f0..=f1]).zip(v) {
-                    // The sum outside the branch: a select, which vectorises.
-                    let s = *x + *v;
-                    *x = if *iv > T::ZERO { s } else { *x };
-                }
-                q0 += m;
+            // Fine `2q - 1` reads coarse `q` and `q - 1`, fine `2q` reads `q` and `q + 1` (see
+            // `parents`), with the weights of the latter.
+            let lo = |q: usize| wpr[q - 1] * tr[q] + wqr[q - 1] * tr[q - 1];
+            let hi = |q: usize| wpr[q + 1] * tr[q] + wqr[q + 1] * tr[q + 1];
+            // The sum outside the branch: a select, which vectorises.
+            let add = |x: &mut T, iv: T, v: T| {
+                let s = *x + v;
+                *x = if iv > T::ZERO { s } else { *x };
+            };
+            // The ends of the run that are half a pair, then the pairs `(2q - 1, 2q)`.
+            let (mut a, mut b) = (i_lo, i_hi + 1);
+            if a % 2 == 0 {
+                add(&mut xr[a], ir[a], hi(q_lo));
+                a += 1;
+            }
+            if b % 2 == 0 && a < b {
+                b -= 1;
+                add(&mut xr[b], ir[b], lo(q_hi));
+            }
+            let q = a.div_ceil(2);
+            let m = (b - a) / 2;
+            let (tc, tm, tp) = (&tr[q..][..m], &tr[q - 1..][..m], &tr[q + 1..][..m]);
+            let (pm, qm) = (&wpr[q - 1..][..m], &wqr[q - 1..][..m]);
+            let (pp, qp) = (&wpr[q + 1..][..m], &wqr[q + 1..][..m]);
+            for (t, (x, iv)) in xr[a..b]
+                .chunks_exact_mut(2)
+                .zip(ir[a..b].chunks_exact(2))
+                .enumerate()
+            {
+                add(&mut x[0], iv[0], pm[t] * tc[t] + qm[t] * tm[t]);
+                add(&mut x[1], iv[1], pp[t] * tc[t] + qp[t] * tp[t]);
             }
         }
     };

@@ -483,6 +483,10 @@ fn restrict_passes<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
     }
 }
 
+/// Coarse cells per chunk of a row in the last pass of [`prolong_add_passes`] (its stack
+/// buffer).
+const PAIRS: usize = 128;
+
 /// [`prolong_add`] as three whole-level passes, z then y then x: the reference.
 fn prolong_add_passes<T: Real>(c: &Level<T>, f: &mut Level<T>) {
     let (fl, cl) = (f.lay, c.lay);
