@@ -379,17 +379,8 @@ impl Components {
 mod tests {
     use super::*;
     use crate::grid::{self, Runs};
+    use crate::test_rng::Rng;
     use crate::Cell;
-
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            self.0
-        }
-    }
 
     /// Sealed components by a flood fill over cells: each as its sorted padded cell indices,
     /// in the order of their first cell.

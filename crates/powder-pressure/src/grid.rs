@@ -750,23 +750,7 @@ impl<'a> Span<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            self.0
-        }
-        fn cell(&mut self, fluid: u64) -> Cell {
-            match self.next() % 100 {
-                r if r < fluid => Cell::Fluid,
-                r if r.is_multiple_of(2) => Cell::Air,
-                _ => Cell::Solid,
-            }
-        }
-    }
+    use crate::test_rng::Rng;
 
     const DIMS: [[usize; 3]; 5] = [[7, 5, 9], [8, 6, 4], [1, 3, 2], [33, 2, 5], [300, 4, 3]];
 

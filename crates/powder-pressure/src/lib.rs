@@ -29,6 +29,37 @@ mod components;
 mod grid;
 mod mg;
 
+/// The tests' random numbers (xorshift64), the same stream in every module.
+#[cfg(test)]
+mod test_rng {
+    use crate::Cell;
+
+    pub struct Rng(pub u64);
+
+    impl Rng {
+        pub fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+
+        /// Uniform in `[-0.5, 0.5)`.
+        pub fn f(&mut self) -> f64 {
+            (self.next() >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        }
+
+        /// Fluid with probability `fluid` percent, else Air or Solid.
+        pub fn cell(&mut self, fluid: u64) -> Cell {
+            match self.next() % 100 {
+                r if r < fluid => Cell::Fluid,
+                r if r.is_multiple_of(2) => Cell::Air,
+                _ => Cell::Solid,
+            }
+        }
+    }
+}
+
 use components::Components;
 use grid::{Box3, Layout, Runs, Span, COUNT_MASK, FLUID_BIT};
 use mg::{Multigrid, Real};

@@ -2,20 +2,8 @@
 //! references) that the pipelined smoothers must match to the bit.
 
 use super::*;
+use crate::test_rng::Rng;
 use crate::{PoissonSolver, Preconditioner};
-
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn f(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    }
-}
 
 /// Random values on the runs of `lv` (0 elsewhere, as the kernels expect).
 fn fill_runs<T: Real>(lv: &Level<T>, v: &mut [T], rng: &mut Rng) {
