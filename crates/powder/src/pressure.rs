@@ -60,7 +60,8 @@ pub fn project(
             if g.label[c] != Label::Fluid {
                 return;
             }
-            let target = OVERFILL_RELAXATION * overfill(g, c, rest_mass) / dt;
+            let excess = overfill(g, c, rest_mass).min(OVERFILL_MAX);
+            let target = OVERFILL_RELAXATION * excess / dt;
             *b = -((divergence(g, c) - target) as f64) * scale;
         });
         g.material
@@ -135,6 +136,15 @@ const SORTING_TOLERANCE: f64 = TENSION_TOLERANCE;
 
 /// Share of an over-full cell's excess removed per step by the volume correction.
 const OVERFILL_RELAXATION: f32 = 0.5;
+/// Most excess the correction acts on at once. The expansion it asks for is a velocity of
+/// order `excess dx / dt`, which the particles keep. Uncapped it ran away in the Explosion,
+/// whose grains the frictional stress packs at 20-50 times rest by frame 26
+/// (tests/packing.rs): those cells expanded at 10-40 m/s, the CFL step shrank (20 to 60
+/// substeps a frame), which made the expansion faster still, and the sinks it drove into
+/// freed cells merged particles onto one point (12,884 sharing a position by frame 30).
+/// Capped, a step moves the faces of a block at ten times rest by 0.36 cells (5.6
+/// uncapped), under the CFL's one.
+const OVERFILL_MAX: f32 = 0.5;
 /// Fill above rest that is left alone: the jitter of sampling alone varies cell masses by
 /// about 13%, and correcting that would keep a resting pile moving.
 const OVERFILL_SLACK: f32 = 0.2;

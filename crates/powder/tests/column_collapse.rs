@@ -55,6 +55,10 @@ fn column_with_friction_comes_to_rest_and_spreads_less_than_without() {
     let slope = (h2 / (r2 - 0.0)).atan().to_degrees();
     println!("phi = 30: runout {r1:.3} m at 1 s, {r2:.3} m at 1.5 s, height {h2:.3} m, mean slope {slope:.1} deg, speed p50 {v50:.2e} p99 {v99:.2e} m/s");
     assert!(r2 < 0.2, "the heap reached the walls: runout {r2}");
+    // A column 1.5 times as tall as it is wide is past any angle of repose: it must fall.
+    // (Rigid everywhere, it stays a 0.05 m column at 72 degrees, which the bounds above
+    // allow.)
+    assert!(r2 > 0.1, "the column did not collapse: runout {r2}");
     assert!(r2 - r1 < 0.005, "the heap is still spreading: {r1} -> {r2}");
     // The bulk is rigid and still; a thin toe of single grains can creep at a few cm/s
     // (free-surface cells carry almost no pressure, hence almost no friction).

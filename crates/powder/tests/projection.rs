@@ -76,3 +76,52 @@ fn projection_leaves_divergence_below_tolerance() {
     );
     assert!(before > 1.0, "the test scene must start divergent");
 }
+
+/// The largest face speed after projecting a block of sand at rest whose cells hold ten
+/// times their rest mass, in cells moved per step.
+fn overfull_expansion(dt: f32) -> f32 {
+    let p = params([16, 16, 16], 0.01);
+    let block = Shape::Box {
+        min: Vec3::splat(0.05),
+        max: Vec3::splat(0.11),
+    };
+    let mut parts = grains(&p, block, Vec3::ZERO, Vec3::ZERO, 3);
+    parts.m.iter_mut().for_each(|m| *m *= 10.0);
+    let mut grid = MacGrid::new(&p.domain, &[], 0.6);
+    let mut scratch = P2gScratch::new(&grid);
+    let mut proj = Projection::new(&grid);
+    let mut cell_start = Vec::new();
+    sort_by_cell(&mut parts, &grid, &mut cell_start);
+    particles_to_grid(
+        &parts,
+        &mut grid,
+        &cell_start,
+        TransferKind::Apic,
+        &mut scratch,
+    );
+    label_cells(&mut grid, &cell_start);
+    project(&mut grid, &mut proj, p.material.density, dt, 1e-6, 500);
+    let umax = grid
+        .vel
+        .iter()
+        .flat_map(|f| f.data.iter())
+        .fold(0.0f32, |m, u| m.max(u.abs()));
+    umax * dt / grid.dx
+}
+
+#[test]
+fn an_overfull_cell_expands_by_less_than_a_cell_per_step_at_any_dt() {
+    // The volume correction asks over-full cells to expand, in a move per step that does
+    // not depend on `dt`, and the particles keep its velocity. A move past the CFL's one
+    // cell shrinks the next step, whose expansion is then faster still: a runaway
+    // (uncapped, this block's faces moved 5.6 cells a step).
+    let moves: Vec<f32> = [1e-3, 1e-4, 1e-5].map(overfull_expansion).to_vec();
+    println!("largest face move per step at dt = 1e-3, 1e-4, 1e-5 s: {moves:?} cells");
+    for m in &moves {
+        assert!(*m > 0.05, "the block should expand: {m}");
+        assert!(
+            *m < 0.5,
+            "an over-full cell moved its faces by {m} cells in one step"
+        );
+    }
+}

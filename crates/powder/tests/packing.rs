@@ -1,0 +1,90 @@
+//! Sand keeps its volume where it is blown against the walls (Eq. 9-12 with the
+//! projection's volume correction).
+//!
+//! **A known defect, so ignored** (`cargo test --release -p powder --test packing --
+//! --ignored`): the grains still pack into cells at 6.8 times rest here (11.4 before the
+//! volume correction was capped), and in the full Explosion at 26 times by frame 30. The
+//! frictional stress of a yielding cell (Eq. 9) is, to Eq. 12, an explicit
+//! viscosity whose number `s dt / (rho dx^2)` nears 1 just past the yield test, three
+//! times an explicit step's stability bound on a divergence-free velocity (1/3); the
+//! unstable modes pack. Capping that number at 1/3 keeps this scene under 2.9 times rest,
+//! but weakens friction everywhere else too: the heap of `column_collapse` then spreads
+//! from 0.176 to 0.202 m and its mean slope falls from 12.6 to 8.4 degrees. The fix wants
+//! an implicit frictional step (stable at any number, full strength for smooth flows).
+mod common;
+use common::*;
+use powder::forces::Explosion;
+use powder::{Shape, Simulation, Vec3};
+
+/// The Explosion scene (`scenes/explosion.toml`) at a quarter of its resolution, 15k
+/// grains: a slab of sand blown against the walls of a closed 1 x 1 x 0.5 m box.
+fn blown_slab() -> Simulation {
+    let mut p = params([32, 32, 16], 1.0 / 32.0);
+    p.transition.enabled = false;
+    p.smog.enabled = false;
+    p.explosions.push(Explosion {
+        centre: Vec3::new(0.5, 0.35, 0.25),
+        time: 0.1,
+        strength: 6.0,
+        radius: 0.47,
+    });
+    let shape = Shape::Capsule {
+        a: Vec3::new(0.39, 0.35, 0.25),
+        b: Vec3::new(0.61, 0.35, 0.25),
+        radius: 0.195,
+    };
+    let parts = grains(&p, shape, Vec3::ZERO, Vec3::ZERO, 1);
+    sim(p, vec![], parts)
+}
+
+/// The largest particle mass in one cell over a cell's rest mass (`density dx^3`).
+fn fullest_cell(s: &Simulation) -> f32 {
+    let (n, dx) = (s.params.domain.resolution, s.params.domain.cell_size);
+    let mut mass = vec![0.0f32; n[0] * n[1] * n[2]];
+    for (x, &m) in s.particles.x.iter().zip(&s.particles.m) {
+        let c = (*x / dx).floor().as_uvec3().min(glam::UVec3::new(
+            n[0] as u32 - 1,
+            n[1] as u32 - 1,
+            n[2] as u32 - 1,
+        ));
+        mass[c.x as usize + n[0] * (c.y as usize + n[1] * c.z as usize)] += m;
+    }
+    let rest = s.params.material.density * dx.powi(3);
+    mass.iter().fold(0.0f32, |a, &m| a.max(m)) / rest
+}
+
+/// Particles that share their exact position with another one.
+fn shared_positions(s: &Simulation) -> usize {
+    let mut keys: Vec<[u32; 3]> = s
+        .particles
+        .x
+        .iter()
+        .map(|x| x.to_array().map(f32::to_bits))
+        .collect();
+    keys.sort_unstable();
+    keys.windows(2).filter(|w| w[0] == w[1]).count()
+}
+
+#[test]
+#[ignore = "known defect: the explicit frictional stress packs grains (see the module's note)"]
+fn sand_blown_against_the_walls_is_not_packed_beyond_a_few_times_rest() {
+    let mut s = blown_slab();
+    let mut worst: f32 = 0.0;
+    // The blast at 0.1 s, the grains hitting the walls, the heaps sliding down them.
+    for _ in 0..30 {
+        s.step_frame();
+        worst = worst.max(fullest_cell(&s));
+    }
+    let shared = shared_positions(&s);
+    println!(
+        "fullest cell {worst:.2} x rest over 1 s, {shared} particles sharing a position, max speed {:.2} m/s",
+        max_speed(&s.particles)
+    );
+    // Sampling puts 8 grains in a cell with a spread of about 13%, and the heap's
+    // bottom is allowed 20% over rest before the correction acts.
+    assert!(
+        worst < 3.5,
+        "grains packed at {worst:.1} times rest in one cell"
+    );
+    assert_eq!(shared, 0, "particles merged onto one position");
+}
