@@ -138,7 +138,7 @@ const SORTING_TOLERANCE: f64 = TENSION_TOLERANCE;
 const OVERFILL_RELAXATION: f32 = 0.5;
 /// Most excess the correction acts on at once. The expansion it asks for is a velocity of
 /// order `excess dx / dt`, which the particles keep. Uncapped it ran away in the Explosion,
-/// whose grains the frictional stress packs at 20-50 times rest by frame 26
+/// whose grains the frictional stress packs at up to 54 times rest by frame 26
 /// (tests/packing.rs): those cells expanded at 10-40 m/s, the CFL step shrank (20 to 60
 /// substeps a frame), which made the expansion faster still, and the sinks it drove into
 /// freed cells merged particles onto one point (12,884 sharing a position by frame 30).
