@@ -122,7 +122,14 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     };
     let every = args.checkpoint_every.unwrap_or(1);
     let first = sim.frame;
-    let progress = Progress::new(args.quiet, scene.frames, first, &scene.name, &root);
+    let progress = Progress::new(
+        args.quiet,
+        scene.frames,
+        first,
+        &scene.name,
+        &root,
+        sim.params.time.max_substeps,
+    );
     let start = Instant::now();
     // The fsyncs and renames run beside the next frame: none waits behind them, so at most
     // one frame's files are not yet in place.
@@ -336,10 +343,21 @@ struct Progress {
     /// Frames done before this process started (a resumed run).
     first: u32,
     root: PathBuf,
+    /// Substeps so far that exceeded the CFL number to stay within `max_substeps`.
+    over_cfl: std::cell::Cell<u32>,
+    /// The scene's `max_substeps`, for the warning.
+    max_substeps: u32,
 }
 
 impl Progress {
-    fn new(quiet: bool, frames: u32, first: u32, name: &str, root: &Path) -> Self {
+    fn new(
+        quiet: bool,
+        frames: u32,
+        first: u32,
+        name: &str,
+        root: &Path,
+        max_substeps: u32,
+    ) -> Self {
         let tty = std::io::stderr().is_terminal();
         let bar = (!quiet && tty).then(|| {
             let bar =
@@ -360,14 +378,20 @@ impl Progress {
             frames,
             first,
             root: root.to_owned(),
+            over_cfl: std::cell::Cell::new(0),
+            max_substeps,
         }
     }
 
     fn frame(&self, s: &FrameStats, ledger_error: f64, seconds: f64) {
-        let msg = format!(
+        let mut msg = format!(
             "{} substeps | {} particles | grains {:.4} dust {:.4} smog {:.4} kg | ledger error {:.1e}",
             s.substeps, s.particles, s.mass.grains, s.mass.dust, s.mass.smog, ledger_error
         );
+        if s.cfl_violations > 0 {
+            msg += &format!(" | {} over the CFL", s.cfl_violations);
+            self.over_cfl.set(self.over_cfl.get() + s.cfl_violations);
+        }
         if let Some(bar) = &self.bar {
             bar.set_message(msg);
             bar.inc(1);
@@ -400,6 +424,15 @@ impl Progress {
                 "wrote {} frames of {particles} particles to {} in {seconds:.1} s{resumed}",
                 self.frames - self.first,
                 self.root.display()
+            );
+        }
+        // Said even when quiet: frames past the CFL number may be wrong, and the count in
+        // stats.jsonl (`cfl_violations`) is easy to miss.
+        if self.over_cfl.get() > 0 {
+            eprintln!(
+                "warning: {} substeps exceeded the CFL number to stay within max_substeps = {}; those frames may be inaccurate: raise [time] max_substeps",
+                self.over_cfl.get(),
+                self.max_substeps
             );
         }
     }

@@ -121,6 +121,27 @@ fn frames_on_the_command_line_override_the_scene() {
     assert_eq!(frames_in(&dir.join("o")), ["0001.ply"]);
 }
 
+#[test]
+fn a_run_held_to_max_substeps_past_the_cfl_says_so_even_when_quiet() {
+    let dir = scratch("cfl");
+    // Grains thrown at 3 m/s across 1 cm cells need about 10 substeps a frame at CFL 1.
+    let scene =
+        TINY.replace("frames = 3", "frames = 2\nmax_substeps = 2") + "velocity = [3.0, 0.0, 0.0]\n";
+    std::fs::write(dir.join("fast.toml"), scene).unwrap();
+    let o = powder(&["run", "fast.toml", "-q", "--out", "o"], &dir);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let err = text(&o.stderr);
+    assert!(
+        err.starts_with("warning: 4 substeps exceeded the CFL number")
+            && err.contains("max_substeps = 2")
+            && err.lines().count() == 1,
+        "{err}"
+    );
+    let stats = std::fs::read_to_string(dir.join("o/stats.jsonl")).unwrap();
+    assert!(stats.contains("\"cfl_violations\":2"), "{stats}");
+    // (Within the CFL number a quiet run says nothing: `a_tiny_scene_runs_...`.)
+}
+
 /// A mesh's SDF is built in parallel when the scene loads: `--threads` must still work.
 #[test]
 fn threads_apply_to_scenes_with_meshes() {
