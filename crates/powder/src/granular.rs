@@ -33,6 +33,15 @@ pub fn frobenius(s: &Sym) -> f32 {
 /// No group.
 pub const NO_GROUP: u32 = u32::MAX;
 
+/// Steps of `dt / 3` in which Eq. 12 is applied. A yielding cell's stress `s D` is, to
+/// Eq. 12, a viscosity `s / rho` stepped explicitly, whose number `s dt / (rho dx^2)` is
+/// the ratio of the friction to the stress that would stop the cell: just under 1 past
+/// the yield test. An explicit step of `div(s D)` on a divergence-free velocity is stable
+/// up to 1/3; in one step of `dt` the unstable modes packed the grains that the Explosion
+/// blows against its walls into cells at 11 times rest (tests/packing.rs). Three steps
+/// keep every one within 1/3 and friction at full strength.
+const FRICTION_SUBSTEPS: usize = 3;
+
 /// Buffers reused across steps.
 #[derive(Clone, Default)]
 pub struct GranularScratch {
@@ -133,8 +142,6 @@ pub fn apply(
 ) -> GranularReport {
     let cells = grid.cell_count();
     let rho = material.density;
-    let sin_phi = material.friction_angle.to_radians().sin();
-    let dx = grid.dx;
     scratch.rigid.resize(cells, false);
     scratch.sigma.resize(cells, [0.0; 6]);
     scratch.group.resize(cells, NO_GROUP);
@@ -150,47 +157,80 @@ pub fn apply(
     let fluid = scratch.fluid.as_ref().expect("set above");
 
     // Eq. 8-10: frictional and rigid stress, and the yield test.
-    {
-        let g = &*grid;
-        let st = Strides::new(g.n);
-        let (rigid, sigma) = (&mut scratch.rigid, &mut scratch.sigma);
-        fluid.for_each_cell_row2(rigid, sigma, |c0, [i0, j, k], rigid, sigma| {
-            let faces0 = [0, 1, 2].map(|a| g.vel[a].idx(i0, j, k));
-            for (q, (rigid, sigma)) in rigid.iter_mut().zip(sigma).enumerate() {
-                let c = c0 + q;
-                if g.label[c] != Label::Fluid {
-                    continue;
-                }
-                let d = strain_rate_at(g, &st, c, [i0 + q, j, k], faces0.map(|f| f + q));
-                let norm_d = frobenius(&d);
-                let p = g.pressure[c].max(0.0);
-                // |sigma_rigid|_F = rho |D|_F dx^2 / dt; friction supplies up to
-                // sqrt(3) sin(phi) p + c.
-                let rigid_scale = rho * dx * dx / dt;
-                // Signs: Eq. 12 adds `dt / rho div(sigma)`, and for that to resist
-                // deformation (as friction must) the stress points along +D. The paper's
-                // minus signs in Eq. 8-9 belong to Zhu and Bridson's opposite stress
-                // convention; taken with Eq. 12 as printed they would speed shear up. Only
-                // magnitudes enter Eq. 10.
-                if rigid_scale * norm_d <= 3f32.sqrt() * sin_phi * p + material.cohesion {
-                    *rigid = true;
-                    *sigma = d.map(|x| rigid_scale * x);
-                } else if norm_d > 0.0 && p > 0.0 {
-                    let s = sin_phi * p / (norm_d * (1.0f32 / 3.0).sqrt());
-                    *sigma = d.map(|x| s * x);
-                }
-            }
-        });
-    }
-
+    stresses(
+        grid,
+        fluid,
+        &mut scratch.rigid,
+        &mut scratch.sigma,
+        material,
+        dt,
+        true,
+    );
     let (groups, refs) = flood_fill(grid, scratch);
     let fluid = scratch.fluid.as_ref().expect("set above");
     project_rigid_groups(grid, fluid, &scratch.group, groups, &refs);
-    apply_frictional_stress(grid, fluid, &scratch.sigma, &scratch.group, dt / rho);
+    // Eq. 12 in `FRICTION_SUBSTEPS` steps, the yielding cells' stress taken again before
+    // each: see `FRICTION_SUBSTEPS`.
+    let k = dt / (rho * FRICTION_SUBSTEPS as f32);
+    for sub in 0..FRICTION_SUBSTEPS {
+        if sub > 0 {
+            let (rigid, sigma) = (&mut scratch.rigid, &mut scratch.sigma);
+            stresses(grid, fluid, rigid, sigma, material, dt, false);
+        }
+        apply_frictional_stress(grid, fluid, &scratch.sigma, &scratch.group, k);
+    }
     GranularReport {
         rigid_cells: fluid.cells().filter(|&c| scratch.rigid[c]).count() as u32,
         groups,
     }
+}
+
+/// Eq. 8-10 on the grid velocity as it is. With `decide`, the yield test too: rigid cells
+/// take the stress that would stop them, `rho D dx^2 / dt`. Without, only the yielding
+/// cells' stress is taken again (the rigid cells keep theirs).
+fn stresses(
+    g: &MacGrid,
+    fluid: &RowSpans,
+    rigid: &mut [bool],
+    sigma: &mut [Sym],
+    material: &Material,
+    dt: f32,
+    decide: bool,
+) {
+    let (rho, dx) = (material.density, g.dx);
+    let sin_phi = material.friction_angle.to_radians().sin();
+    let st = Strides::new(g.n);
+    fluid.for_each_cell_row2(rigid, sigma, |c0, [i0, j, k], rigid, sigma| {
+        let faces0 = [0, 1, 2].map(|a| g.vel[a].idx(i0, j, k));
+        for (q, (rigid, sigma)) in rigid.iter_mut().zip(sigma).enumerate() {
+            let c = c0 + q;
+            if g.label[c] != Label::Fluid || (!decide && *rigid) {
+                continue;
+            }
+            let d = strain_rate_at(g, &st, c, [i0 + q, j, k], faces0.map(|f| f + q));
+            let norm_d = frobenius(&d);
+            let p = g.pressure[c].max(0.0);
+            // |sigma_rigid|_F = rho |D|_F dx^2 / dt; friction supplies up to
+            // sqrt(3) sin(phi) p + c.
+            let rigid_scale = rho * dx * dx / dt;
+            // Signs: Eq. 12 adds `dt / rho div(sigma)`, and for that to resist
+            // deformation (as friction must) the stress points along +D. The paper's
+            // minus signs in Eq. 8-9 belong to Zhu and Bridson's opposite stress
+            // convention; taken with Eq. 12 as printed they would speed shear up. Only
+            // magnitudes enter Eq. 10.
+            let friction = 3f32.sqrt() * sin_phi * p;
+            if decide && rigid_scale * norm_d <= friction + material.cohesion {
+                *rigid = true;
+                *sigma = d.map(|x| rigid_scale * x);
+            } else if norm_d > 0.0 && p > 0.0 {
+                // Never more than would stop the cell: a later substep sees a smaller D.
+                let s = friction.min(rigid_scale * norm_d) / norm_d;
+                *sigma = d.map(|x| s * x);
+            } else {
+                *sigma = [0.0; 6];
+            }
+        }
+    });
 }
 
 /// Sets `data` to `value` on the cells of `last` (where the last step wrote), everywhere

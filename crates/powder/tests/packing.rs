@@ -1,16 +1,14 @@
 //! Sand keeps its volume where it is blown against the walls (Eq. 9-12 with the
-//! projection's volume correction).
+//! projection's volume correction). Grains only, no smog: the packing is the granular
+//! solver's alone.
 //!
-//! **A known defect, so ignored** (`cargo test --release -p powder --test packing --
-//! --ignored`): the grains still pack into cells at 6.8 times rest here (11.4 before the
-//! volume correction was capped), and in the full Explosion at 26 times by frame 30. The
-//! frictional stress of a yielding cell (Eq. 9) is, to Eq. 12, an explicit
-//! viscosity whose number `s dt / (rho dx^2)` nears 1 just past the yield test, three
-//! times an explicit step's stability bound on a divergence-free velocity (1/3); the
-//! unstable modes pack. Capping that number at 1/3 keeps this scene under 2.9 times rest,
-//! but weakens friction everywhere else too: the heap of `column_collapse` then spreads
-//! from 0.176 to 0.202 m and its mean slope falls from 12.6 to 8.4 degrees. The fix wants
-//! an implicit frictional step (stable at any number, full strength for smooth flows).
+//! The frictional stress of a yielding cell (Eq. 9) is, to Eq. 12, an explicit viscosity
+//! whose number `s dt / (rho dx^2)` nears 1 just past the yield test, three times an
+//! explicit step's stability bound on a divergence-free velocity. In one step of `dt` its
+//! unstable modes packed this scene's cells at 11 times rest by 1 s (6.8 with the volume
+//! correction capped) and the full Explosion's at 54 by frame 26; in three steps
+//! (`granular::FRICTION_SUBSTEPS`) the impact packs a cell at 3.4 times rest for a moment
+//! and the heaps settle at 2.4-2.6.
 mod common;
 use common::*;
 use powder::forces::Explosion;
@@ -66,25 +64,34 @@ fn shared_positions(s: &Simulation) -> usize {
 }
 
 #[test]
-#[ignore = "known defect: the explicit frictional stress packs grains (see the module's note)"]
 fn sand_blown_against_the_walls_is_not_packed_beyond_a_few_times_rest() {
     let mut s = blown_slab();
-    let mut worst: f32 = 0.0;
-    // The blast at 0.1 s, the grains hitting the walls, the heaps sliding down them.
-    for _ in 0..30 {
+    // The blast at 0.1 s and the grains hitting the walls (frames 1-20), then the heaps
+    // sliding down them and settling (frames 31-45).
+    let (mut impact, mut settled): (f32, f32) = (0.0, 0.0);
+    for frame in 1..=45 {
         s.step_frame();
-        worst = worst.max(fullest_cell(&s));
+        let fill = fullest_cell(&s);
+        if frame <= 30 {
+            impact = impact.max(fill);
+        } else {
+            settled = settled.max(fill);
+        }
     }
     let shared = shared_positions(&s);
     println!(
-        "fullest cell {worst:.2} x rest over 1 s, {shared} particles sharing a position, max speed {:.2} m/s",
+        "fullest cell {impact:.2} x rest in frames 1-30, {settled:.2} in 31-45, {shared} particles sharing a position, max speed {:.2} m/s",
         max_speed(&s.particles)
     );
-    // Sampling puts 8 grains in a cell with a spread of about 13%, and the heap's
-    // bottom is allowed 20% over rest before the correction acts.
+    // Sampling puts 8 grains in a cell with a spread of about 13%, and the correction
+    // leaves 20% over rest alone; an impact may pack a cell more for a few frames.
     assert!(
-        worst < 3.5,
-        "grains packed at {worst:.1} times rest in one cell"
+        impact < 4.0,
+        "the impact packed grains at {impact:.1} times rest"
+    );
+    assert!(
+        settled < 3.0,
+        "the heaps stay packed at {settled:.1} times rest"
     );
     assert_eq!(shared, 0, "particles merged onto one position");
 }
