@@ -137,13 +137,13 @@ const SORTING_TOLERANCE: f64 = TENSION_TOLERANCE;
 /// Share of an over-full cell's excess removed per step by the volume correction.
 const OVERFILL_RELAXATION: f32 = 0.5;
 /// Most excess the correction acts on at once. The expansion it asks for is a velocity of
-/// order `excess dx / dt`, which the particles keep. Uncapped it ran away in the Explosion,
-/// whose grains the frictional stress packs at up to 54 times rest by frame 26
-/// (tests/packing.rs): those cells expanded at 10-40 m/s, the CFL step shrank (20 to 60
-/// substeps a frame), which made the expansion faster still, and the sinks it drove into
-/// freed cells merged particles onto one point (12,884 sharing a position by frame 30).
-/// Capped, a step moves the faces of a block at ten times rest by 0.36 cells (5.6
-/// uncapped), under the CFL's one.
+/// order `excess dx / dt`, which the particles keep. Uncapped it ran away in the Explosion
+/// while its frictional stress still packed grains at up to 54 times rest (see
+/// `granular::FRICTION_SUBSTEPS`): those cells expanded at 10-40 m/s, the CFL step shrank
+/// (20 to 60 substeps a frame), which made the expansion faster still, and the sinks it
+/// drove into freed cells merged particles onto one point (12,884 sharing a position by
+/// frame 30). Capped, a step moves the faces of a block at ten times rest by 0.36 cells
+/// (5.6 uncapped), under the CFL's one, whatever packs it.
 const OVERFILL_MAX: f32 = 0.5;
 /// Fill above rest that is left alone: the jitter of sampling alone varies cell masses by
 /// about 13%, and correcting that would keep a resting pile moving.
