@@ -223,7 +223,8 @@ fn stresses(
                 *rigid = true;
                 *sigma = d.map(|x| rigid_scale * x);
             } else if norm_d > 0.0 && p > 0.0 {
-                // Never more than would stop the cell: a later substep sees a smaller D.
+                // Never more than would stop the cell in `dt` (a later substep sees a
+                // smaller D): each substep's number stays within 1/3.
                 let s = friction.min(rigid_scale * norm_d) / norm_d;
                 *sigma = d.map(|x| s * x);
             } else {
