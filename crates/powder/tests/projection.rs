@@ -4,7 +4,24 @@ use common::*;
 use powder::grid::{label_cells, Label, MacGrid};
 use powder::pressure::{divergence, project, Projection};
 use powder::transfer::{particles_to_grid, sort_by_cell, P2gScratch};
-use powder::{boundary, Collider, Shape, TransferKind, Vec3};
+use powder::{boundary, Collider, Params, Particles, Shape, TransferKind, Vec3};
+
+/// The grid of `p` with `parts` transferred (APIC) and its cells labelled.
+fn on_grid(p: &Params, colliders: &[Collider], parts: &mut Particles) -> MacGrid {
+    let mut grid = MacGrid::new(&p.domain, colliders, 0.6);
+    let mut scratch = P2gScratch::new(&grid);
+    let mut cell_start = Vec::new();
+    sort_by_cell(parts, &grid, &mut cell_start);
+    particles_to_grid(
+        parts,
+        &mut grid,
+        &cell_start,
+        TransferKind::Apic,
+        &mut scratch,
+    );
+    label_cells(&mut grid, &cell_start);
+    grid
+}
 
 #[test]
 fn projection_leaves_divergence_below_tolerance() {
@@ -29,19 +46,8 @@ fn projection_leaves_divergence_below_tolerance() {
         Vec3::new(0.0, 0.0, 10.0),
         9,
     );
-    let mut grid = MacGrid::new(&p.domain, std::slice::from_ref(&collider), 0.6);
-    let mut scratch = P2gScratch::new(&grid);
+    let mut grid = on_grid(&p, std::slice::from_ref(&collider), &mut parts);
     let mut proj = Projection::new(&grid);
-    let mut cell_start = Vec::new();
-    sort_by_cell(&mut parts, &grid, &mut cell_start);
-    particles_to_grid(
-        &parts,
-        &mut grid,
-        &cell_start,
-        TransferKind::Apic,
-        &mut scratch,
-    );
-    label_cells(&mut grid, &cell_start);
     boundary::enforce_solid_faces(&mut grid);
     let fluid: Vec<usize> = (0..grid.cell_count())
         .filter(|&c| grid.label[c] == Label::Fluid)
@@ -87,19 +93,8 @@ fn overfull_expansion(dt: f32) -> f32 {
     };
     let mut parts = grains(&p, block, Vec3::ZERO, Vec3::ZERO, 3);
     parts.m.iter_mut().for_each(|m| *m *= 10.0);
-    let mut grid = MacGrid::new(&p.domain, &[], 0.6);
-    let mut scratch = P2gScratch::new(&grid);
+    let mut grid = on_grid(&p, &[], &mut parts);
     let mut proj = Projection::new(&grid);
-    let mut cell_start = Vec::new();
-    sort_by_cell(&mut parts, &grid, &mut cell_start);
-    particles_to_grid(
-        &parts,
-        &mut grid,
-        &cell_start,
-        TransferKind::Apic,
-        &mut scratch,
-    );
-    label_cells(&mut grid, &cell_start);
     project(&mut grid, &mut proj, p.material.density, dt, 1e-6, 500);
     let umax = grid
         .vel
