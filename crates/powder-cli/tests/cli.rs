@@ -139,7 +139,8 @@ fn a_run_held_to_max_substeps_past_the_cfl_says_so_even_when_quiet() {
     );
     let stats = std::fs::read_to_string(dir.join("o/stats.jsonl")).unwrap();
     assert!(stats.contains("\"cfl_violations\":2"), "{stats}");
-    // (Within the CFL number a quiet run says nothing: `a_tiny_scene_runs_...`.)
+    // (Within the CFL number a quiet run says nothing: see
+    // `a_tiny_scene_runs_and_writes_every_file`.)
 }
 
 /// A mesh's SDF is built in parallel when the scene loads: `--threads` must still work.
