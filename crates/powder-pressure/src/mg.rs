@@ -432,7 +432,6 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
     // The weights of coarse row (j, k) from `i0`.
     let wrow = |j: usize, k: usize, i0: usize| csy * j + csz * k + i0;
     let (t1r, t2r) = (&f.t1r, &f.t2r);
-    let sp = Span::new(&c.lay, c.wb, &c.runs);
     let jw = window(bx.lo[1], bx.hi[1], fl.s[1]);
     let kw = window(bx.lo[2], bx.hi[2], fl.s[2]);
     let par = fl.par(f.wb.cells());
@@ -496,34 +495,46 @@ fn restrict<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
                 .for_each(g);
         }
     }
-    // b[I, J, K]: then z, masked.
-    {
-        let (t2, inv) = (&f.t2, &c.inv);
-        let half = T::from_f64(0.5);
-        let g = |(d, b): (usize, &mut [T])| {
-            let k = bx.lo[2] + d;
-            for j in bx.lo[1]..=bx.hi[1] {
-                let Some((i0, n)) = sp.row(j, k) else {
-                    continue;
-                };
-                let (w0, wm, wpl) = (wrow(j, k, i0), wrow(j, k - 1, i0), wrow(j, k + 1, i0));
-                let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
-                let r = |dk: usize| &t2[cs0 * j + t2_plane * (2 * k - 2 + dk) + i0..][..n];
-                let (a, bb, cc, e) = (r(0), r(1), r(2), r(3));
-                let iv = &inv[w0..w0 + n];
-                let out = &mut b[csy * j + i0..][..n];
-                for t in 0..n {
-                    let v = half * (wq0[t] * (a[t] + e[t]) + wpm[t] * bb[t] + wpp[t] * cc[t]);
-                    out[t] = if iv[t] > T::ZERO { v } else { T::ZERO };
-                }
+    restrict_z(f, c);
+}
+
+/// The last pass of [`restrict`]: `c.b[I, J, K]` from `f.t2[I, J, k]` along z, masked to
+/// the coarse Fluid cells.
+fn restrict_z<T: Real>(f: &Level<T>, c: &mut Level<T>) {
+    let cl = c.lay;
+    let (csy, csz) = (cl.sy(), cl.sz());
+    let cs0 = cl.s[0];
+    let t2_plane = cs0 * cl.s[1];
+    let bx = c.bx;
+    let (wp, wq) = (&c.wp, &c.wq);
+    let wrow = |j: usize, k: usize, i0: usize| csy * j + csz * k + i0;
+    let sp = Span::new(&c.lay, c.wb, &c.runs);
+    let par = f.lay.par(f.wb.cells());
+    let (t2, inv) = (&f.t2, &c.inv);
+    let half = T::from_f64(0.5);
+    let g = |(d, b): (usize, &mut [T])| {
+        let k = bx.lo[2] + d;
+        for j in bx.lo[1]..=bx.hi[1] {
+            let Some((i0, n)) = sp.row(j, k) else {
+                continue;
+            };
+            let (w0, wm, wpl) = (wrow(j, k, i0), wrow(j, k - 1, i0), wrow(j, k + 1, i0));
+            let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
+            let r = |dk: usize| &t2[cs0 * j + t2_plane * (2 * k - 2 + dk) + i0..][..n];
+            let (a, bb, cc, e) = (r(0), r(1), r(2), r(3));
+            let iv = &inv[w0..w0 + n];
+            let out = &mut b[csy * j + i0..][..n];
+            for t in 0..n {
+                let v = half * (wq0[t] * (a[t] + e[t]) + wpm[t] * bb[t] + wpp[t] * cc[t]);
+                out[t] = if iv[t] > T::ZERO { v } else { T::ZERO };
             }
-        };
-        let b = &mut c.b[bx.lo[2] * csz..(bx.hi[2] + 1) * csz];
-        if par {
-            b.par_chunks_mut(csz).enumerate().for_each(g);
-        } else {
-            b.chunks_mut(csz).enumerate().for_each(g);
         }
+    };
+    let b = &mut c.b[bx.lo[2] * csz..(bx.hi[2] + 1) * csz];
+    if par {
+        b.par_chunks_mut(csz).enumerate().for_each(g);
+    } else {
+        b.chunks_mut(csz).enumerate().for_each(g);
     }
 }
 

@@ -375,7 +375,6 @@ fn restrict_passes<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
     // The weights of coarse row (j, k) from `i0`.
     let wrow = |j: usize, k: usize, i0: usize| csy * j + csz * k + i0;
     let (t1r, t2r) = (&f.t1r, &f.t2r);
-    let sp = Span::new(&c.lay, c.wb, &c.runs);
     let jw = window(bx.lo[1], bx.hi[1], fl.s[1]);
     let kw = window(bx.lo[2], bx.hi[2], fl.s[2]);
     let par = fl.par(f.wb.cells());
@@ -440,35 +439,8 @@ fn restrict_passes<T: Real>(f: &mut Level<T>, c: &mut Level<T>) {
             t2.chunks_mut(t2_plane).enumerate().for_each(g);
         }
     }
-    // b[I, J, K]: then z, masked.
-    {
-        let (t2, inv) = (&f.t2, &c.inv);
-        let half = T::from_f64(0.5);
-        let g = |(d, b): (usize, &mut [T])| {
-            let k = bx.lo[2] + d;
-            for j in bx.lo[1]..=bx.hi[1] {
-                let Some((i0, n)) = sp.row(j, k) else {
-                    continue;
-                };
-                let (w0, wm, wpl) = (wrow(j, k, i0), wrow(j, k - 1, i0), wrow(j, k + 1, i0));
-                let (wq0, wpm, wpp) = (&wq[w0..w0 + n], &wp[wm..wm + n], &wp[wpl..wpl + n]);
-                let r = |dk: usize| &t2[cs0 * j + t2_plane * (2 * k - 2 + dk) + i0..][..n];
-                let (a, bb, cc, e) = (r(0), r(1), r(2), r(3));
-                let iv = &inv[w0..w0 + n];
-                let out = &mut b[csy * j + i0..][..n];
-                for t in 0..n {
-                    let v = half * (wq0[t] * (a[t] + e[t]) + wpm[t] * bb[t] + wpp[t] * cc[t]);
-                    out[t] = if iv[t] > T::ZERO { v } else { T::ZERO };
-                }
-            }
-        };
-        let b = &mut c.b[bx.lo[2] * csz..(bx.hi[2] + 1) * csz];
-        if par {
-            b.par_chunks_mut(csz).enumerate().for_each(g);
-        } else {
-            b.chunks_mut(csz).enumerate().for_each(g);
-        }
-    }
+    // b[I, J, K]: then z, masked (the pass `restrict` keeps as it was).
+    restrict_z(f, c);
 }
 
 /// Coarse cells per chunk of a row in the last pass of [`prolong_add_passes`] (its stack
