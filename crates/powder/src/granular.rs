@@ -38,8 +38,9 @@ pub const NO_GROUP: u32 = u32::MAX;
 /// the ratio of the friction to the stress that would stop the cell: just under 1 past
 /// the yield test. An explicit step of `div(s D)` on a divergence-free velocity is stable
 /// up to 1/3; in one step of `dt` the unstable modes packed the grains that the Explosion
-/// blows against its walls into cells at 11 times rest (tests/packing.rs). Three steps
-/// keep every one within 1/3 and friction at full strength.
+/// blows against its walls into cells at 6.8 times rest (11 without the volume
+/// correction's cap; tests/packing.rs). Three steps keep every one within 1/3 and friction
+/// at full strength.
 const FRICTION_SUBSTEPS: usize = 3;
 
 /// Buffers reused across steps.
