@@ -47,9 +47,11 @@ impl Scratch {
 }
 
 /// Loosest relative residual of the smog's projection. Its density moves by exact fluxes
-/// whatever divergence is left, so it needs less than the grains' volume does; 1e-4 is
-/// usual for smoke.
-const SMOG_TOLERANCE: f64 = 1e-4;
+/// whatever divergence is left, so it needs less than the grains' volume does. Measured on
+/// Throwing frames 31-36 against a 1e-6 solve: 1e-3 moves the smog by 1e-5 of its mass
+/// (L1) and visible cells by under 7.5e-4 (99th percentile), below an 8-bit pixel; 1e-4
+/// cost a third more iterations for 1e-6.
+const SMOG_TOLERANCE: f64 = 1e-3;
 
 /// What one substep did.
 #[derive(Clone, Copy, Debug, Default)]
