@@ -1,7 +1,7 @@
 //! `powder bench`: time scenes per stage, against the paper's Table 1 (issue 6).
 //!
 //! Without a scene it runs a built-in throw in this process and prints every frame. With
-//! scene files (or `--table1`, `--scaling`) it runs each scene in a child process of this
+//! scene files (or `--table1`, `--scaling`, `--resolution`) it runs each scene in a child process of this
 //! binary (`bench --one`, one JSON line out), so that the peak RSS it reports is that
 //! scene's alone, and prints one row per scene.
 
@@ -334,6 +334,8 @@ pub fn bench(args: &BenchArgs) -> Result<(), Failure> {
     check_args(args)?;
     if args.scaling {
         scaling(args)
+    } else if args.resolution {
+        resolution(args)
     } else if args.table1 || !args.scenes.is_empty() {
         files(args)
     } else {
@@ -347,7 +349,10 @@ fn input(m: impl Into<String>) -> Failure {
 
 /// What clap does not check: one line each, exit 2.
 fn check_args(a: &BenchArgs) -> Result<(), Failure> {
-    let w = Window::of(a, None);
+    let mut w = Window::of(a, None);
+    if a.resolution {
+        w.from = a.from.unwrap_or(1);
+    }
     if w.from > w.to {
         return Err(input(format!(
             "--from {} is after --to {}: the window is frames A to B, A <= B",
@@ -377,14 +382,46 @@ fn check_args(a: &BenchArgs) -> Result<(), Failure> {
             "--scaling sets the particles per cell itself (see --scale-ppc)",
         ));
     }
+    if a.resolution && (a.table1 || a.scaling || a.quick || a.scenes.len() > 1) {
+        return Err(input(
+            "--resolution runs one scene (SCENE, or throwing.toml from --scenes) on its own",
+        ));
+    }
+    if a.resolution && a.refine.is_some() {
+        return Err(input(
+            "--resolution sets the refinement itself (the scene's cells, then half their size)",
+        ));
+    }
+    let any_file = files || a.scaling || a.resolution;
+    if a.refine.is_some() && !any_file {
+        return Err(input("--refine goes with scene files"));
+    }
     Ok(())
 }
 
-/// The scene file, checked here so that a bad one stops the bench before any child runs.
-fn load(path: &Path, ppc: Option<u32>) -> Result<Scene, Failure> {
+/// The scene file, checked here so that a bad one stops the bench before any child runs,
+/// with `ppc` particles per cell and its cells `refine` times smaller if given.
+fn load(path: &Path, ppc: Option<u32>, refine: Option<u32>) -> Result<Scene, Failure> {
     let mut scene = Scene::from_file(path).map_err(|e| Failure::Input(e.to_string()))?;
     if let Some(n) = ppc {
         scene.params.material.particles_per_cell = n;
+    }
+    if let Some(n) = refine.filter(|&n| n > 1) {
+        // Everything else in the scene is in metres, and grain masses follow the cell.
+        let d = &mut scene.params.domain;
+        d.resolution = d.resolution.map(|r| r * n as usize);
+        d.cell_size /= n as f32;
+        // The file's own check was on its grid; this one is on the refined grid alone.
+        let need = scene.estimate(0).memory_bytes;
+        if let Some(total) = crate::machine::total_memory().filter(|&t| need > t) {
+            return Err(input(format!(
+                "{}: --refine {n} makes {:?} cells, which need about {} GiB; this machine has {}",
+                path.display(),
+                scene.params.domain.resolution,
+                need >> 30,
+                total >> 30
+            )));
+        }
     }
     Ok(scene)
 }
@@ -392,7 +429,7 @@ fn load(path: &Path, ppc: Option<u32>) -> Result<Scene, Failure> {
 /// `bench --one SCENE`: progress on stderr, one JSON record on stdout.
 fn one(args: &BenchArgs, path: &Path) -> Result<(), Failure> {
     set_threads(args.threads)?;
-    let scene = load(path, args.ppc)?;
+    let scene = load(path, args.ppc, args.refine)?;
     let frames = args.frames.unwrap_or(SCENE_FRAMES);
     let file = path.display().to_string();
     let rec = measure(&scene, &file, frames, |f| {
@@ -416,6 +453,7 @@ fn one(args: &BenchArgs, path: &Path) -> Result<(), Failure> {
 struct Job {
     path: PathBuf,
     ppc: Option<u32>,
+    refine: Option<u32>,
     threads: Option<u16>,
 }
 
@@ -429,6 +467,9 @@ fn spawn(job: &Job, frames: u32) -> Result<Record, String> {
         .args(["--frames", &frames.to_string()]);
     if let Some(n) = job.ppc {
         cmd.args(["--ppc", &n.to_string()]);
+    }
+    if let Some(n) = job.refine {
+        cmd.args(["--refine", &n.to_string()]);
     }
     if let Some(n) = job.threads {
         cmd.args(["--threads", &n.to_string()]);
@@ -530,10 +571,11 @@ fn files(args: &BenchArgs) -> Result<(), Failure> {
     };
     let mut jobs = Vec::new();
     for p in paths {
-        let scene = load(&p, args.ppc)?;
+        let scene = load(&p, args.ppc, args.refine)?;
         let job = Job {
             path: p,
             ppc: args.ppc,
+            refine: args.refine,
             threads: args.threads,
         };
         jobs.push((scene.name, job));
@@ -563,7 +605,7 @@ fn finish(
     args: &BenchArgs,
     w: Window,
     outcomes: &[Outcome],
-    extra: Option<serde_json::Value>,
+    extra: Option<(&str, serde_json::Value)>,
 ) -> Result<(), Failure> {
     if let Some(path) = &args.json {
         let runs: Vec<_> = outcomes
@@ -577,15 +619,17 @@ fn finish(
                 })
             })
             .collect();
-        let doc = serde_json::json!({
+        let mut doc = serde_json::json!({
             "powder": env!("CARGO_PKG_VERSION"),
             "from": w.from,
             "to": w.to,
             "load_average": load_average(),
             "machine": Machine::describe(),
             "runs": runs,
-            "scaling": extra,
         });
+        if let Some((key, value)) = extra {
+            doc[key] = value;
+        }
         let text = serde_json::to_string_pretty(&doc).unwrap_or_default();
         std::fs::write(path, text + "\n")
             .map_err(|e| Failure::Run(format!("cannot write {}: {e}", path.display())))?;
@@ -840,7 +884,7 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
         Some(p) => p.clone(),
         None => scenes_dir(args)?.join("throwing.toml"),
     };
-    let scene = load(&path, None)?;
+    let scene = load(&path, None, args.refine)?;
     let base_ppc = scene.params.material.particles_per_cell;
     // Bodies sample a cube of sub-cells, so per-cell counts are cubes: 1, 8, 27 is the
     // nearest to the issue's 1/4, 1, 4 (60k / 240k / 960k).
@@ -869,6 +913,7 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
             let job = Job {
                 path: path.clone(),
                 ppc: Some(p),
+                refine: args.refine,
                 threads: args.threads,
             };
             (format!("ppc={p}"), job)
@@ -881,6 +926,7 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
             let job = Job {
                 path: path.clone(),
                 ppc: None,
+                refine: args.refine,
                 threads: Some(t),
             };
             jobs.push((thread_label(t, round), job));
@@ -1044,7 +1090,7 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
         .collect();
     let extra =
         serde_json::json!({"particles": linear, "threads": speed, "memory_bandwidth": bandwidth});
-    finish(args, w, &outcomes, Some(extra))
+    finish(args, w, &outcomes, Some(("scaling", extra)))
 }
 
 /// Rounds of the thread runs of `--scaling`.
@@ -1056,6 +1102,94 @@ fn thread_label(t: u16, round: usize) -> String {
         0 => format!("threads={t}"),
         r => format!("threads={t} #{}", r + 1),
     }
+}
+
+/// Most iterations of the grains' pressure solve to 1e-6 that issue 6 allows at any
+/// resolution.
+const BAR_PRESSURE_ITERATIONS: u32 = 20;
+
+/// `--resolution`: one scene at 1 particle per cell (or `--ppc`) on its own grid and on one
+/// of cells half the size, over the frames of the impact (4-12 by default): the pressure
+/// iterations should not grow with resolution.
+fn resolution(args: &BenchArgs) -> Result<(), Failure> {
+    let path = match args.scenes.first() {
+        Some(p) => p.clone(),
+        None => scenes_dir(args)?.join("throwing.toml"),
+    };
+    let ppc = Some(args.ppc.unwrap_or(1));
+    let scenes = [load(&path, ppc, None)?, load(&path, ppc, Some(2))?];
+    let frames = args.frames.unwrap_or(12);
+    let from = args.from.unwrap_or(4.min(frames));
+    let w = Window {
+        from,
+        to: args.to.unwrap_or(frames.max(from)),
+    };
+    let jobs = scenes
+        .iter()
+        .zip([1, 2])
+        .map(|(s, refine)| {
+            let job = Job {
+                path: path.clone(),
+                ppc,
+                refine: Some(refine),
+                threads: args.threads,
+            };
+            (grid_of(s), job)
+        })
+        .collect();
+    let head = header(args, w, &format!("{} on two grids", scenes[0].name), frames);
+    let outcomes = run_jobs(w, jobs, frames);
+    let mut out = format!("{head}\n");
+    out += &scene_tables(&outcomes);
+    writeln!(out, "\nissue 6:").unwrap();
+    let done: Vec<_> = outcomes.iter().filter_map(Outcome::done).collect();
+    let rows: Vec<_> = done
+        .iter()
+        .map(|(r, s)| {
+            serde_json::json!({"grid": r.grid, "cell_size": r.cell_size,
+                "particles": r.particles_start, "pressure_it_mean": s.pressure_it_mean,
+                "pressure_it_max": s.pressure_it_max})
+        })
+        .collect();
+    if let [(r0, s0), (r1, s1)] = done[..] {
+        // A substep's rounds together: the first sorts the cells under tension to 3e-3, the
+        // rest solve to 1e-6, so this counts more than the bar's one solve.
+        let most = s0.pressure_it_max.max(s1.pressure_it_max);
+        let verdict = if most <= BAR_PRESSURE_ITERATIONS {
+            "met"
+        } else {
+            "NOT shown (the rounds of a substep together exceed it)"
+        };
+        writeln!(
+            out,
+            "  pressure iterations a substep, all its rounds together: {} mean {:.1} (most {}), {} mean {:.1} (most {}); {:.2}x from the coarse grid",
+            grid_of(&scenes[0]),
+            s0.pressure_it_mean,
+            s0.pressure_it_max,
+            grid_of(&scenes[1]),
+            s1.pressure_it_mean,
+            s1.pressure_it_max,
+            s1.pressure_it_mean / s0.pressure_it_mean.max(1e-9)
+        )
+        .unwrap();
+        writeln!(
+            out,
+            "  at most {BAR_PRESSURE_ITERATIONS} iterations to 1e-6 at both resolutions: {verdict} ({} and {} particles)",
+            r0.particles_start, r1.particles_start
+        )
+        .unwrap();
+    } else {
+        writeln!(
+            out,
+            "  pressure iterations against resolution: not measured (a run failed)"
+        )
+        .unwrap();
+    }
+    if args.markdown {
+        out += &markdown(&outcomes);
+    }
+    print!("{out}");
+    finish(args, w, &outcomes, Some(("resolution", rows.into())))
 }
 
 fn grid_of(s: &Scene) -> String {

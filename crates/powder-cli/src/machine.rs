@@ -25,11 +25,7 @@ impl Machine {
                     .map(|(_, v)| v.trim().to_string())
             })
             .unwrap_or_else(|| "unknown".into());
-        let memory_gib = std::fs::read_to_string("/proc/meminfo").ok().and_then(|s| {
-            let line = s.lines().find(|l| l.starts_with("MemTotal:"))?;
-            let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-            Some(kib / (1024.0 * 1024.0))
-        });
+        let memory_gib = total_memory().map(|b| b as f64 / (1u64 << 30) as f64);
         Self {
             cpu,
             logical_cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -44,6 +40,15 @@ impl Machine {
             .map_or_else(String::new, |m| format!(", {m:.0} GiB"));
         format!("{}, {} logical CPUs{mem}", self.cpu, self.logical_cpus)
     }
+}
+
+/// Total memory of this machine from /proc/meminfo, bytes (None where unknown): what
+/// `powder run` and `powder bench` refuse to exceed.
+pub fn total_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 /// Values per array of [`triad_gbps`]: 64 MiB of f64 each, well beyond any cache.

@@ -87,9 +87,16 @@ pub struct BenchArgs {
     /// Thread counts for --scaling [default: 1,2].
     #[arg(long, value_name = "LIST", value_delimiter = ',', value_parser = clap::value_parser!(u16).range(1..))]
     pub scale_threads: Vec<u16>,
+    /// Throwing (or SCENE) at 1 particle per cell on its grid and on one of half-size cells,
+    /// for the bar on pressure iterations against resolution (frames 4-12: the impact).
+    #[arg(long)]
+    pub resolution: bool,
     /// Replace the scenes' `material.particles_per_cell`.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     pub ppc: Option<u32>,
+    /// Cells N times smaller: N times the scenes' resolution per axis, cell_size over N.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=8))]
+    pub refine: Option<u32>,
     /// A small built-in scene (32^3 cells, 30k grains, 3 frames) for a quick check.
     #[arg(long)]
     pub quick: bool,

@@ -26,14 +26,6 @@ pub fn load(path: Option<&Path>) -> Result<(Scene, String), Failure> {
     }
 }
 
-/// Total memory of this machine from /proc/meminfo, bytes (None where unknown).
-fn machine_memory() -> Option<u64> {
-    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = info.lines().find(|l| l.starts_with("MemTotal:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
-
 pub fn run(args: &RunArgs) -> Result<(), Failure> {
     // Before anything that may use rayon: loading a mesh builds its SDF in parallel, and
     // that would start the global pool with every core.
@@ -46,7 +38,7 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
 
     let particles = scene.particles();
     let estimate = scene.estimate(particles.len());
-    if let Some(total) = machine_memory() {
+    if let Some(total) = crate::machine::total_memory() {
         if estimate.memory_bytes > total {
             return Err(Failure::Input(format!(
                 "{label}: the run needs about {} of memory ({} cells, {} particles) but this machine has {}",

@@ -102,14 +102,6 @@ pub fn mesh_thickness(values: &[f32], dims: [usize; 3], spacing: f32, dx: f32) -
     2.0 * least
 }
 
-/// Total memory of this machine, bytes (as `powder run` reads it before refusing).
-fn machine_memory() -> Option<u64> {
-    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = info.lines().find(|l| l.starts_with("MemTotal:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
-
 /// Particles `a..b` of `p` (positions and velocities are all the warnings read).
 fn slice(p: &Particles, a: usize, b: usize) -> Particles {
     Particles {
@@ -288,7 +280,7 @@ pub fn validate(path: &Path) -> Result<(), Failure> {
         &scene.colliders,
         &bodies,
         e.memory_bytes,
-        machine_memory(),
+        crate::machine::total_memory(),
     ) {
         println!("{w}");
     }

@@ -225,6 +225,75 @@ fn scaling_with_one_particle_count_gives_no_linearity_verdict() {
     has_all(&s, &["linear in particles within 20%: not measured"]);
 }
 
+/// The same scene on its grid and on one of half-size cells, and the iterations' verdict.
+#[test]
+fn resolution_runs_the_scene_on_a_grid_twice_as_fine() {
+    let dir = scratch("resolution");
+    let o = powder(
+        &[
+            "bench",
+            "--resolution",
+            "tiny.toml",
+            "--frames",
+            "2",
+            "--json",
+            "r.json",
+        ],
+        &dir,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let s = text(&o.stdout);
+    has_all(
+        &s,
+        &[
+            "16x16x16",
+            "32x32x32",
+            "all its rounds together",
+            "at most 20 iterations to 1e-6 at both resolutions: met",
+        ],
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("r.json")).unwrap()).unwrap();
+    let rows = doc["resolution"].as_array().expect("a resolution array");
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["grid"][0], 16);
+    assert_eq!(rows[1]["grid"][0], 32);
+    let dx = |r: &serde_json::Value| r["cell_size"].as_f64().unwrap();
+    assert!((dx(&rows[0]) / dx(&rows[1]) - 2.0).abs() < 1e-6);
+    // One particle per cell: the fine grid's body holds eight times the particles, about.
+    let n = |r: &serde_json::Value| r["particles"].as_f64().unwrap();
+    let ratio = n(&rows[1]) / n(&rows[0]);
+    assert!((6.0..10.0).contains(&ratio), "{ratio}");
+}
+
+/// `--refine` runs a scene file on cells N times smaller, the body in metres as before.
+#[test]
+fn refine_divides_the_cells() {
+    let dir = scratch("refine");
+    let o = powder(
+        &[
+            "bench",
+            "--one",
+            "tiny.toml",
+            "--frames",
+            "1",
+            "--refine",
+            "2",
+        ],
+        &dir,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let rec: serde_json::Value = serde_json::from_str(text(&o.stdout).trim()).unwrap();
+    assert_eq!(rec["grid"], serde_json::json!([32, 32, 32]));
+    assert!((rec["cell_size"].as_f64().unwrap() - 0.005).abs() < 1e-9);
+    // Eight particles per cell (the default) of cells 8 times smaller: 8 times the count.
+    let base = powder(&["bench", "--one", "tiny.toml", "--frames", "1"], &dir);
+    let base: serde_json::Value = serde_json::from_str(text(&base.stdout).trim()).unwrap();
+    let ratio =
+        rec["particles_start"].as_f64().unwrap() / base["particles_start"].as_f64().unwrap();
+    assert!((6.0..10.0).contains(&ratio), "{ratio}");
+}
+
 #[test]
 fn the_table1_figures_are_keyed_by_scene_name() {
     let dir = scratch("paper");
@@ -255,6 +324,9 @@ fn bad_arguments_and_missing_files_get_one_line_and_exit_2() {
         ),
         (&["bench", "--scale-threads", "1"], "--scaling"),
         (&["bench", "--table1", "tiny.toml"], "--table1"),
+        (&["bench", "--resolution", "--scaling"], "--resolution"),
+        (&["bench", "--resolution", "--refine", "2"], "refinement"),
+        (&["bench", "--refine", "2"], "--refine"),
     ] {
         let o = powder(args, &dir);
         let err = text(&o.stderr);
@@ -267,6 +339,12 @@ fn bad_arguments_and_missing_files_get_one_line_and_exit_2() {
         );
         assert!(o.stdout.is_empty(), "{args:?}");
     }
-    let o = powder(&["bench", "--frames", "0"], &dir);
-    assert_eq!(o.status.code(), Some(2));
+    // Out of clap's ranges.
+    for args in [
+        &["bench", "--frames", "0"][..],
+        &["bench", "tiny.toml", "--refine", "9"],
+    ] {
+        let o = powder(args, &dir);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+    }
 }
