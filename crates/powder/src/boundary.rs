@@ -3,7 +3,7 @@
 
 use crate::granular::{FaceRow, NO_GROUP};
 use crate::grid::region::RowSpans;
-use crate::grid::{Label, MacGrid};
+use crate::grid::{cell_index, cell_stride, inner_faces, Label, MacGrid};
 use crate::particles::Particles;
 use crate::solids::Collider;
 use glam::Vec3;
@@ -216,16 +216,31 @@ pub fn enforce_solid_faces(grid: &mut MacGrid) {
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
+        let (n, label, cs) = (g.n, &g.label, cell_stride(g.n, a));
         // A face outside the faces of `near` has no mass, so the transfer left it at rest.
-        g.near.for_each(
+        g.near.for_each_row(
             &mut vel,
             Some(a),
             g.vel[a].dims,
             g.active_faces(a),
-            |_, f, u| {
-                let (lo, hi) = g.face_sides(a, f);
-                if lo == Label::Solid || hi == Label::Solid {
-                    *u = g.solid_face_velocity(a, f);
+            |_, f0, row| {
+                let at = |q: usize| [f0[0] + q, f0[1], f0[2]];
+                let (q0, q1) = inner_faces(n, a, f0[a], row.len());
+                if q0 < q1 {
+                    // Between two cells: the labels by slices, the rare solid face alone.
+                    let (m, h) = (q1 - q0, cell_index(n, f0) + q0);
+                    let (ll, lh) = (&label[h - cs..][..m], &label[h..][..m]);
+                    for (t, u) in row[q0..q1].iter_mut().enumerate() {
+                        if ll[t] == Label::Solid || lh[t] == Label::Solid {
+                            *u = g.solid_face_velocity(a, at(q0 + t));
+                        }
+                    }
+                }
+                for q in (0..q0).chain(q1.max(q0)..row.len()) {
+                    let (lo, hi) = g.face_sides(a, at(q));
+                    if lo == Label::Solid || hi == Label::Solid {
+                        row[q] = g.solid_face_velocity(a, at(q));
+                    }
                 }
             },
         );

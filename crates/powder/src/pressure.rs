@@ -1,7 +1,7 @@
 //! Pressure projection (Alg. 1 line 4): make the grid velocity divergence-free on Material
 //! cells, with `p = 0` in Air and the solid's velocity on solid faces.
 
-use crate::grid::{Label, MacGrid};
+use crate::grid::{cell_index, cell_stride, inner_faces, Label, MacGrid};
 use powder_pressure::{PoissonSolver, SolveStats};
 use rayon::prelude::*;
 
@@ -171,42 +171,45 @@ fn overfill(g: &MacGrid, c: usize, rest_mass: f32) -> f32 {
 }
 
 /// `u -= dt / (rho dx) (p_hi - p_lo)` on faces with a Material side and no Solid side.
-/// Only the faces of the Material cells' runs can have a Material side.
+/// Only the faces of the Material cells' runs can have a Material side. `p` is zero off
+/// the Fluid cells, so the faces between two cells read it from both sides as it is; the
+/// walls' faces take `p = 0` beyond an open side.
 fn apply_pressure_gradient(grid: &mut MacGrid, density: f32, dt: f32) {
     let k = dt / (density * grid.dx);
+    let n = grid.n;
     for a in 0..3 {
         let mut vel = std::mem::take(&mut grid.vel[a].data);
         let g = &*grid;
         let (dims, faces) = (g.vel[a].dims, g.active_faces(a));
+        let (label, p, cs) = (&g.label, &g.pressure, cell_stride(n, a));
+        let moves = |lo: Label, hi: Label| {
+            lo != Label::Solid && hi != Label::Solid && (lo == Label::Fluid || hi == Label::Fluid)
+        };
         g.material
-            .for_each(&mut vel, Some(a), dims, faces, |_, f, u| {
-                let (lo, hi) = g.face_sides(a, f);
-                if lo == Label::Solid
-                    || hi == Label::Solid
-                    || (lo != Label::Fluid && hi != Label::Fluid)
-                {
-                    return;
+            .for_each_row(&mut vel, Some(a), dims, faces, |_, f0, row| {
+                let h0 = cell_index(n, f0);
+                let (q0, q1) = inner_faces(n, a, f0[a], row.len());
+                if q0 < q1 {
+                    // By slices, which vectorise.
+                    let (m, l, h) = (q1 - q0, h0 + q0 - cs, h0 + q0);
+                    let (ll, lh) = (&label[l..][..m], &label[h..][..m]);
+                    let (pl, ph) = (&p[l..][..m], &p[h..][..m]);
+                    for (t, u) in row[q0..q1].iter_mut().enumerate() {
+                        let du = k * (ph[t] - pl[t]);
+                        *u = if moves(ll[t], lh[t]) { *u - du } else { *u };
+                    }
                 }
-                let p_lo = if lo == Label::Fluid {
-                    g.pressure[cell_below(g, a, f)]
-                } else {
-                    0.0
-                };
-                let p_hi = if hi == Label::Fluid {
-                    g.pressure[g.cell(f[0], f[1], f[2])]
-                } else {
-                    0.0
-                };
-                *u -= k * (p_hi - p_lo);
+                for q in (0..q0).chain(q1.max(q0)..row.len()) {
+                    let f = [f0[0] + q, f0[1], f0[2]];
+                    let (lo, hi) = g.face_sides(a, f);
+                    if moves(lo, hi) {
+                        let side = |l: Label, c: usize| if l == Label::Fluid { p[c] } else { 0.0 };
+                        let p_lo = if f[a] > 0 { side(lo, h0 + q - cs) } else { 0.0 };
+                        let p_hi = if f[a] < n[a] { side(hi, h0 + q) } else { 0.0 };
+                        row[q] -= k * (p_hi - p_lo);
+                    }
+                }
             });
         grid.vel[a].data = vel;
     }
-}
-
-/// The cell on the low side of face `f` of lattice `axis` (which must exist).
-#[inline]
-pub fn cell_below(g: &MacGrid, axis: usize, f: [usize; 3]) -> usize {
-    let mut c = f;
-    c[axis] -= 1;
-    g.cell(c[0], c[1], c[2])
 }

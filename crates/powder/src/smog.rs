@@ -11,7 +11,10 @@
 use crate::forces::FaceWinds;
 use crate::grid::kernel::{gather8_lanes, trilinear_lanes, MacKernel, Stencil};
 use crate::grid::region::{for_each_plane2, for_each_row_in, Region, RowSpans};
-use crate::grid::{face_dims, face_offset, node_coords, FaceField, Label, MacGrid};
+use crate::grid::{
+    cell_index, cell_stride, face_dims, face_offset, inner_faces, node_coords, FaceField, Label,
+    MacGrid,
+};
 use glam::Vec3;
 use powder_pressure::{Cell, PoissonSolver, SolveStats};
 use rayon::prelude::*;
@@ -641,7 +644,7 @@ impl SmogField {
                 region.faces(a),
                 |idx, f0, row| {
                     let h0 = lin(f0);
-                    let (q0, q1) = Self::inner_faces(n, a, f0[a], row.len());
+                    let (q0, q1) = inner_faces(n, a, f0[a], row.len());
                     if q0 < q1 {
                         let (m, l, h) = (q1 - q0, h0 + q0 - cs, h0 + q0);
                         let (bl, bh) = (&band[l..][..m], &band[h..][..m]);
@@ -738,7 +741,7 @@ impl SmogField {
                 region.faces(a),
                 |_, f0, row| {
                     let h0 = lin(f0);
-                    let (q0, q1) = Self::inner_faces(n, a, f0[a], row.len());
+                    let (q0, q1) = inner_faces(n, a, f0[a], row.len());
                     if q0 < q1 {
                         let (m, l, h) = (q1 - q0, h0 + q0 - cs, h0 + q0);
                         let (cl, ch) = (&cells[l..][..m], &cells[h..][..m]);
@@ -768,19 +771,6 @@ impl SmogField {
             );
         }
         stats
-    }
-
-    /// The faces `q0..q1` of a row of `len` faces of lattice `a` from `fa` along `a` that lie
-    /// between two cells (the others are on the domain's walls).
-    #[inline]
-    fn inner_faces(n: [usize; 3], a: usize, fa: usize, len: usize) -> (usize, usize) {
-        if a == 0 {
-            (usize::from(fa == 0), len - usize::from(fa + len > n[0]))
-        } else if fa == 0 || fa == n[a] {
-            (0, 0)
-        } else {
-            (0, len)
-        }
     }
 
     /// Divergence of `u_d` in cell `c`, 1/s.
@@ -1620,19 +1610,6 @@ fn face_in_band(band: &[bool], n: [usize; 3], a: usize, f: [usize; 3]) -> bool {
 #[inline(always)]
 fn face_in_band_at(band: &[bool], n: [usize; 3], a: usize, fa: usize, h: usize) -> bool {
     (fa < n[a] && band[h]) || (fa > 0 && band[h - cell_stride(n, a)])
-}
-
-/// Index of cell `c`; for a face's high-side cell it may lie past the domain, so read it
-/// only where `c[a] < n[a]`.
-#[inline(always)]
-fn cell_index(n: [usize; 3], c: [usize; 3]) -> usize {
-    c[0] + n[0] * (c[1] + n[1] * c[2])
-}
-
-/// Index step between neighbouring cells along `a`.
-#[inline(always)]
-fn cell_stride(n: [usize; 3], a: usize) -> usize {
-    [1, n[0], n[0] * n[1]][a]
 }
 
 #[cfg(test)]

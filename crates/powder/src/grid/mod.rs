@@ -66,6 +66,32 @@ pub fn face_dims(n: [usize; 3], axis: usize) -> [usize; 3] {
     d
 }
 
+/// Index of cell `c` in an `n` grid; for a face's high-side cell it may lie past the
+/// domain, so read it only where `c[a] < n[a]`.
+#[inline(always)]
+pub(crate) fn cell_index(n: [usize; 3], c: [usize; 3]) -> usize {
+    c[0] + n[0] * (c[1] + n[1] * c[2])
+}
+
+/// Index step between neighbouring cells along `a`.
+#[inline(always)]
+pub(crate) fn cell_stride(n: [usize; 3], a: usize) -> usize {
+    [1, n[0], n[0] * n[1]][a]
+}
+
+/// The faces `q0..q1` of a row of `len` faces of lattice `a` from `fa` along `a` that lie
+/// between two cells (the others are on the domain's walls).
+#[inline]
+pub(crate) fn inner_faces(n: [usize; 3], a: usize, fa: usize, len: usize) -> (usize, usize) {
+    if a == 0 {
+        (usize::from(fa == 0), len - usize::from(fa + len > n[0]))
+    } else if fa == 0 || fa == n[a] {
+        (0, 0)
+    } else {
+        (0, len)
+    }
+}
+
 /// Offset, in cells, of node `(0, 0, 0)` of lattice `axis` from the origin.
 pub fn face_offset(axis: usize) -> Vec3 {
     let mut o = Vec3::splat(0.5);
