@@ -3,7 +3,7 @@
 //! 6-connected rigid cells move as rigid bodies, the rest feel the frictional stress.
 
 use crate::grid::region::RowSpans;
-use crate::grid::{face_dims, Label, MacGrid};
+use crate::grid::{cell_index, face_dims, inner_faces, Label, MacGrid};
 use crate::params::Material;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -876,10 +876,48 @@ fn apply_frictional_stress(
             }
             *u += k * div;
         };
-        fluid.for_each_row(&mut vel, Some(a), dims, g.active_faces(a), |_, f, us| {
-            let row = FaceRow::new(g, a, f[1], f[2]);
-            for (q, u) in us.iter_mut().enumerate() {
-                stress([f[0] + q, f[1], f[2]], &row, u);
+        let (label, cs) = (&g.label, st[a]);
+        fluid.for_each_row(&mut vel, Some(a), dims, g.active_faces(a), |_, f0, us| {
+            let row = FaceRow::new(g, a, f0[1], f0[2]);
+            let (q0, q1) = inner_faces(n, a, f0[a], us.len());
+            // Faces between two cells: the same sums as `stress`, with the cell indices
+            // by offsets and the tests that hold for the whole row made once.
+            if q0 < q1 {
+                let h0 = cell_index(n, f0) + q0;
+                let aa = sym_index(a, a);
+                let others = [(a + 1) % 3, (a + 2) % 3];
+                let (b0, b1) = (others[0].min(others[1]), others[0].max(others[1]));
+                for (t, u) in us[q0..q1].iter_mut().enumerate() {
+                    let (h, q) = (h0 + t, q0 + t);
+                    let l = h - cs;
+                    let (lo, hi) = (label[l], label[h]);
+                    if lo == Label::Solid
+                        || hi == Label::Solid
+                        || (lo != Label::Fluid && hi != Label::Fluid)
+                        || group[h] != NO_GROUP
+                        || group[l] != NO_GROUP
+                    {
+                        continue;
+                    }
+                    let f = [f0[0] + q, f0[1], f0[2]];
+                    let mut div = (sigma[h][aa] - sigma[l][aa]) * inv_dx;
+                    for b in [b0, b1] {
+                        let ab = sym_index(a, b);
+                        let edge = |inside: bool, shift: usize| {
+                            0.25 * (sigma[l][ab]
+                                + sigma[h][ab]
+                                + s_at(inside, l.wrapping_add(shift), ab)
+                                + s_at(inside, h.wrapping_add(shift), ab))
+                        };
+                        let up = edge(f[b] + 1 < n[b], st[b]);
+                        let down = edge(f[b] > 0, st[b].wrapping_neg());
+                        div += (up - down) * inv_dx;
+                    }
+                    *u += k * div;
+                }
+            }
+            for q in (0..q0).chain(q1.max(q0)..us.len()) {
+                stress([f0[0] + q, f0[1], f0[2]], &row, &mut us[q]);
             }
         });
         grid.vel[a].data = vel;
