@@ -13,7 +13,8 @@
 //! the checkpoint's state each time (`rebuild` is `project` on a solver that last solved on
 //! other cells, so that it rebuilds); the grain stages (`advect`, `sort`, `p2g`, `pressure`,
 //! `pressure-warm`, `granular`, `friction`, `extrapolate`, `decide`, `g2p`) run after one
-//! substep, so that the grid holds that substep's velocities. `pressure` starts each run
+//! substep, so that the grid holds that substep's velocities (`sort` on its particles
+//! advected once more, as the next substep sorts them). `pressure` starts each run
 //! from a fresh solver, as a substep whose cells changed does; `pressure-warm` keeps the
 //! projection's buffers between runs, as the step does (its solver rebuilds each run all the
 //! same, since every run starts on other cells than the last one ended on).
@@ -205,9 +206,21 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
     let mut grid = sim.grid.clone();
     let (mut cell_start, mut sort) = (Vec::new(), SortScratch::default());
     if want("sort") {
-        // From the substep's order each time: a sorted store would skip the permutation.
+        // As the next substep meets them: advected from this one's sorted order (a sorted
+        // store would skip the permutation).
+        let time = sim.time as f32;
         let t = best(
-            || sim.particles.clone(),
+            || {
+                let mut p = sim.particles.clone();
+                powder::boundary::advect_particles(
+                    &mut p,
+                    &sim.grid,
+                    &sim.colliders,
+                    time + dt,
+                    dt,
+                );
+                p
+            },
             |p| transfer::sort_by_cell_with(p, &grid, &mut cell_start, &mut sort),
         );
         report("sort", t);
