@@ -794,29 +794,41 @@ impl SmogField {
         if self.region.is_empty() {
             return 0.0;
         }
-        // Only faces of the band carry any: the fastest of those sets the passes.
-        let vmax = (0..3)
-            .map(|a| self.max_face_speed(a) + if a == 1 { settling } else { 0.0 })
-            .fold(0.0, f32::max);
-        let passes = density_passes(vmax * dt / self.dx);
-        let h = dt / passes as f32;
+        // Only faces of the band carry any: the fastest of those along an axis sets how
+        // many sweeps that axis takes, the most of them how many passes.
+        let sweeps = [0, 1, 2].map(|a| {
+            let speed = self.max_face_speed(a) + if a == 1 { settling } else { 0.0 };
+            density_passes(speed * dt / self.dx)
+        });
+        let passes = sweeps.into_iter().max().unwrap_or(1);
         let mut out = 0.0;
         for pass in 0..passes {
             // Smog moves under one cell a pass: refresh the band before it can leave it.
             if pass > 0 && pass % BAND == 0 {
                 self.update_band();
             }
-            out += self.advect_pass(grid, settling, h, pass % 2 == 1);
+            out += self.advect_pass(grid, settling, dt, sweeps, pass);
         }
         out
     }
 
-    /// One pass: a 1D sweep per axis (Strang-alternated), each conservative and positive.
-    fn advect_pass(&mut self, grid: &MacGrid, settling: f32, dt: f32, reverse: bool) -> f64 {
-        let order = if reverse { [2, 1, 0] } else { [0, 1, 2] };
+    /// Pass `pass` of `dt`: a 1D sweep per axis (Strang-alternated), each conservative and
+    /// positive. Axis `a` takes `sweeps[a]` steps of `dt / sweeps[a]`, one a pass, and sits
+    /// out the passes after them: a slower axis needs fewer (the Explosion's smog crosses
+    /// 1.8 cells a substep along y but 1 along x and z).
+    fn advect_pass(
+        &mut self,
+        grid: &MacGrid,
+        settling: f32,
+        dt: f32,
+        sweeps: [usize; 3],
+        pass: usize,
+    ) -> f64 {
+        let order = if pass % 2 == 1 { [2, 1, 0] } else { [0, 1, 2] };
         order
             .iter()
-            .map(|&a| self.sweep(grid, settling, dt, a))
+            .filter(|&&a| pass < sweeps[a])
+            .map(|&a| self.sweep(grid, settling, dt / sweeps[a] as f32, a))
             .sum()
     }
 

@@ -66,6 +66,69 @@ fn rotating_blob_keeps_mass_exactly_and_most_of_its_peak() {
     );
 }
 
+/// A blob in a uniform stream that crosses 1.7 cells a step along y and 0.4 along x: y
+/// takes two sweeps a step, x one (`advect_density` sweeps each axis as often as its own
+/// Courant number needs). Mass is exact, density non-negative, the blob's centre moves
+/// with the stream and its peak survives.
+#[test]
+fn a_blob_in_a_fast_diagonal_stream_moves_with_it() {
+    let (n, dx) = ([40, 64, 4], 0.01);
+    let mut s = sim(params(n, dx), vec![], Particles::default());
+    let dt = 0.01;
+    let u = Vec3::new(0.4, 1.7, 0.0) * dx / dt;
+    for a in 0..3 {
+        s.smog.vel[a].data.iter_mut().for_each(|v| *v = u[a]);
+    }
+    let start = Vec3::new(0.12, 0.12, 0.02);
+    let centre_of = |s: &powder::Simulation| {
+        let (mut sum, mut m) = (Vec3::ZERO.as_dvec3(), 0.0f64);
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let r = s.smog.rho[s.smog.cell(i, j, k)];
+                    let x = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
+                    sum += x.as_dvec3() * r;
+                    m += r;
+                }
+            }
+        }
+        (sum / m).as_vec3()
+    };
+    for k in 0..n[2] {
+        for j in 0..n[1] {
+            for i in 0..n[0] {
+                let x = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
+                let r = (x - start).truncate().length() / 0.06;
+                let c = s.smog.cell(i, j, k);
+                s.smog.rho[c] = if r < 1.0 {
+                    0.5 * (1.0 + (std::f64::consts::PI * r as f64).cos())
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+    let (m0, c0) = (s.smog.mass(), centre_of(&s));
+    let peak0 = s.smog.rho.iter().cloned().fold(0.0, f64::max);
+    let steps = 20;
+    let mut min_seen = f64::INFINITY;
+    for _ in 0..steps {
+        assert_eq!(s.smog.advect_density(&s.grid, 0.0, dt), 0.0);
+        min_seen = s.smog.rho.iter().cloned().fold(min_seen, f64::min);
+    }
+    let moved = (centre_of(&s) - c0) / dx;
+    let peak = s.smog.rho.iter().cloned().fold(0.0, f64::max) / peak0;
+    println!("moved {moved} cells (exact [8, 34]), peak kept {peak:.3}");
+    assert!((s.smog.mass() - m0).abs() <= 1e-12 * m0, "mass changed");
+    assert!(min_seen >= 0.0, "negative density {min_seen}");
+    let exact = u * dt * steps as f32 / dx;
+    assert!(
+        (moved - exact).length() < 0.05,
+        "moved {moved}, not {exact}"
+    );
+    assert!(peak > 0.5, "peak fell to {peak:.3}");
+}
+
 /// Eq. 13: the smog's velocity is advected to second order (MacCormack), not by a plain
 /// semi-Lagrangian step. A transverse wave of 16 cells in a uniform stream keeps its
 /// amplitude; the step back alone keeps 0.982 of it per step at Courant 0.4, 0.69 after 20.
