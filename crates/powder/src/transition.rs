@@ -543,13 +543,12 @@ pub fn drag_particles(
         Some(particles.len())
     );
     let takes_drag = |c: usize| smog.band[c] && smog.rho[c] > 0.0;
-    let impulse = |p: usize, c: usize, v: Vec3, m: f32, v_smog: Vec3| -> Vec3 {
+    // `share`: each particle's share of its cell's smog.
+    let impulse = |p: usize, share: f64, v: Vec3, m: f32, v_smog: Vec3| -> Vec3 {
         if removed.get(p).copied().unwrap_or(false) {
             return Vec3::ZERO;
         }
-        // The particle's share of the cell's smog, and the pair's reduced mass.
-        let count = (cell_start[c + 1] - cell_start[c]) as f64;
-        let share = smog.rho[c] * vol / count;
+        // The pair's reduced mass.
         let mu = (m as f64 * share / (m as f64 + share)) as f32;
         (v - v_smog) * decay * mu
     };
@@ -578,9 +577,10 @@ pub fn drag_particles(
                     continue;
                 }
                 let v_smog = smog.cell_velocity(c);
+                let share = smog.rho[c] * vol / (hi - lo) as f64;
                 let mut sum = Vec3::ZERO;
                 for p in lo..hi {
-                    let j = impulse(p, c, v[p - first], m[p], v_smog);
+                    let j = impulse(p, share, v[p - first], m[p], v_smog);
                     sum += j;
                     v[p - first] -= j / m[p];
                 }
