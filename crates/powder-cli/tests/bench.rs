@@ -1,7 +1,7 @@
 //! `powder bench`: the columns and JSON keys it promises, and its one-line errors.
 //! Timings are not checked: the machine may be loaded.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 mod common;
 
@@ -23,6 +23,11 @@ fn scratch(name: &str) -> PathBuf {
     let dir = common::scratch("bench", name);
     std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
     dir
+}
+
+/// The JSON document in `path`.
+fn json_file(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 fn has_all(s: &str, words: &[&str]) {
@@ -140,8 +145,7 @@ fn a_scene_file_gets_one_row_markdown_and_raw_json() {
             "| tiny | 16x16x16 |",
         ],
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("r.json")).unwrap()).unwrap();
+    let v = json_file(&dir.join("r.json"));
     // The machine it ran on, in the header and the JSON.
     has_all(&s, &["machine:", "logical CPUs"]);
     assert!(v["machine"]["cpu"].is_string(), "{v}");
@@ -252,8 +256,7 @@ fn resolution_runs_the_scene_on_a_grid_twice_as_fine() {
             "at most 20 iterations to 1e-6 at both resolutions: met",
         ],
     );
-    let doc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("r.json")).unwrap()).unwrap();
+    let doc = json_file(&dir.join("r.json"));
     let rows = doc["resolution"].as_array().expect("a resolution array");
     assert_eq!(rows.len(), 2);
     assert_eq!(rows[0]["grid"][0], 16);

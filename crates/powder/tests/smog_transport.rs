@@ -5,6 +5,26 @@ use common::*;
 use powder::grid::face_offset;
 use powder::{Particles, Vec3};
 
+/// Sets the smog to a cosine bell of peak 1 kg/m^3 and `radius` (m) around `centre`, by
+/// the distance in the x-y plane (a column through every z layer).
+fn cosine_bell(s: &mut powder::Simulation, centre: Vec3, radius: f32) {
+    let (n, dx) = (s.smog.n, s.smog.dx);
+    for k in 0..n[2] {
+        for j in 0..n[1] {
+            for i in 0..n[0] {
+                let x = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
+                let r = (x - centre).truncate().length() / radius;
+                let c = s.smog.cell(i, j, k);
+                s.smog.rho[c] = if r < 1.0 {
+                    0.5 * (1.0 + (std::f64::consts::PI * r as f64).cos())
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+}
+
 #[test]
 fn rotating_blob_keeps_mass_exactly_and_most_of_its_peak() {
     let n = 48;
@@ -29,21 +49,7 @@ fn rotating_blob_keeps_mass_exactly_and_most_of_its_peak() {
         }
     }
     // A smooth blob (a cosine bell of radius 8 cells), 12 cells from the centre.
-    let blob = Vec3::new(0.36, 0.24, 0.02);
-    for k in 0..4 {
-        for j in 0..n {
-            for i in 0..n {
-                let x = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
-                let r = (x - blob).truncate().length() / 0.08;
-                let c = s.smog.cell(i, j, k);
-                s.smog.rho[c] = if r < 1.0 {
-                    0.5 * (1.0 + (std::f64::consts::PI * r as f64).cos())
-                } else {
-                    0.0
-                };
-            }
-        }
-    }
+    cosine_bell(&mut s, Vec3::new(0.36, 0.24, 0.02), 0.08);
     let m0 = s.smog.mass();
     let peak0 = s.smog.rho.iter().cloned().fold(0.0, f64::max);
     let steps = 160;
@@ -94,20 +100,7 @@ fn a_blob_in_a_fast_diagonal_stream_moves_with_it() {
         }
         (sum / m).as_vec3()
     };
-    for k in 0..n[2] {
-        for j in 0..n[1] {
-            for i in 0..n[0] {
-                let x = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
-                let r = (x - start).truncate().length() / 0.06;
-                let c = s.smog.cell(i, j, k);
-                s.smog.rho[c] = if r < 1.0 {
-                    0.5 * (1.0 + (std::f64::consts::PI * r as f64).cos())
-                } else {
-                    0.0
-                };
-            }
-        }
-    }
+    cosine_bell(&mut s, start, 0.06);
     let (m0, c0) = (s.smog.mass(), centre_of(&s));
     let peak0 = s.smog.rho.iter().cloned().fold(0.0, f64::max);
     let steps = 20;
