@@ -1,9 +1,9 @@
 //! `powder bench`: time scenes per stage, against the paper's Table 1 (issue 6).
 //!
 //! Without a scene it runs a built-in throw in this process and prints every frame. With
-//! scene files (or `--table1`, `--scaling`, `--resolution`) it runs each scene in a child process of this
-//! binary (`bench --one`, one JSON line out), so that the peak RSS it reports is that
-//! scene's alone, and prints one row per scene.
+//! scene files (or `--table1`, `--scaling`, `--resolution`) it runs each scene in a child
+//! process of this binary (`bench --one`, one JSON line out), so that the peak RSS it
+//! reports is that scene's alone, and prints one row per scene.
 
 use crate::machine::{triad_gbps, Machine, TRIAD_LEN};
 use crate::{set_threads, transfer_name, BenchArgs, Failure};
@@ -415,7 +415,7 @@ fn load(path: &Path, ppc: Option<u32>, refine: Option<u32>) -> Result<Scene, Fai
         let need = scene.estimate(0).memory_bytes;
         if let Some(total) = crate::machine::total_memory().filter(|&t| need > t) {
             return Err(input(format!(
-                "{}: --refine {n} makes {:?} cells, which need about {} GiB; this machine has {}",
+                "{}: --refine {n} makes {:?} cells, which need about {} GiB; this machine has {} GiB",
                 path.display(),
                 scene.params.domain.resolution,
                 need >> 30,

@@ -364,7 +364,7 @@ impl SmogField {
     }
 
     /// Largest `|u_a|` on the faces of lattice `a` next to smog denser than
-    /// `QUIET_DENSITY` (what sets the density passes; the flux limit keeps quiet cells
+    /// `QUIET_DENSITY` (what sets the axis' density sweeps; the flux limit keeps quiet cells
     /// positive and exact at any Courant number).
     fn max_face_speed(&self, a: usize) -> f32 {
         let (rho, n, f, spans) = (&self.rho, self.n, &self.vel[a], &self.spans);

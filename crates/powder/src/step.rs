@@ -49,8 +49,8 @@ impl Scratch {
 /// Loosest relative residual of the smog's projection. Its density moves by exact fluxes
 /// whatever divergence is left, so it needs less than the grains' volume does. Measured on
 /// Throwing frames 31-36 against a 1e-6 solve: 1e-3 moves the smog by 1e-5 of its mass
-/// (L1) and visible cells by under 7.5e-4 (99th percentile), below an 8-bit pixel; 1e-4
-/// cost a third more iterations for 1e-6.
+/// (L1) and visible cells by under 7.5e-4 (99th percentile), below an 8-bit pixel. 1e-4
+/// moved them by 1.3e-6 and 1.0e-4 but took 11.9 ms a substep to this one's 8.7.
 const SMOG_TOLERANCE: f64 = 1e-3;
 
 /// What one substep did.
