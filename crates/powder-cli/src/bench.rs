@@ -407,6 +407,8 @@ fn load(path: &Path, ppc: Option<u32>, refine: Option<u32>) -> Result<Scene, Fai
         scene.params.material.particles_per_cell = n;
     }
     if let Some(n) = refine.filter(|&n| n > 1) {
+        // Not the paper's scene any more: no Table 1 figure or bar applies to it.
+        scene.name = format!("{}@{n}x", scene.name);
         // Everything else in the scene is in metres, and grain masses follow the cell.
         let d = &mut scene.params.domain;
         d.resolution = d.resolution.map(|r| r * n as usize);

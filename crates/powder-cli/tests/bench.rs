@@ -288,6 +288,8 @@ fn refine_divides_the_cells() {
     assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
     let rec: serde_json::Value = serde_json::from_str(text(&o.stdout).trim()).unwrap();
     assert_eq!(rec["grid"], serde_json::json!([32, 32, 32]));
+    // Named apart, so that no Table 1 figure or bar is held against it.
+    assert_eq!(rec["scene"], "tiny@2x");
     assert!((rec["cell_size"].as_f64().unwrap() - 0.005).abs() < 1e-9);
     // Eight particles per cell (the default) of cells 8 times smaller: 8 times the count.
     let base = powder(&["bench", "--one", "tiny.toml", "--frames", "1"], &dir);
