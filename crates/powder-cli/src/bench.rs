@@ -403,11 +403,13 @@ fn check_args(a: &BenchArgs) -> Result<(), Failure> {
 /// with `ppc` particles per cell and its cells `refine` times smaller if given.
 fn load(path: &Path, ppc: Option<u32>, refine: Option<u32>) -> Result<Scene, Failure> {
     let mut scene = Scene::from_file(path).map_err(|e| Failure::Input(e.to_string()))?;
-    if let Some(n) = ppc {
+    // A scene changed here is not the paper's any more: it is named apart, so that no
+    // Table 1 figure or bar applies to it.
+    if let Some(n) = ppc.filter(|&n| n != scene.params.material.particles_per_cell) {
         scene.params.material.particles_per_cell = n;
+        scene.name = format!("{}@ppc{n}", scene.name);
     }
     if let Some(n) = refine.filter(|&n| n > 1) {
-        // Not the paper's scene any more: no Table 1 figure or bar applies to it.
         scene.name = format!("{}@{n}x", scene.name);
         // Everything else in the scene is in metres, and grain masses follow the cell.
         let d = &mut scene.params.domain;

@@ -142,7 +142,8 @@ fn a_scene_file_gets_one_row_markdown_and_raw_json() {
             "ms per stage per substep",
             "ms per stage per frame",
             "frame 1",
-            "| tiny | 16x16x16 |",
+            // Another particle count than the file's: named apart from the paper's scene.
+            "| tiny@ppc1 | 16x16x16 |",
         ],
     );
     let v = json_file(&dir.join("r.json"));
