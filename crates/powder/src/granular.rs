@@ -885,8 +885,8 @@ fn apply_frictional_stress(
             if q0 < q1 {
                 let h0 = cell_index(n, f0) + q0;
                 let aa = sym_index(a, a);
-                let others = [(a + 1) % 3, (a + 2) % 3];
-                let (b0, b1) = (others[0].min(others[1]), others[0].max(others[1]));
+                // The other two axes, in increasing order as `stress` takes them.
+                let [b0, b1] = [[1, 2], [0, 2], [0, 1]][a];
                 for (t, u) in us[q0..q1].iter_mut().enumerate() {
                     let (h, q) = (h0 + t, q0 + t);
                     let l = h - cs;
