@@ -110,6 +110,8 @@ pub(crate) struct Level<T> {
     /// parents of the runs and their neighbours (empty on the coarsest).
     t1r: Runs,
     t2r: Runs,
+    /// Work of the planes of `bx` along z, summed from its first: where [`pipeline`] cuts.
+    plane_work: Vec<usize>,
 }
 
 impl<T: Real> Level<T> {
@@ -153,11 +155,25 @@ impl<T: Real> Level<T> {
             old_runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
             t1r: Runs::new(),
             t2r: Runs::new(),
+            plane_work: Vec::with_capacity(lay.s[2] + 1),
         }
     }
 
     fn par(&self) -> bool {
         self.lay.par(self.wb.cells())
+    }
+
+    /// `plane_work` for the runs: a smoother's cost, the runs' cells and a little per row.
+    fn weigh_planes(&mut self) {
+        let (bx, sp) = (self.bx, Span::new(&self.lay, self.wb, &self.runs));
+        let mut sum = 0;
+        self.plane_work.clear();
+        self.plane_work.push(0);
+        for k in bx.lo[2]..=bx.hi[2] {
+            let rows = (bx.lo[1]..=bx.hi[1]).filter_map(|j| sp.row(j, k));
+            sum += rows.map(|(_, len)| len + ROW_WORK).sum::<usize>();
+            self.plane_work.push(sum);
+        }
     }
 
     /// `diag` and `inv` on the runs from the codes of each cell (see [`grid::diag_codes`]).
@@ -778,6 +794,7 @@ impl<T: Real> Multigrid<T> {
             let (head, tail) = self.levels.split_at_mut(l + 1);
             transfer_runs(&mut head[l], &tail[0]);
         }
+        self.levels.iter_mut().for_each(Level::weigh_planes);
     }
 
     /// Leaves `M r` in `levels[0].x` (valid on `levels[0].wb`).
@@ -881,14 +898,50 @@ enum Stage {
 /// In parallel the planes are cut into slabs: each slab runs the stages that need nothing
 /// from its neighbours (stage `s` `s` planes short of each inner cut, a trapezoid), then the
 /// gaps around the cuts are filled (stage `s` on the `2s` planes around a cut, in the same
-/// order). Any cut gives the same bits.
+/// order). Any cut gives the same bits, so the cuts share the work out evenly: a heap's
+/// planes are far from equal (35 to 1,146 cells in Throwing at frame 30).
 fn pipeline<T: Real>(lv: &mut Level<T>, ns: usize, stage: impl Fn(usize) -> Stage + Sync) {
-    // A few slabs per thread, so that uneven planes (or a busy core) balance out.
     let slabs = match rayon::current_num_threads() {
-        t if t > 1 && lv.par() => 4 * t,
+        t if t > 1 && lv.par() => {
+            // A few slabs per thread, so that a busy core balances out, as many as fit, and
+            // a whole number per thread: 3 slabs take 2 threads as long as 4 do.
+            let planes = lv.bx.hi[2] + 1 - lv.bx.lo[2];
+            let most = (4 * t).min(planes / slab_thickness(ns));
+            if most > t {
+                most - most % t
+            } else {
+                most
+            }
+        }
         _ => 1,
     };
     pipeline_in(lv, ns, stage, slabs);
+}
+
+/// Fewest planes in a slab of a pipeline of `ns` stages: the gaps of neighbouring cuts
+/// must not meet.
+fn slab_thickness(ns: usize) -> usize {
+    2 * ns + 2
+}
+
+/// Most slabs of a pipeline.
+const MAX_SLABS: usize = 128;
+/// What a row costs a smoother besides its cells, in cells.
+const ROW_WORK: usize = 8;
+
+/// Cuts `cuts[t]` (planes from the first, `cuts.len() - 1` slabs) where the planes below
+/// hold `t / slabs` of the work, `work[k]` being that of the planes below `k`; each slab
+/// has `thick` planes at least, which `slabs * thick` planes allow.
+fn slab_cuts(work: &[usize], thick: usize, cuts: &mut [usize]) {
+    let (planes, slabs) = (work.len() - 1, cuts.len() - 1);
+    let total = work[planes];
+    cuts[0] = 0;
+    cuts[slabs] = planes;
+    for t in 1..slabs {
+        let share = work.partition_point(|&w| w * slabs < total * t);
+        let d = share.max(cuts[t - 1] + thick);
+        cuts[t] = d.min(planes - (slabs - t) * thick);
+    }
 }
 
 /// [`pipeline`] in at most `slabs` slabs (fewer where they would be too thin).
@@ -901,7 +954,11 @@ fn pipeline_in<T: Real>(
     let bx = lv.bx;
     let (k0, k1) = (bx.lo[2], bx.hi[2] + 1);
     let planes = k1 - k0;
-    let slabs = slabs.min(planes / (2 * ns + 2)).max(1);
+    let thick = slab_thickness(ns);
+    let slabs = slabs.min(planes / thick).clamp(1, MAX_SLABS);
+    let mut cuts = [0; MAX_SLABS + 1];
+    debug_assert_eq!(lv.plane_work.len(), planes + 1, "plane_work is the runs'");
+    slab_cuts(&lv.plane_work, thick, &mut cuts[..=slabs]);
     let pass = Pass::new(lv);
     let run = |lo: &dyn Fn(usize) -> usize, hi: &dyn Fn(usize) -> usize| {
         let (first, last) = (
@@ -924,7 +981,7 @@ fn pipeline_in<T: Real>(
         run(&|_| k0, &|_| k1);
         return;
     }
-    let cut = |t: usize| k0 + planes * t / slabs;
+    let cut = |t: usize| k0 + cuts[t];
     (0..slabs).into_par_iter().for_each(|t| {
         let (a, e) = (cut(t), cut(t + 1));
         let inner = (t > 0, t + 1 < slabs);

@@ -77,7 +77,7 @@ fn pipelined_smoothing_matches<T: Real>(mg: &mut Multigrid<T>, rng: &mut Rng) {
             let (want_x, want_res) = (bits(&lv.x), bits(&lv.res));
             let fluid = lv.runs.iter().any(|r| r[0] < r[1]);
             assert!(!fluid || want_x.iter().any(|&b| b != 0));
-            for slabs in 1..=4 {
+            for slabs in 1..=5 {
                 lv.x.copy_from_slice(&x0);
                 lv.res.iter_mut().for_each(|r| *r = T::from_f64(7.0));
                 pipeline_in(lv, stages.len(), |s| stages[s], slabs);
@@ -111,6 +111,17 @@ fn inverse_counts_round_as_in_f64() {
 
 #[test]
 fn pipelined_smoothing_is_the_passes_one_after_another() {
+    pipelined_smoothing_on(|_, rng| rng.next() % 10)
+}
+
+/// As above on planes of very different work (Fluid ever likelier up z, as in a heap against
+/// a wall), which the balanced cuts place far from equal thirds.
+#[test]
+fn pipelined_smoothing_on_uneven_planes_is_the_passes_one_after_another() {
+    pipelined_smoothing_on(|k, rng| if rng.next() % 61 < k as u64 { 2 } else { 1 })
+}
+
+fn pipelined_smoothing_on(kind: impl Fn(usize, &mut Rng) -> u64) {
     let dims = [37, 29, 61];
     let boundary = [
         Cell::Solid,
@@ -121,8 +132,9 @@ fn pipelined_smoothing_is_the_passes_one_after_another() {
         Cell::Solid,
     ];
     let mut rng = Rng(0x1234_5678_9abc_def1);
+    let plane = dims[0] * dims[1];
     let cells: Vec<Cell> = (0..dims.iter().product::<usize>())
-        .map(|_| match rng.next() % 10 {
+        .map(|c| match kind(c / plane, &mut rng) {
             0 => Cell::Solid,
             1 => Cell::Air,
             _ => Cell::Fluid,
@@ -534,4 +546,40 @@ fn prolong_add_passes<T: Real>(c: &Level<T>, f: &mut Level<T>) {
             x.chunks_mut(fsz).enumerate().for_each(g);
         }
     }
+}
+
+#[test]
+fn slab_cuts_share_the_work_out() {
+    let cuts_of = |per_plane: &[usize], thick: usize, slabs: usize| {
+        let work: Vec<usize> = std::iter::once(0)
+            .chain(per_plane.iter().scan(0, |w, &p| {
+                *w += p;
+                Some(*w)
+            }))
+            .collect();
+        let mut cuts = vec![0; slabs + 1];
+        slab_cuts(&work, thick, &mut cuts);
+        (work, cuts)
+    };
+    // Equal planes: equal slabs.
+    assert_eq!(cuts_of(&[5; 60], 10, 4).1, [0, 15, 30, 45, 60]);
+    // Planes of work k: each slab within one plane's work of a quarter, the upper ones thinner.
+    let per_plane: Vec<usize> = (0..120).collect();
+    let (work, cuts) = cuts_of(&per_plane, 12, 4);
+    let quarter = work[120] / 4;
+    for t in 0..4 {
+        let (a, e) = (cuts[t], cuts[t + 1]);
+        assert!(e - a >= 12, "{cuts:?}");
+        assert!((work[e] - work[a]).abs_diff(quarter) <= 120, "{cuts:?}");
+    }
+    assert_eq!(cuts[1], 61);
+    // Work k^2 on fewer planes: the top slabs as thin as allowed.
+    let per_plane: Vec<usize> = (0..64).map(|k| k * k).collect();
+    assert_eq!(cuts_of(&per_plane, 12, 4).1, [0, 28, 40, 52, 64]);
+    // All the work in the last plane: the slabs as thin as allowed below it.
+    let mut last = vec![0; 60];
+    last[59] = 100;
+    assert_eq!(cuts_of(&last, 10, 3).1, [0, 40, 50, 60]);
+    // No work at all: still slabs thick enough.
+    assert_eq!(cuts_of(&[0; 30], 10, 3).1, [0, 10, 20, 30]);
 }
