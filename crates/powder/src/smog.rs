@@ -1022,13 +1022,7 @@ impl SmogField {
                 .filter(move |&b| l & (1 << b) != 0)
                 .map(move |b| (c as isize + offsets[b]) as usize)
         };
-        // Jacobi contracts the error by 6 lambda / (1 + 6 lambda) a sweep: stop at 1e-12.
-        let rate = 6.0 * lambda / (1.0 + 6.0 * lambda);
-        let sweeps = if rate <= 0.0 {
-            1
-        } else {
-            ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
-        };
+        let sweeps = diffusion_sweeps(lambda);
         // Rows whose six neighbour rows lie in the arrays (all but the bottom and top
         // slabs) take the branch-free path: the same sums in the same order, with selects
         // for the closed sides, so that they vectorise; a closed side's neighbour may be in
@@ -1166,6 +1160,20 @@ impl SmogField {
         self.rho.par_iter_mut().for_each(|r| *r *= keep);
         before - self.mass()
     }
+}
+
+/// Jacobi sweeps of the diffusion at `lambda = mu dt / dx^2`. A sweep contracts the error
+/// by `rate = 6 lambda / (1 + 6 lambda)`. It starts at `lambda lap(rho)`, within `2 rate` of
+/// the peak density, and the fluxes take it times `lambda lap` again: `k` sweeps leave the
+/// density within about `4 rate^(k + 2)` of the peak. Enough for 1e-12 of it: 3 sweeps at
+/// the scenes' `lambda` (2e-4 to 4e-4), where asking the contraction alone for 1e-12 took 5.
+pub(crate) fn diffusion_sweeps(lambda: f64) -> usize {
+    let rate = 6.0 * lambda / (1.0 + 6.0 * lambda);
+    if rate <= 0.0 {
+        return 1;
+    }
+    let k = (-12.0 - 4f64.log10()) / rate.log10() - 2.0;
+    (k.ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
 }
 
 /// The runs of `len` values of `v` at `offsets` from `c0` (the neighbours of the cells

@@ -304,8 +304,9 @@ fn sweeps_are_those_face_by_face() {
     }
 }
 
-/// `diffuse` cell by cell with its branches, as it was before the inner rows' path.
-fn diffuse_reference(s: &mut SmogField, grid: &MacGrid, mu: f32, dt: f32) {
+/// `diffuse` cell by cell with its branches, as it was before the inner rows' path, in
+/// `sweeps` sweeps or as many as `diffuse` takes.
+fn diffuse_reference(s: &mut SmogField, grid: &MacGrid, mu: f32, dt: f32, sweeps: Option<usize>) {
     if mu <= 0.0 || s.region.is_empty() {
         return;
     }
@@ -355,13 +356,7 @@ fn diffuse_reference(s: &mut SmogField, grid: &MacGrid, mu: f32, dt: f32) {
             .filter(move |&b| l & (1 << b) != 0)
             .map(move |b| (c as isize + offsets[b]) as usize)
     };
-    // Jacobi contracts the error by 6 lambda / (1 + 6 lambda) a sweep: stop at 1e-12.
-    let rate = 6.0 * lambda / (1.0 + 6.0 * lambda);
-    let sweeps = if rate <= 0.0 {
-        1
-    } else {
-        ((-12.0 / rate.log10()).ceil() as usize).clamp(1, DIFFUSION_SWEEPS)
-    };
+    let sweeps = sweeps.unwrap_or_else(|| diffusion_sweeps(lambda));
     let [mut r, mut prev] = std::mem::take(&mut s.sweep);
     spans.for_each_row(&mut prev, None, n, region, |c0, _, row| {
         row.copy_from_slice(&rho0[c0..c0 + row.len()])
@@ -423,12 +418,38 @@ fn diffusion_is_that_cell_by_cell() {
         for mu in [1e-5, 1e-2] {
             let (mut fast, mut slow) = (base.clone(), base.clone());
             fast.diffuse(&grid, mu, dt);
-            diffuse_reference(&mut slow, &grid, mu, dt);
+            diffuse_reference(&mut slow, &grid, mu, dt, None);
             assert_ne!(fast.rho, base.rho);
             for (c, (x, y)) in fast.rho.iter().zip(&slow.rho).enumerate() {
                 assert_eq!(x.to_bits(), y.to_bits(), "cell {c}, mu {mu}");
             }
         }
+    }
+}
+
+/// `diffusion_sweeps` stops where more sweeps change no density by 1e-12 of the peak, and
+/// at the scenes' `lambda` (2e-4 to 4e-4) after 3.
+#[test]
+fn the_diffusion_stops_within_1e_12_of_the_converged_one() {
+    assert_eq!(diffusion_sweeps(2e-4), 3);
+    assert_eq!(diffusion_sweeps(4e-4), 3);
+    assert_eq!(diffusion_sweeps(0.0), 1);
+    let (grid, base, dt) = random_smog(0, 5);
+    let dx = base.dx as f64;
+    for lambda in [1e-5, 2e-4, 4e-4, 1e-2] {
+        let mu = (lambda * dx * dx / dt as f64) as f32;
+        let (mut fast, mut converged) = (base.clone(), base.clone());
+        fast.diffuse(&grid, mu, dt);
+        diffuse_reference(&mut converged, &grid, mu, dt, Some(DIFFUSION_SWEEPS));
+        let peak = base.rho.iter().fold(0.0f64, |m, &r| m.max(r));
+        let off = fast
+            .rho
+            .iter()
+            .zip(&converged.rho)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(off <= 1e-12 * peak, "lambda {lambda}: {off:e} of {peak}");
+        let moved = fast.rho.iter().zip(&base.rho).any(|(a, b)| a != b);
+        assert!(moved, "lambda {lambda}: nothing diffused");
     }
 }
 
