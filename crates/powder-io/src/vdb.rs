@@ -425,18 +425,28 @@ fn write_meta(w: &mut Out, entries: &mut [(&str, Meta)]) {
     }
 }
 
-/// A 36-character UUID-shaped tag from two FNV-1a hashes of `bytes`.
+/// A 36-character UUID-shaped tag from two 64-bit hashes of `bytes` (and their length),
+/// taken a word at a time: byte by byte (FNV-1a, one pass a hash) they took a tenth of
+/// the output thread's time, a core's share the run loses on two.
 fn uuid_of(bytes: &[u8]) -> String {
-    let fnv = |seed: u64| {
-        bytes.iter().fold(seed, |h, &b| {
-            (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
-        })
+    let mut h: [u64; 2] = [0xcbf2_9ce4_8422_2325, 0x6c62_272e_07bb_0142];
+    let mut mix = |w: u64| {
+        h[0] = (h[0] ^ w)
+            .wrapping_mul(0x0000_0100_0000_01b3)
+            .rotate_left(29);
+        h[1] = (h[1] ^ w)
+            .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+            .rotate_left(31);
     };
-    let hex = format!(
-        "{:016x}{:016x}",
-        fnv(0xcbf2_9ce4_8422_2325),
-        fnv(0x6c62_272e_07bb_0142)
-    );
+    let mut words = bytes.chunks_exact(8);
+    for w in &mut words {
+        mix(u64::from_le_bytes(w.try_into().expect("8 bytes")));
+    }
+    let mut last = [0u8; 8];
+    last[..words.remainder().len()].copy_from_slice(words.remainder());
+    mix(u64::from_le_bytes(last));
+    mix(bytes.len() as u64);
+    let hex = format!("{:016x}{:016x}", h[0], h[1]);
     format!(
         "{}-{}-{}-{}-{}",
         &hex[0..8],
