@@ -332,11 +332,16 @@ impl Scene {
 
     /// The scene in file form with every default filled in; it parses back to `self`.
     pub fn resolved_toml(&self) -> String {
+        self.toml_of(&self.to_file())
+    }
+
+    /// `file` as TOML, under the resolved scene's header.
+    fn toml_of(&self, file: &SceneFile) -> String {
         let header = format!(
             "# Scene `{}` as resolved by powder: every default filled in.\n",
             self.name
         );
-        match toml_edit::ser::to_document(&self.to_file()) {
+        match toml_edit::ser::to_document(file) {
             Ok(mut doc) => {
                 expand_tables(doc.as_table_mut());
                 format!("{header}{doc}")
@@ -347,7 +352,8 @@ impl Scene {
     }
 
     /// The resolved scene as a checkpoint is tied to it: `resolved_toml`, but with each
-    /// mesh's path replaced by its file name and a digest of its bytes. The resolved
+    /// mesh's path replaced by its file name and a digest of its bytes, and without
+    /// `smog.step_every` where it is 1. The resolved
     /// scene writes paths absolute; a run folder moved with its meshes must still resume,
     /// and a mesh edited in place must not.
     pub fn identity_toml(&self) -> String {
@@ -366,7 +372,13 @@ impl Scene {
         }
         let mut s = self.clone();
         s.written_shapes.iter_mut().for_each(|(_, t)| by_content(t));
-        s.resolved_toml()
+        let mut file = s.to_file();
+        // Keys added since keep their default out, so that the scenes written before them
+        // keep their identity and their checkpoints resume.
+        if file.smog.step_every == Some(1) {
+            file.smog.step_every = None;
+        }
+        s.toml_of(&file)
     }
 
     /// The file form of `shape`: as written, where the scene was read from a file.

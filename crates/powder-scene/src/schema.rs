@@ -205,6 +205,10 @@ pub struct SmogTable {
     pub particle_drag: f64,
     /// m/s.
     pub settling_speed: f64,
+    /// Substeps of the grains per step of the smog (always set but in a scene's identity,
+    /// which leaves out the default: see `Scene::identity_toml`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub step_every: Option<u64>,
 }
 
 impl SmogTable {
@@ -216,6 +220,7 @@ impl SmogTable {
             air_drag: wide(s.air_drag),
             particle_drag: wide(s.particle_drag),
             settling_speed: wide(s.settling_speed),
+            step_every: Some(s.step_every as u64),
         }
     }
 }

@@ -541,6 +541,13 @@ fn params(ctx: &Ctx, f: &SceneFile) -> Result<Params> {
             Lim::Any,
             "terminal fall speed of dust in m/s",
         )?,
+        step_every: ctx.int(
+            &sm.key("step_every"),
+            f.smog.step_every.unwrap_or(1),
+            1,
+            Some(64),
+            "substeps of the grains per step of the smog",
+        )? as u32,
     };
     let tr = root.key("transition");
     let t = &f.transition;

@@ -19,6 +19,13 @@ const CASES: &[(&str, &str, usize, &str, &str)] = &[
         "must be >= 0",
     ),
     (
+        "the smog stepped never",
+        "[smog]\nstep_every = 0\n",
+        2,
+        "smog.step_every",
+        "must be in 1..=64",
+    ),
+    (
         "alpha too small for Eq. 17",
         "[transition]\nalpha = 0.1\n",
         2,

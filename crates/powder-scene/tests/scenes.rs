@@ -28,6 +28,8 @@ friction_angle = 35
 cohesion = 12.5
 wall_friction = 0.3
 particles_per_cell = 27
+[smog]
+step_every = 3
 [[body]]
 kind = "grain"
 shape = { type = "box", min = [0.02, 0.02, 0.02], max = [0.12, 0.1, 0.1] }
@@ -343,6 +345,7 @@ fn every_key_is_read() {
     assert_eq!(p.material.cohesion, 12.5);
     assert_eq!(p.material.wall_friction, 0.3);
     assert_eq!(p.material.particles_per_cell, 27);
+    assert_eq!(p.smog.step_every, 3);
     assert_eq!(s.bodies.len(), 2);
     assert_eq!(s.bodies[0].velocity, Vec3::new(1.0, 0.0, -0.25));
     assert_eq!(s.bodies[0].angular_velocity, Vec3::new(0.0, 2.0, 0.0));
@@ -432,6 +435,8 @@ fn the_resolved_scene_has_every_key_and_reads_like_a_scene_file() {
         "cohesion = 0.0",
         "wall_friction = 0.6",
         "particles_per_cell = 8",
+        "[smog]",
+        "step_every = 1",
     ] {
         assert!(r.contains(key), "`{key}` missing from\n{r}");
     }
@@ -439,6 +444,19 @@ fn the_resolved_scene_has_every_key_and_reads_like_a_scene_file() {
     assert!(r.contains("[[body]]") && r.contains("[[collider]]"), "{r}");
     assert!(r.contains("shape = { type = \"box\""), "{r}");
     assert!(r.contains("open = [\"-x\", \"+y\"]"), "{r}");
+}
+
+/// A checkpoint is tied to the scene's identity: `smog.step_every` came later, and its
+/// default stays out of it, so that the checkpoints of scenes written before it resume.
+#[test]
+fn the_identity_leaves_out_the_default_step_every() {
+    let plain = Scene::from_str("", "e.toml").unwrap();
+    assert!(!plain.identity_toml().contains("step_every"));
+    assert!(plain.resolved_toml().contains("step_every = 1"));
+    let set = Scene::from_str("[smog]\nstep_every = 2\n", "e.toml").unwrap();
+    assert!(set.identity_toml().contains("step_every = 2"));
+    let one = Scene::from_str("[smog]\nstep_every = 1\n", "e.toml").unwrap();
+    assert_eq!(one.identity_toml(), plain.identity_toml());
 }
 
 #[test]

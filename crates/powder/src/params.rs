@@ -102,6 +102,10 @@ pub struct Smog {
     pub particle_drag: f32,
     /// Terminal fall speed of dust in air, m/s (DESIGN §5).
     pub settling_speed: f32,
+    /// The smog steps (Alg. 1 lines 10-15) once every this many substeps of the grains, and
+    /// at each frame's last, over the time since it last did: 1, the default, is DESIGN §2.
+    /// Its advection is stable at any step, and it is a third of a substep's cost.
+    pub step_every: u32,
 }
 
 /// The transitions between grains, dust and smog (Sec. 5, DESIGN §2.9 and §2.13).
@@ -186,6 +190,7 @@ impl Default for Params {
                 air_drag: 2.0,
                 particle_drag: 5.0,
                 settling_speed: 0.04,
+                step_every: 1,
             },
             transition: Transition {
                 enabled: true,

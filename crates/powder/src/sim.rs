@@ -66,6 +66,11 @@ pub struct Simulation {
     pub emitter_credit: Vec<f64>,
     /// A frame failed (see `FrameReport::failure`); the run should stop.
     pub frame_failed: bool,
+    /// The substeps since the smog last stepped (`[smog] step_every`): none at a frame's end.
+    pub(crate) smog_lag: SmogLag,
+    /// The next substep ends its frame, which the smog always steps to (`step_frame` says;
+    /// a substep called on its own is the last of its frame).
+    pub(crate) ends_frame: bool,
     pub(crate) scratch: Scratch,
     /// The retry's copy of the state (see `step_frame`).
     snapshot: Snapshot,
@@ -99,6 +104,8 @@ impl Simulation {
             steps: 0,
             emitter_credit: Vec::new(),
             frame_failed: false,
+            smog_lag: SmogLag::default(),
+            ends_frame: true,
             scratch,
             snapshot: Snapshot::default(),
             #[cfg(test)]
@@ -142,6 +149,7 @@ impl Simulation {
             // was last good and says why.
             let mut retry = 0;
             let sub: SubstepReport = loop {
+                self.ends_frame = self.time + dt >= end - 1e-9 * frame_dt;
                 let sub = step::substep(self, dt as f32);
                 if self.substep_is_good() {
                     break sub;
@@ -151,6 +159,7 @@ impl Simulation {
                 self.time = saved_time;
                 if !since.is_empty() {
                     for &d in &since {
+                        self.ends_frame = false;
                         step::substep(self, d as f32);
                         self.time += d;
                     }
@@ -199,6 +208,16 @@ impl Simulation {
     }
 }
 
+/// Where the smog's clock stands when it steps less often than the grains.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct SmogLag {
+    /// Substeps since the smog last stepped, and their time, s.
+    pub substeps: u32,
+    pub dt: f32,
+    /// When the first of them began, s.
+    pub since: f64,
+}
+
 /// Retries of a substep at half the step before a frame gives up.
 const MAX_RETRIES: u32 = 4;
 
@@ -219,6 +238,7 @@ pub(crate) struct Snapshot {
     next_id: u32,
     steps: u64,
     emitter_credit: Vec<f64>,
+    smog_lag: SmogLag,
 }
 
 impl Snapshot {
@@ -237,6 +257,7 @@ impl Snapshot {
         self.next_id = s.next_id;
         self.steps = s.steps;
         self.emitter_credit.clone_from(&s.emitter_credit);
+        self.smog_lag = s.smog_lag;
     }
 
     fn restore(&self, s: &mut Simulation) {
@@ -255,6 +276,7 @@ impl Snapshot {
         s.next_id = self.next_id;
         s.steps = self.steps;
         s.emitter_credit.clone_from(&self.emitter_credit);
+        s.smog_lag = self.smog_lag;
     }
 }
 
@@ -340,6 +362,9 @@ fn validate(p: &Params) -> Result<(), Error> {
             "material.particles_per_cell",
             "0: must be at least 1".into(),
         );
+    }
+    if p.smog.step_every == 0 {
+        return bad("smog.step_every", "0: must be at least 1".into());
     }
     Ok(())
 }

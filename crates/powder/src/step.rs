@@ -8,7 +8,7 @@ use crate::params::Params;
 use crate::particles::{Kind, Particles};
 use crate::pressure::{self, Projection};
 use crate::sampling::Rng;
-use crate::sim::Simulation;
+use crate::sim::{Simulation, SmogLag};
 use crate::timing::{timed, StageTimes};
 use crate::transfer::{self, P2gScratch, SortScratch};
 use crate::transition::{self, Pending, TransitionReport};
@@ -92,7 +92,8 @@ pub fn stable_dt(cfl: f32, dx: f32, g: f32, vmax: f32) -> f32 {
 
 /// Advances the state by `dt` seconds.
 pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
-    let time = sim.time as f32;
+    let sim_time = sim.time;
+    let time = sim_time as f32;
     let Simulation {
         params,
         particles,
@@ -104,6 +105,8 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         next_id,
         steps,
         emitter_credit,
+        smog_lag,
+        ends_frame,
         ..
     } = sim;
     let mut t = StageTimes::default();
@@ -201,6 +204,18 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         transfer::grid_to_particles(particles, grid, &params.solver);
     });
     let mut smog_stats = SolveStats::default();
+    // The smog steps over the substeps since it last did: every `step_every`-th, and the
+    // frame's last, so that each frame's smog is at the frame's time.
+    if smog_lag.substeps == 0 {
+        smog_lag.since = sim_time;
+    }
+    smog_lag.substeps += 1;
+    smog_lag.dt += dt;
+    let smog_due = smog_lag.substeps >= params.smog.step_every || *ends_frame;
+    let (smog_time, smog_dt) = (smog_lag.since as f32, smog_lag.dt);
+    if smog_due {
+        *smog_lag = SmogLag::default();
+    }
     // Air with no smog in it moves nothing that is simulated: skip it, and let it start
     // from rest when smog appears.
     let smog_present = params.smog.enabled && smog.rho.par_iter().any(|&r| r > 0.0);
@@ -209,7 +224,8 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
             .iter_mut()
             .for_each(|f| f.data.par_iter_mut().for_each(|u| *u = 0.0));
     }
-    if smog_present {
+    if smog_present && smog_due {
+        let (time, dt) = (smog_time, smog_dt);
         let sp = &params.smog;
         let smog_start = std::time::Instant::now();
         // Lines 10-13: smog velocity (Eq. 13): advection, forces, drag, projection.

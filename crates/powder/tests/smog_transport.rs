@@ -278,3 +278,60 @@ fn sand_falling_through_smog_does_not_jet_the_air_through_gaps() {
         );
     }
 }
+
+/// `[smog] step_every`: the smog steps once every few substeps, over their time, and at
+/// each frame's end. Still smog falls at its settling speed frame by frame whether it
+/// steps every substep, every third, or (16, more than a frame has) once a frame at its
+/// end; its mass is kept exactly.
+#[test]
+fn smog_stepped_less_often_keeps_pace_with_the_frames() {
+    let dx = 0.01;
+    let run = |every: u32| {
+        let mut p = params([8, 32, 8], dx);
+        p.smog.settling_speed = 0.1;
+        p.smog.step_every = every;
+        // Frames of 0.2 s: 13 substeps each at CFL 0.25 with nothing moving.
+        p.time.fps = 5.0;
+        p.time.cfl = 0.25;
+        let mut s = sim(p, vec![], Particles::default());
+        for k in 2..6 {
+            for j in 20..26 {
+                for i in 2..6 {
+                    let c = s.smog.cell(i, j, k);
+                    s.smog.rho[c] = 0.01;
+                }
+            }
+        }
+        (s.ledger.smog, s.ledger.initial) = (s.smog.mass(), s.smog.mass());
+        let mut falls = Vec::new();
+        let mut last = 23.0 * dx as f64;
+        for _ in 0..3 {
+            assert_eq!(s.step_frame().substeps, 13);
+            let (mut m, mut my) = (0.0, 0.0);
+            for (c, &r) in s.smog.rho.iter().enumerate() {
+                m += r;
+                my += r * (s.grid.cell_coords(c)[1] as f64 + 0.5) * dx as f64;
+            }
+            falls.push(last - my / m);
+            last = my / m;
+            assert!(
+                s.ledger.relative_error() < 1e-12,
+                "{}",
+                s.ledger.relative_error()
+            );
+        }
+        falls
+    };
+    // 0.1 m/s for 0.2 s: 2 cells a frame. The flux scheme lags by up to a tenth at the
+    // Courant number of one substep (0.16) and less at larger ones.
+    for every in [1, 3, 16] {
+        let falls = run(every);
+        println!("step_every {every}: fell {falls:?} m a frame");
+        for (f, fell) in falls.into_iter().enumerate() {
+            assert!(
+                (fell / 0.02 - 1.0).abs() < 0.12,
+                "every {every}, frame {f}: fell {fell}"
+            );
+        }
+    }
+}

@@ -48,6 +48,31 @@ fn ledger_closes_every_substep_with_every_transition_active() {
     assert!(worst < 1e-9, "ledger error {worst:.2e}");
 }
 
+/// `[smog] step_every = 3`: the smog steps every third substep and at each frame's end;
+/// the ledger still closes after every frame, and smog still forms and condenses.
+#[test]
+fn ledger_closes_with_the_smog_stepped_every_third_substep() {
+    let mut s = throwing(1.0, 0.2);
+    s.params.smog.step_every = 3;
+    let (mut to_smog, mut condensed, mut substeps, mut worst) = (0, 0, 0, 0.0f64);
+    while s.time < 0.6 {
+        let r = s.step_frame();
+        assert!(r.failure.is_none(), "{:?}", r.failure);
+        (to_smog, condensed) = (to_smog + r.to_smog, condensed + r.condensed);
+        substeps = substeps.max(r.substeps);
+        worst = worst.max(s.ledger.relative_error());
+    }
+    println!(
+        "0.6 s: {to_smog} particles to smog, {condensed} dust from smog, at most {substeps} substeps a frame, worst ledger error {worst:.1e}"
+    );
+    assert!(substeps > 3, "the smog must skip substeps");
+    assert!(
+        to_smog > 0 && condensed > 0,
+        "the scene must exercise the smog"
+    );
+    assert!(worst < 1e-9, "ledger error {worst:.2e}");
+}
+
 #[test]
 fn thresholds_of_table_2_order_the_smog() {
     let (none, _) = run(&mut throwing(100.0, 100.0), 0.5);
