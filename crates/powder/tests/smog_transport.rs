@@ -298,7 +298,10 @@ fn smog_stepped_less_often_keeps_pace_with_the_frames() {
             for j in 20..26 {
                 for i in 2..6 {
                     let c = s.smog.cell(i, j, k);
-                    s.smog.rho[c] = 0.01;
+                    // Less than a dust particle a cell, and above `rho_dis`: none of it
+                    // condenses in the air or dissipates (thin smog, still in its own
+                    // velocity, would dissipate at its edges).
+                    s.smog.rho[c] = 20.0;
                 }
             }
         }
@@ -322,14 +325,13 @@ fn smog_stepped_less_often_keeps_pace_with_the_frames() {
         }
         falls
     };
-    // 0.1 m/s for 0.2 s: 2 cells a frame. The flux scheme lags by up to a tenth at the
-    // Courant number of one substep (0.16) and less at larger ones.
+    // 0.1 m/s for 0.2 s: 2 cells a frame.
     for every in [1, 3, 16] {
         let falls = run(every);
         println!("step_every {every}: fell {falls:?} m a frame");
         for (f, fell) in falls.into_iter().enumerate() {
             assert!(
-                (fell / 0.02 - 1.0).abs() < 0.12,
+                (fell / 0.02 - 1.0).abs() < 0.03,
                 "every {every}, frame {f}: fell {fell}"
             );
         }
