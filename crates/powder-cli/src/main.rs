@@ -174,6 +174,14 @@ pub fn set_threads(threads: Option<u16>) -> Result<(), Failure> {
 }
 
 fn main() -> ExitCode {
+    // Output piped into a reader that stops early (`powder validate x.toml | head -3`) ends
+    // the process quietly, as it does other tools, not in a failed print. Rust ignores
+    // SIGPIPE unless told; only pipes raise it, never the files a run writes.
+    #[cfg(unix)]
+    // SAFETY: before any thread is started; SIG_DFL is a valid disposition.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     // A bug must still end in one line rather than a backtrace dump.
     std::panic::set_hook(Box::new(|info| {
         let at = info

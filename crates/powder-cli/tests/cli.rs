@@ -330,3 +330,24 @@ fn the_quick_bench_prints_a_table() {
         assert!(s.contains(word), "`{word}` missing:\n{s}");
     }
 }
+
+/// A reader that stops early (`powder validate x.toml | head -3`) ends the command quietly,
+/// not with an internal error about a failed print.
+#[test]
+fn output_into_a_closed_pipe_is_no_internal_error() {
+    let dir = scratch("closed-pipe");
+    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
+    let mut child = std::process::Command::new(common::BIN)
+        .args(["validate", "tiny.toml"])
+        .current_dir(&dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Closed before the child writes: its first line meets a pipe with no reader.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = text(&out.stderr);
+    assert!(!err.contains("internal error"), "{err}");
+    assert!(err.is_empty(), "{err}");
+}
