@@ -254,6 +254,12 @@ pub fn validate(path: &Path) -> Result<(), Failure> {
             String::new()
         }
     );
+    if p.smog.enabled && p.smog.step_every > 1 {
+        println!(
+            "  smog       steps once every {} substeps and at each frame's last",
+            p.smog.step_every
+        );
+    }
     println!(
         "  memory     about {}{}",
         bytes(e.memory_bytes as f64),

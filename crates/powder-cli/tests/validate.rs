@@ -60,6 +60,22 @@ fn time_step(out: &str) -> (f64, u32) {
 
 const THROWN: &str = "[domain]\nresolution = [16, 16, 16]\ncell_size = 0.01\n[[body]]\nshape = { type = \"sphere\", center = [0.08, 0.08, 0.08], radius = 0.04 }\nvelocity = [3, 0, 0]\nangular_velocity = [0, 20, 0]\n";
 
+/// The smog's own stepping is named where it is not every substep.
+#[test]
+fn the_smog_stepped_less_often_is_named() {
+    let (out, _) = validate(
+        "smog-every",
+        &format!("{THROWN}[smog]\nstep_every = 3\n"),
+        &[],
+    );
+    assert!(
+        out.contains("smog       steps once every 3 substeps"),
+        "{out}"
+    );
+    let (out, _) = validate("smog-default", THROWN, &[]);
+    assert!(!out.contains("smog       steps"), "{out}");
+}
+
 #[test]
 fn the_first_step_is_the_simulations_cfl_step() {
     let (out, scene) = validate("thrown", THROWN, &[]);
