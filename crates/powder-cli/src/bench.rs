@@ -144,6 +144,8 @@ pub struct Record {
     pub cfl: f32,
     pub transfer: String,
     pub smog: bool,
+    /// `smog.step_every`.
+    pub smog_step_every: u32,
     pub transitions: bool,
     /// Sampling the bodies and `Simulation::new`, ms.
     pub setup_ms: f64,
@@ -180,6 +182,7 @@ fn measure(
         cfl: p.time.cfl,
         transfer: transfer_name(p.solver.transfer).into(),
         smog: p.smog.enabled,
+        smog_step_every: p.smog.step_every,
         transitions: p.transition.enabled,
         setup_ms,
         particles_start,
@@ -396,20 +399,48 @@ fn check_args(a: &BenchArgs) -> Result<(), Failure> {
     if a.refine.is_some() && !any_file {
         return Err(input("--refine goes with scene files"));
     }
+    if a.smog_every.is_some() && !any_file {
+        return Err(input("--smog-every goes with scene files"));
+    }
     Ok(())
 }
 
+/// What the bench changes in the scene files it runs (`--ppc`, `--refine`, `--smog-every`).
+#[derive(Clone, Copy, Debug, Default)]
+struct Variant {
+    ppc: Option<u32>,
+    refine: Option<u32>,
+    smog_every: Option<u32>,
+}
+
+impl Variant {
+    fn of(args: &BenchArgs) -> Self {
+        Self {
+            ppc: args.ppc,
+            refine: args.refine,
+            smog_every: args.smog_every,
+        }
+    }
+}
+
 /// The scene file, checked here so that a bad one stops the bench before any child runs,
-/// with `ppc` particles per cell and its cells `refine` times smaller if given.
-fn load(path: &Path, ppc: Option<u32>, refine: Option<u32>) -> Result<Scene, Failure> {
+/// with `v`'s particles per cell, cells `v.refine` times smaller and smog stepping, if given.
+fn load(path: &Path, v: Variant) -> Result<Scene, Failure> {
     let mut scene = Scene::from_file(path).map_err(|e| Failure::Input(e.to_string()))?;
     // A scene changed here is not the paper's any more: it is named apart, so that no
     // Table 1 figure or bar applies to it.
-    if let Some(n) = ppc.filter(|&n| n != scene.params.material.particles_per_cell) {
+    if let Some(n) = v
+        .ppc
+        .filter(|&n| n != scene.params.material.particles_per_cell)
+    {
         scene.params.material.particles_per_cell = n;
         scene.name = format!("{}@ppc{n}", scene.name);
     }
-    if let Some(n) = refine.filter(|&n| n > 1) {
+    if let Some(n) = v.smog_every.filter(|&n| n != scene.params.smog.step_every) {
+        scene.params.smog.step_every = n;
+        scene.name = format!("{}@smog{n}", scene.name);
+    }
+    if let Some(n) = v.refine.filter(|&n| n > 1) {
         scene.name = format!("{}@{n}x", scene.name);
         // Everything else in the scene is in metres, and grain masses follow the cell.
         let d = &mut scene.params.domain;
@@ -433,7 +464,7 @@ fn load(path: &Path, ppc: Option<u32>, refine: Option<u32>) -> Result<Scene, Fai
 /// `bench --one SCENE`: progress on stderr, one JSON record on stdout.
 fn one(args: &BenchArgs, path: &Path) -> Result<(), Failure> {
     set_threads(args.threads)?;
-    let scene = load(path, args.ppc, args.refine)?;
+    let scene = load(path, Variant::of(args))?;
     let frames = args.frames.unwrap_or(SCENE_FRAMES);
     let file = path.display().to_string();
     let rec = measure(&scene, &file, frames, |f| {
@@ -456,8 +487,7 @@ fn one(args: &BenchArgs, path: &Path) -> Result<(), Failure> {
 /// One child run to make.
 struct Job {
     path: PathBuf,
-    ppc: Option<u32>,
-    refine: Option<u32>,
+    variant: Variant,
     threads: Option<u16>,
 }
 
@@ -469,11 +499,15 @@ fn spawn(job: &Job, frames: u32) -> Result<Record, String> {
         .arg("--one")
         .arg(&job.path)
         .args(["--frames", &frames.to_string()]);
-    if let Some(n) = job.ppc {
-        cmd.args(["--ppc", &n.to_string()]);
-    }
-    if let Some(n) = job.refine {
-        cmd.args(["--refine", &n.to_string()]);
+    let v = job.variant;
+    for (flag, n) in [
+        ("--ppc", v.ppc),
+        ("--refine", v.refine),
+        ("--smog-every", v.smog_every),
+    ] {
+        if let Some(n) = n {
+            cmd.args([flag, &n.to_string()]);
+        }
     }
     if let Some(n) = job.threads {
         cmd.args(["--threads", &n.to_string()]);
@@ -575,11 +609,11 @@ fn files(args: &BenchArgs) -> Result<(), Failure> {
     };
     let mut jobs = Vec::new();
     for p in paths {
-        let scene = load(&p, args.ppc, args.refine)?;
+        let variant = Variant::of(args);
+        let scene = load(&p, variant)?;
         let job = Job {
             path: p,
-            ppc: args.ppc,
-            refine: args.refine,
+            variant,
             threads: args.threads,
         };
         jobs.push((scene.name, job));
@@ -888,7 +922,13 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
         Some(p) => p.clone(),
         None => scenes_dir(args)?.join("throwing.toml"),
     };
-    let scene = load(&path, None, args.refine)?;
+    let scene = load(
+        &path,
+        Variant {
+            ppc: None,
+            ..Variant::of(args)
+        },
+    )?;
     let base_ppc = scene.params.material.particles_per_cell;
     // Bodies sample a cube of sub-cells, so per-cell counts are cubes: 1, 8, 27 is the
     // nearest to the 1/4, 1, 4 (60k / 240k / 960k).
@@ -916,8 +956,10 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
         .map(|&p| {
             let job = Job {
                 path: path.clone(),
-                ppc: Some(p),
-                refine: args.refine,
+                variant: Variant {
+                    ppc: Some(p),
+                    ..Variant::of(args)
+                },
                 threads: args.threads,
             };
             (format!("ppc={p}"), job)
@@ -929,8 +971,10 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
         for &t in &threads {
             let job = Job {
                 path: path.clone(),
-                ppc: None,
-                refine: args.refine,
+                variant: Variant {
+                    ppc: None,
+                    ..Variant::of(args)
+                },
                 threads: Some(t),
             };
             jobs.push((thread_label(t, round), job));
@@ -1120,8 +1164,12 @@ fn resolution(args: &BenchArgs) -> Result<(), Failure> {
         Some(p) => p.clone(),
         None => scenes_dir(args)?.join("throwing.toml"),
     };
-    let ppc = Some(args.ppc.unwrap_or(1));
-    let scenes = [load(&path, ppc, None)?, load(&path, ppc, Some(2))?];
+    let at = |refine: u32| Variant {
+        ppc: Some(args.ppc.unwrap_or(1)),
+        refine: Some(refine),
+        ..Variant::of(args)
+    };
+    let scenes = [load(&path, at(1))?, load(&path, at(2))?];
     let frames = args.frames.unwrap_or(12);
     let from = args.from.unwrap_or(4.min(frames));
     let w = Window {
@@ -1134,8 +1182,7 @@ fn resolution(args: &BenchArgs) -> Result<(), Failure> {
         .map(|(s, refine)| {
             let job = Job {
                 path: path.clone(),
-                ppc,
-                refine: Some(refine),
+                variant: at(refine),
                 threads: args.threads,
             };
             (grid_of(s), job)

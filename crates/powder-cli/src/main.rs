@@ -97,6 +97,9 @@ pub struct BenchArgs {
     /// Cells N times smaller: N times the scenes' resolution per axis, cell_size over N.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=8))]
     pub refine: Option<u32>,
+    /// Replace the scenes' `smog.step_every`: the smog steps once every N substeps.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub smog_every: Option<u32>,
     /// A small built-in scene (32^3 cells, 30k grains, 3 frames) for a quick check.
     #[arg(long)]
     pub quick: bool,

@@ -120,6 +120,8 @@ fn a_scene_file_gets_one_row_markdown_and_raw_json() {
             "2",
             "--ppc",
             "1",
+            "--smog-every",
+            "2",
             "--markdown",
             "--json",
             "r.json",
@@ -142,8 +144,9 @@ fn a_scene_file_gets_one_row_markdown_and_raw_json() {
             "ms per stage per substep",
             "ms per stage per frame",
             "frame 1",
-            // Another particle count than the file's: named apart from the paper's scene.
-            "| tiny@ppc1 | 16x16x16 |",
+            // Another particle count and smog stepping than the file's: named apart from
+            // the paper's scene.
+            "| tiny@ppc1@smog2 | 16x16x16 |",
         ],
     );
     let v = json_file(&dir.join("r.json"));
@@ -153,6 +156,7 @@ fn a_scene_file_gets_one_row_markdown_and_raw_json() {
     assert!(v["machine"]["logical_cpus"].as_u64() >= Some(1), "{v}");
     let run = &v["runs"][0];
     assert_eq!(run["record"]["particles_per_cell"], 1);
+    assert_eq!(run["record"]["smog_step_every"], 2);
     assert_eq!(run["record"]["frames"].as_array().unwrap().len(), 2);
     for key in [
         "ms_frame_median",
@@ -333,6 +337,7 @@ fn bad_arguments_and_missing_files_get_one_line_and_exit_2() {
         (&["bench", "--resolution", "--scaling"], "--resolution"),
         (&["bench", "--resolution", "--refine", "2"], "refinement"),
         (&["bench", "--refine", "2"], "--refine"),
+        (&["bench", "--smog-every", "2"], "--smog-every"),
     ] {
         let o = powder(args, &dir);
         let err = text(&o.stderr);
@@ -349,6 +354,7 @@ fn bad_arguments_and_missing_files_get_one_line_and_exit_2() {
     for args in [
         &["bench", "--frames", "0"][..],
         &["bench", "tiny.toml", "--refine", "9"],
+        &["bench", "tiny.toml", "--smog-every", "0"],
     ] {
         let o = powder(args, &dir);
         assert_eq!(o.status.code(), Some(2), "{args:?}");
