@@ -957,8 +957,10 @@ fn pipeline_in<T: Real>(
     let thick = slab_thickness(ns);
     let slabs = slabs.min(planes / thick).clamp(1, MAX_SLABS);
     let mut cuts = [0; MAX_SLABS + 1];
-    debug_assert_eq!(lv.plane_work.len(), planes + 1, "plane_work is the runs'");
-    slab_cuts(&lv.plane_work, thick, &mut cuts[..=slabs]);
+    if slabs > 1 {
+        debug_assert_eq!(lv.plane_work.len(), planes + 1, "plane_work is the runs'");
+        slab_cuts(&lv.plane_work, thick, &mut cuts[..=slabs]);
+    }
     let pass = Pass::new(lv);
     let run = |lo: &dyn Fn(usize) -> usize, hi: &dyn Fn(usize) -> usize| {
         let (first, last) = (

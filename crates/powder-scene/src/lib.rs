@@ -353,9 +353,8 @@ impl Scene {
 
     /// The resolved scene as a checkpoint is tied to it: `resolved_toml`, but with each
     /// mesh's path replaced by its file name and a digest of its bytes, and without
-    /// `smog.step_every` where it is 1. The resolved
-    /// scene writes paths absolute; a run folder moved with its meshes must still resume,
-    /// and a mesh edited in place must not.
+    /// `smog.step_every` where it is 1. The resolved scene writes paths absolute; a run
+    /// folder moved with its meshes must still resume, and a mesh edited in place must not.
     pub fn identity_toml(&self) -> String {
         fn by_content(t: &mut ShapeTable) {
             if let Some(path) = &t.path {

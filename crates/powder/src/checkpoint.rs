@@ -167,6 +167,9 @@ impl Simulation {
     /// `checkpoint`'s bytes streamed into `out` a chunk at a time, so that no copy of the
     /// whole state is made (26 MB at Throwing's size).
     pub fn write_checkpoint(&self, scene_hash: u64, out: &mut dyn Write) -> io::Result<()> {
+        // Taken between frames, where the smog has always stepped (`[smog] step_every`):
+        // its clock need not be saved.
+        debug_assert_eq!(self.smog_lag, crate::sim::SmogLag::default());
         let p = &self.particles;
         let size = self.checkpoint_len();
         let mut w = Encoder {
