@@ -4,8 +4,8 @@ use crate::{set_threads, Failure, RunArgs};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use powder::{CheckpointError, Simulation};
 use powder_io::{
-    write_atomic, write_ply_temporary, write_temporary, FrameOutput, FrameStats, OutputDir,
-    PublishFailure, Published, Publisher, StatsWriter,
+    write_atomic, write_ply_temporary, write_temporary, FrameOutput, FrameStats, IoError,
+    OutputDir, PublishFailure, Published, Publisher, StatsWriter, Temporary,
 };
 use powder_scene::{bytes, Scene};
 use std::io::IsTerminal;
@@ -148,20 +148,26 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             )));
         }
         let frame = report.frame;
-        let mut line = FrameStats::new(&report, &sim.particles, &sim.ledger);
-        line.smog_momentum = sim.smog.momentum();
-        let files = (|| {
-            let mut files = vec![write_ply_temporary(
-                &out.particles_path(frame),
-                &sim.particles,
-                grain_mass,
-                grain_radius,
-            )?];
-            if sim.params.smog.enabled {
-                files.extend(out.smog_temporaries(frame, &sim.smog)?);
-            }
-            Ok(files)
-        })();
+        // The workers wait for the next frame while these are written: the particles, the
+        // smog and the checkpoint go to their files side by side, on the pool (a tenth of
+        // a Throwing frame one after the other). Streamed into the files: no copy of the
+        // whole state is held.
+        let signal = stop.received();
+        let checkpoint_due = frame % every == 0 || frame == scene.frames || signal.is_some();
+        let write_checkpoint = || write_temporary(&checkpoint, |w| sim.write_checkpoint(hash, w));
+        let ((line, files), saved) = rayon::join(
+            || {
+                rayon::join(
+                    || {
+                        let mut line = FrameStats::new(&report, &sim.particles, &sim.ledger);
+                        line.smog_momentum = sim.smog.momentum();
+                        line
+                    },
+                    || frame_files(&out, frame, &sim, grain_mass, grain_radius),
+                )
+            },
+            || checkpoint_due.then(write_checkpoint).transpose(),
+        );
         // A write that fails is said with what this frame and those before it left in place.
         let failed = |publisher: &mut Publisher, error| match publisher.flush() {
             Ok(published) => fault(PublishFailure { error, published }),
@@ -171,13 +177,14 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             Ok(files) => files,
             Err(e) => return Err(failed(&mut publisher, e)),
         };
-        let signal = stop.received();
-        let checkpoint_due = frame % every == 0 || frame == scene.frames || signal.is_some();
-        // Streamed into the file: no copy of the whole state is held.
-        let (checkpoint, error) = match checkpoint_due
-            .then(|| write_temporary(&checkpoint, |w| sim.write_checkpoint(hash, w)))
-            .transpose()
-        {
+        // A signal that came while the files were written still gets its checkpoint.
+        let late = signal.is_none().then(|| stop.received()).flatten();
+        let signal = signal.or(late);
+        let saved = match saved {
+            Ok(None) if late.is_some() => write_checkpoint().map(Some),
+            saved => saved,
+        };
+        let (checkpoint, error) = match saved {
             Ok(c) => (c, None),
             Err(e) => (None, Some(e)),
         };
@@ -220,6 +227,36 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     progress.finish(start.elapsed().as_secs_f64(), sim.particles.len());
     crate::render::finish_preview(preview, args.quiet)?;
     Ok(())
+}
+
+/// Frame `frame`'s particle and smog files, written under temporary names, side by side.
+fn frame_files(
+    out: &OutputDir,
+    frame: u32,
+    sim: &Simulation,
+    grain_mass: f32,
+    grain_radius: f32,
+) -> Result<Vec<Temporary>, IoError> {
+    let (ply, smog) = rayon::join(
+        || {
+            write_ply_temporary(
+                &out.particles_path(frame),
+                &sim.particles,
+                grain_mass,
+                grain_radius,
+            )
+        },
+        || {
+            sim.params
+                .smog
+                .enabled
+                .then(|| out.smog_temporaries(frame, &sim.smog))
+                .transpose()
+        },
+    );
+    let mut files = vec![ply?];
+    files.extend(smog?.into_iter().flatten());
+    Ok(files)
 }
 
 /// The hash a checkpoint is tied to: the resolved scene without its frame count, so that a
