@@ -5,7 +5,7 @@ use crate::granular::{FaceRow, NO_GROUP};
 use crate::grid::region::RowSpans;
 use crate::grid::{cell_index, cell_stride, inner_faces, Label, MacGrid};
 use crate::particles::Particles;
-use crate::solids::Collider;
+use crate::solids::{Collider, Placed};
 use glam::Vec3;
 use rayon::prelude::*;
 
@@ -27,14 +27,14 @@ pub fn advect_particles(
     let open = grid.open;
     let h = 0.25 * grid.dx;
     let (lo, hi) = free_box(grid);
-    let boxes: Vec<_> = colliders.iter().map(|c| c.shape.outside_box()).collect();
+    let colliders: Vec<_> = colliders.iter().map(|c| c.at(time)).collect();
     let keep: Vec<bool> = particles
         .x
         .par_iter_mut()
         .zip(particles.v.par_iter_mut())
         .map(|(x, v)| {
             *x += *v * dt;
-            let mut moved = push_out(x, v, colliders, &boxes, time, margin, h);
+            let mut moved = push_out(x, v, &colliders, margin, h);
             for a in 0..3 {
                 if x[a] < margin {
                     if open[2 * a] && x[a] < 0.0 {
@@ -59,7 +59,7 @@ pub fn advect_particles(
             // Pushed out through a wall, or from one collider into another: find the
             // nearest free point instead.
             if moved && !colliders.is_empty() {
-                escape(x, v, colliders, time, lo, hi, grid.dx);
+                escape(x, v, &colliders, lo, hi, grid.dx);
             }
             // A non-finite particle stays, for the step's safety check to catch.
             true
@@ -83,28 +83,20 @@ pub fn advect_particles(
 /// (central differences of step `h`); the solid takes the approaching part of `v`.
 /// Returns whether it was inside one.
 #[inline]
-fn push_out(
-    x: &mut Vec3,
-    v: &mut Vec3,
-    colliders: &[Collider],
-    boxes: &[Option<(Vec3, Vec3)>],
-    time: f32,
-    margin: f32,
-    h: f32,
-) -> bool {
+fn push_out(x: &mut Vec3, v: &mut Vec3, colliders: &[Placed], margin: f32, h: f32) -> bool {
     let mut pushed = false;
-    for (col, &bx) in colliders.iter().zip(boxes) {
+    for col in colliders {
         // Far from the solid: a hand of 20 capsules cost Interaction 3 a sixth of its
         // substep in SDFs of particles nowhere near it.
-        if !col.may_contain(bx, *x, time) {
+        if !col.may_contain(*x) {
             continue;
         }
-        let d = col.sdf(*x, time);
+        let d = col.sdf(*x);
         if d < 0.0 {
             pushed = true;
-            let n = col.normal(*x, time, h);
+            let n = col.normal(*x, h);
             *x -= n * (d - margin);
-            let vn = (*v - col.velocity_at(*x, time)).dot(n);
+            let vn = (*v - col.velocity_at(*x)).dot(n);
             if vn < 0.0 {
                 *v -= n * vn;
             }
@@ -132,8 +124,8 @@ fn free_box(grid: &MacGrid) -> (Vec3, Vec3) {
 
 /// Whether `x` is inside any collider.
 #[inline]
-fn in_solid(x: Vec3, colliders: &[Collider], time: f32) -> bool {
-    colliders.iter().any(|c| c.sdf(x, time) < 0.0)
+fn in_solid(x: Vec3, colliders: &[Placed]) -> bool {
+    colliders.iter().any(|c| c.sdf(x) < 0.0)
 }
 
 /// Cells searched by `escape` before it gives up: quarter-cell steps up to 4, then whole
@@ -144,16 +136,8 @@ const ESCAPE_CELLS: usize = 16;
 /// closed wall, or into another collider): moves it to the nearest free point of the box
 /// `lo..hi` found along the 26 axis and diagonal directions, and takes away the part of its
 /// velocity going back in.
-fn escape(
-    x: &mut Vec3,
-    v: &mut Vec3,
-    colliders: &[Collider],
-    time: f32,
-    lo: Vec3,
-    hi: Vec3,
-    dx: f32,
-) {
-    if !x.is_finite() || !in_solid(*x, colliders, time) {
+fn escape(x: &mut Vec3, v: &mut Vec3, colliders: &[Placed], lo: Vec3, hi: Vec3, dx: f32) {
+    if !x.is_finite() || !in_solid(*x, colliders) {
         return;
     }
     let distances = (1..=16)
@@ -169,7 +153,7 @@ fn escape(
                     }
                     let dir = d.normalize();
                     let y = (*x + dir * dist).clamp(lo, hi);
-                    if !in_solid(y, colliders, time) {
+                    if !in_solid(y, colliders) {
                         *x = y;
                         let vn = v.dot(dir);
                         if vn < 0.0 {
@@ -196,15 +180,15 @@ pub fn push_out_of_solids(
     }
     let (margin, h) = (WALL_MARGIN * grid.dx, 0.25 * grid.dx);
     let (lo, hi) = free_box(grid);
-    let boxes: Vec<_> = colliders.iter().map(|c| c.shape.outside_box()).collect();
+    let colliders: Vec<_> = colliders.iter().map(|c| c.at(time)).collect();
     particles
         .x
         .par_iter_mut()
         .zip(particles.v.par_iter_mut())
         .for_each(|(x, v)| {
-            if push_out(x, v, colliders, &boxes, time, margin, h) {
+            if push_out(x, v, &colliders, margin, h) {
                 *x = x.clamp(lo, hi);
-                escape(x, v, colliders, time, lo, hi, grid.dx);
+                escape(x, v, &colliders, lo, hi, grid.dx);
             }
         });
 }

@@ -235,64 +235,167 @@ impl Collider {
 
     /// Signed distance at `p` and time `t`, m.
     pub fn sdf(&self, p: Vec3, t: f32) -> f32 {
-        if self.motion.is_static() {
-            return self.shape.sdf(p);
-        }
-        let (offset, rot) = self.motion.pose(t);
-        self.shape.sdf(rot.inverse() * (p - offset))
+        self.shape.sdf(to_rest(self.rest_pose(t), p))
     }
 
     /// Whether `p` may be inside at time `t`, given the shape's `outside_box`: false only
     /// where the SDF is positive for sure.
     #[inline]
     pub fn may_contain(&self, outside_box: Option<(Vec3, Vec3)>, p: Vec3, t: f32) -> bool {
-        let Some((lo, hi)) = outside_box else {
-            return true;
-        };
-        let q = if self.motion.is_static() {
-            p
-        } else {
-            let (offset, rot) = self.motion.pose(t);
-            rot.inverse() * (p - offset)
-        };
-        q.cmpge(lo).all() && q.cmple(hi).all()
+        outside_box.is_none_or(|b| in_box(b, to_rest(self.rest_pose(t), p)))
     }
 
     /// Outward normal at `p` and time `t`.
     pub fn normal(&self, p: Vec3, t: f32, h: f32) -> Vec3 {
-        let g = Vec3::new(
-            self.sdf(p + Vec3::X * h, t) - self.sdf(p - Vec3::X * h, t),
-            self.sdf(p + Vec3::Y * h, t) - self.sdf(p - Vec3::Y * h, t),
-            self.sdf(p + Vec3::Z * h, t) - self.sdf(p - Vec3::Z * h, t),
-        );
-        g.normalize_or_zero()
+        self.at(t).normal(p, h)
     }
 
-    /// Velocity of the solid at `p` and time `t`, m/s: that of the material point of the
-    /// collider now at `p` (central difference of its pose).
+    /// Velocity of the solid's material at world point `p` and time `t`, m/s (zero when
+    /// static), by a central difference of the pose over `VELOCITY_DT`.
     pub fn velocity_at(&self, p: Vec3, t: f32) -> Vec3 {
-        match &self.motion {
-            Motion::Static => return Vec3::ZERO,
+        self.at(t).velocity_at(p)
+    }
+
+    /// The collider at time `t`, its pose worked out once for the many points of a pass:
+    /// a keyframed pose costs a dozen sines and a slerp, and worked out per cell it was a
+    /// sixth of Interaction 1's substep (rasterising its moving capsule).
+    pub fn at(&self, t: f32) -> Placed<'_> {
+        let velocity = match &self.motion {
+            Motion::Static => Velocity::Uniform(Vec3::ZERO),
             Motion::Oscillating {
                 axis,
                 amplitude,
                 period,
                 start,
-            } => {
-                if t < *start {
-                    return Vec3::ZERO;
-                }
+            } => Velocity::Uniform(if t < *start {
+                Vec3::ZERO
+            } else {
                 let w = std::f32::consts::TAU / period;
-                return axis.normalize_or_zero() * amplitude * w * (w * (t - start)).cos();
+                axis.normalize_or_zero() * amplitude * w * (w * (t - start)).cos()
+            }),
+            Motion::Keyframed { .. } => Velocity::Keyframed {
+                before: self.motion.pose(t - VELOCITY_DT),
+                after: self.motion.pose(t + VELOCITY_DT),
+            },
+        };
+        let pose = self.rest_pose(t);
+        let outside = self.shape.outside_box();
+        // The world box around the rest box placed at `t` (its corners, and the SDFs'
+        // rounding again): most points fail it without a rotation.
+        let world = outside.map(|(lo, hi)| match self.motion.is_static() {
+            true => (lo, hi),
+            false => {
+                let (offset, rot) = self.motion.pose(t);
+                let corners = (0..8).map(|i| {
+                    let pick = |a: usize| if i & (1 << a) == 0 { lo[a] } else { hi[a] };
+                    rot * Vec3::new(pick(0), pick(1), pick(2)) + offset
+                });
+                let (a, b) = corners.fold(
+                    (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+                    |(a, b), c| (a.min(c), b.max(c)),
+                );
+                let eps = 1e-4 * (1.0 + a.abs().max(b.abs()).max_element());
+                (a - Vec3::splat(eps), b + Vec3::splat(eps))
             }
-            Motion::Keyframed { .. } => {}
+        });
+        Placed {
+            collider: self,
+            pose,
+            outside,
+            world,
+            velocity,
         }
-        let (o0, r0) = self.motion.pose(t - VELOCITY_DT);
-        let (o1, r1) = self.motion.pose(t + VELOCITY_DT);
-        let (o, r) = self.motion.pose(t);
-        let rest = r.inverse() * (p - o);
-        ((o1 + r1 * rest) - (o0 + r0 * rest)) / (2.0 * VELOCITY_DT)
     }
+
+    /// The offset and inverse rotation that take a world point to the shape's rest frame
+    /// at time `t`; `None` when static (no transform at all).
+    fn rest_pose(&self, t: f32) -> Option<(Vec3, Quat)> {
+        if self.motion.is_static() {
+            return None;
+        }
+        let (offset, rot) = self.motion.pose(t);
+        Some((offset, rot.inverse()))
+    }
+}
+
+/// A collider at one time (`Collider::at`).
+#[derive(Clone, Copy, Debug)]
+pub struct Placed<'a> {
+    pub collider: &'a Collider,
+    /// See `Collider::rest_pose`.
+    pose: Option<(Vec3, Quat)>,
+    /// The shape's `outside_box`, and a world box around it placed.
+    outside: Option<(Vec3, Vec3)>,
+    world: Option<(Vec3, Vec3)>,
+    velocity: Velocity,
+}
+
+/// How a placed collider's material moves.
+#[derive(Clone, Copy, Debug)]
+enum Velocity {
+    /// The same at every point (static, oscillating).
+    Uniform(Vec3),
+    /// Keyframed: the poses `VELOCITY_DT` before and after.
+    Keyframed {
+        before: (Vec3, Quat),
+        after: (Vec3, Quat),
+    },
+}
+
+impl Placed<'_> {
+    /// `Collider::sdf` at this time.
+    pub fn sdf(&self, p: Vec3) -> f32 {
+        self.collider.shape.sdf(to_rest(self.pose, p))
+    }
+
+    /// `Collider::may_contain` at this time, with the shape's own `outside_box`.
+    #[inline]
+    pub fn may_contain(&self, p: Vec3) -> bool {
+        match (self.outside, self.world) {
+            (Some(rest), Some(world)) => {
+                in_box(world, p) && (self.pose.is_none() || in_box(rest, to_rest(self.pose, p)))
+            }
+            _ => true,
+        }
+    }
+
+    /// `Collider::normal` at this time.
+    pub fn normal(&self, p: Vec3, h: f32) -> Vec3 {
+        let g = Vec3::new(
+            self.sdf(p + Vec3::X * h) - self.sdf(p - Vec3::X * h),
+            self.sdf(p + Vec3::Y * h) - self.sdf(p - Vec3::Y * h),
+            self.sdf(p + Vec3::Z * h) - self.sdf(p - Vec3::Z * h),
+        );
+        g.normalize_or_zero()
+    }
+
+    /// `Collider::velocity_at` at this time.
+    pub fn velocity_at(&self, p: Vec3) -> Vec3 {
+        match self.velocity {
+            Velocity::Uniform(v) => v,
+            Velocity::Keyframed {
+                before: (o0, r0),
+                after: (o1, r1),
+            } => {
+                let rest = to_rest(self.pose, p);
+                ((o1 + r1 * rest) - (o0 + r0 * rest)) / (2.0 * VELOCITY_DT)
+            }
+        }
+    }
+}
+
+/// `p` in the rest frame of a shape at `pose` (`Collider::rest_pose`).
+#[inline]
+fn to_rest(pose: Option<(Vec3, Quat)>, p: Vec3) -> Vec3 {
+    match pose {
+        None => p,
+        Some((offset, inverse)) => inverse * (p - offset),
+    }
+}
+
+#[inline]
+fn in_box((lo, hi): (Vec3, Vec3), q: Vec3) -> bool {
+    q.cmpge(lo).all() && q.cmple(hi).all()
 }
 
 #[cfg(test)]
@@ -301,7 +404,9 @@ mod tests {
 
     /// No point the SDF puts inside (or on) a shape lies outside its `outside_box`, nor
     /// for a moving collider at any time: the cull in the advection changes nothing. The
-    /// points crowd the box's faces, where a box without the radius would fail.
+    /// points crowd the box's faces, where a box without the radius would fail. A collider
+    /// placed at a time (`Collider::at`, its world box tested first) answers as the
+    /// collider does, to the bit.
     #[test]
     fn points_outside_the_box_are_outside_the_solid() {
         let shapes = [
@@ -341,7 +446,13 @@ mod tests {
             let bx = shape.outside_box().expect("primitives have a box");
             let (lo, hi) = shape.bounds();
             let mut inside = 0;
-            for motion in [Motion::Static, moving.clone()] {
+            let swinging = Motion::Oscillating {
+                axis: Vec3::new(1.0, 0.5, 0.0),
+                amplitude: 0.1,
+                period: 0.7,
+                start: 0.2,
+            };
+            for motion in [Motion::Static, moving.clone(), swinging] {
                 let col = Collider {
                     shape: shape.clone(),
                     friction: 0.5,
@@ -359,6 +470,16 @@ mod tests {
                         inside += 1;
                         assert!(col.may_contain(Some(bx), p, t), "{shape:?} at {p:?}");
                     }
+                    // Placed at `t`, with its world box first: the same answer, the same
+                    // distance and velocity.
+                    let placed = col.at(t);
+                    assert_eq!(placed.may_contain(p), col.may_contain(Some(bx), p, t));
+                    assert_eq!(placed.sdf(p).to_bits(), col.sdf(p, t).to_bits());
+                    let (v, w) = (placed.velocity_at(p), col.velocity_at(p, t));
+                    assert_eq!(
+                        v.to_array().map(f32::to_bits),
+                        w.to_array().map(f32::to_bits)
+                    );
                 }
             }
             assert!(inside > 100, "{shape:?}: only {inside} points inside");

@@ -128,11 +128,12 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         time,
         dt,
     );
-    // Alg. 1 line 1: advect particles, keep them out of solids, let open sides take them.
-    if colliders.iter().any(|c| !c.motion.is_static()) {
-        grid.rasterise_solids(colliders, time + dt);
-    }
+    // Alg. 1 line 1: move the solids, advect particles, keep them out of solids, let open
+    // sides take them.
     let outflow = timed(&mut t.advect, || {
+        if colliders.iter().any(|c| !c.motion.is_static()) {
+            grid.rasterise_solids(colliders, time + dt);
+        }
         boundary::advect_particles(particles, grid, colliders, time + dt, dt)
     });
     ledger.outflow += outflow;

@@ -6,6 +6,7 @@ use std::time::Instant;
 /// Milliseconds spent in each stage of the step, summed over the substeps of a frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StageTimes {
+    /// Moving solids rasterised, particles advected and kept out of solids (Alg. 1 line 1).
     pub advect: f64,
     pub forces: f64,
     pub sort: f64,

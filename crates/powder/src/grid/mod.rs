@@ -177,7 +177,7 @@ impl MacGrid {
         use rayon::prelude::*;
         let n = self.n;
         let dx = self.dx;
-        let boxes: Vec<_> = colliders.iter().map(|c| c.shape.outside_box()).collect();
+        let placed: Vec<_> = colliders.iter().map(|c| c.at(t)).collect();
         self.moving_solids = colliders.iter().any(|c| !c.motion.is_static());
         self.solid
             .par_iter_mut()
@@ -189,15 +189,15 @@ impl MacGrid {
                 let p = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
                 let mut best = (false, 0.0f32, Vec3::ZERO);
                 let mut depth = 0.0f32;
-                for (col, &bx) in colliders.iter().zip(&boxes) {
+                for col in &placed {
                     // Only insides count, and a moving collider is rasterised every substep.
-                    if !col.may_contain(bx, p, t) {
+                    if !col.may_contain(p) {
                         continue;
                     }
-                    let d = col.sdf(p, t);
+                    let d = col.sdf(p);
                     if d < depth {
                         depth = d;
-                        best = (true, col.friction, col.velocity_at(p, t));
+                        best = (true, col.collider.friction, col.velocity_at(p));
                     }
                 }
                 (*solid, *mu, *v) = best;
