@@ -179,28 +179,33 @@ impl MacGrid {
         let dx = self.dx;
         let placed: Vec<_> = colliders.iter().map(|c| c.at(t)).collect();
         self.moving_solids = colliders.iter().any(|c| !c.motion.is_static());
+        // By rows, so that a cell's coordinates take no divisions.
+        let row = n[0];
         self.solid
-            .par_iter_mut()
-            .zip(self.solid_friction.par_iter_mut())
-            .zip(self.solid_velocity.par_iter_mut())
+            .par_chunks_mut(row)
+            .zip(self.solid_friction.par_chunks_mut(row))
+            .zip(self.solid_velocity.par_chunks_mut(row))
             .enumerate()
-            .for_each(|(c, ((solid, mu), v))| {
-                let (i, j, k) = (c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1]));
-                let p = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
-                let mut best = (false, 0.0f32, Vec3::ZERO);
-                let mut depth = 0.0f32;
-                for col in &placed {
-                    // Only insides count, and a moving collider is rasterised every substep.
-                    if !col.may_contain(p) {
-                        continue;
+            .for_each(|(r, ((solid, mu), v))| {
+                let (j, k) = (r % n[1], r / n[1]);
+                for (i, ((solid, mu), v)) in solid.iter_mut().zip(mu).zip(v).enumerate() {
+                    let p = (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * dx;
+                    let mut best = (false, 0.0f32, Vec3::ZERO);
+                    let mut depth = 0.0f32;
+                    for col in &placed {
+                        // Only insides count, and a moving collider is rasterised every
+                        // substep.
+                        if !col.may_contain(p) {
+                            continue;
+                        }
+                        let d = col.sdf(p);
+                        if d < depth {
+                            depth = d;
+                            best = (true, col.collider.friction, col.velocity_at(p));
+                        }
                     }
-                    let d = col.sdf(p);
-                    if d < depth {
-                        depth = d;
-                        best = (true, col.collider.friction, col.velocity_at(p));
-                    }
+                    (*solid, *mu, *v) = best;
                 }
-                (*solid, *mu, *v) = best;
             });
     }
 
