@@ -6,7 +6,7 @@ use crate::raster::{rasterise, DepthBuffer, Footprint, NONE};
 use crate::volume::Volume;
 use crate::{linear, srgb, Image, Options, COLLIDER, DUST, FLOOR, SAND};
 use glam::Vec3;
-use powder::{Collider, Kind};
+use powder::{Collider, Kind, Placed};
 use powder_io::PlyFrame;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -227,8 +227,9 @@ impl Timings {
 
 /// Colliders at one time, for sphere tracing: their union's SDF and bounds.
 struct Solids<'a> {
-    colliders: Vec<&'a Collider>,
-    t: f32,
+    /// Placed at the frame's time once: a moving collider's pose is not worked out again
+    /// at every step of every ray.
+    colliders: Vec<Placed<'a>>,
     lo: Vec3,
     hi: Vec3,
 }
@@ -253,8 +254,7 @@ impl<'a> Solids<'a> {
             }
         }
         Self {
-            colliders,
-            t,
+            colliders: colliders.iter().map(|c| c.at(t)).collect(),
             lo,
             hi,
         }
@@ -267,7 +267,7 @@ impl<'a> Solids<'a> {
     fn sdf(&self, p: Vec3) -> f32 {
         self.colliders
             .iter()
-            .map(|c| c.sdf(p, self.t))
+            .map(|c| c.sdf(p))
             .fold(f32::INFINITY, f32::min)
     }
 

@@ -35,5 +35,5 @@ pub use params::{Domain, Material, Params, Solver, Time, TransferKind, SIDE_NAME
 pub use particles::{Kind, Particles};
 pub use sampling::{fill_body, BodyFill, Rng};
 pub use sim::{FrameReport, Simulation};
-pub use solids::{Collider, Shape};
+pub use solids::{Collider, Placed, Shape};
 pub use timing::StageTimes;
