@@ -92,6 +92,14 @@ fn main() -> Result<(), Box<dyn Error>> {
     let mut base = sim.smog.clone();
     base.update_band();
     base.rest_outside_band();
+    // The step keeps its scratch for the run: size it once, so that no run times the first
+    // touch of its buffers (page faults, up to 8 of 19 ms of Interaction 2's velocity
+    // advection while the allocator still maps fresh pages). The two kernels change only
+    // the fields put back.
+    let (vel, rho) = (base.vel.clone(), base.rho.clone());
+    base.advect_velocity(dt);
+    base.diffuse(&grid, sp.diffusion, dt);
+    (base.vel, base.rho) = (vel, rho);
     let smog = || base.clone();
     let count = |f: &dyn Fn(usize) -> bool| (0..base.rho.len()).filter(|&c| f(c)).count();
     println!(
