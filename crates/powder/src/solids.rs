@@ -81,12 +81,7 @@ impl Shape {
 
     /// Outward unit normal at `p` by central differences of the SDF with step `h`.
     pub fn normal(&self, p: Vec3, h: f32) -> Vec3 {
-        let g = Vec3::new(
-            self.sdf(p + Vec3::X * h) - self.sdf(p - Vec3::X * h),
-            self.sdf(p + Vec3::Y * h) - self.sdf(p - Vec3::Y * h),
-            self.sdf(p + Vec3::Z * h) - self.sdf(p - Vec3::Z * h),
-        );
-        g.normalize_or_zero()
+        gradient_direction(|q| self.sdf(q), p, h)
     }
 
     /// Axis-aligned bounds `(min, max)`.
@@ -278,31 +273,28 @@ impl Collider {
                 after: self.motion.pose(t + VELOCITY_DT),
             },
         };
-        let pose = self.rest_pose(t);
-        let outside = self.shape.outside_box();
-        // The world box around the rest box placed at `t` (its corners, and the SDFs'
-        // rounding again): most points fail it without a rotation.
-        let world = outside.map(|(lo, hi)| match self.motion.is_static() {
-            true => (lo, hi),
-            false => {
-                let (offset, rot) = self.motion.pose(t);
-                let corners = (0..8).map(|i| {
-                    let pick = |a: usize| if i & (1 << a) == 0 { lo[a] } else { hi[a] };
-                    rot * Vec3::new(pick(0), pick(1), pick(2)) + offset
-                });
-                let (a, b) = corners.fold(
-                    (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
-                    |(a, b), c| (a.min(c), b.max(c)),
-                );
-                let eps = 1e-4 * (1.0 + a.abs().max(b.abs()).max_element());
-                (a - Vec3::splat(eps), b + Vec3::splat(eps))
-            }
+        let placed = self.placed_pose(t);
+        // The shape's rest box, and the world box around it placed at `t` (its corners, and
+        // the SDFs' rounding again): most points fail the latter without a rotation.
+        let cull = self.shape.outside_box().map(|(lo, hi)| {
+            let Some((offset, rot)) = placed else {
+                return ((lo, hi), (lo, hi));
+            };
+            let corners = (0..8).map(|i| {
+                let pick = |a: usize| if i & (1 << a) == 0 { lo[a] } else { hi[a] };
+                rot * Vec3::new(pick(0), pick(1), pick(2)) + offset
+            });
+            let (a, b) = corners.fold(
+                (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+                |(a, b), c| (a.min(c), b.max(c)),
+            );
+            let eps = 1e-4 * (1.0 + a.abs().max(b.abs()).max_element());
+            ((lo, hi), (a - Vec3::splat(eps), b + Vec3::splat(eps)))
         });
         Placed {
             collider: self,
-            pose,
-            outside,
-            world,
+            pose: placed.map(|(offset, rot)| (offset, rot.inverse())),
+            cull,
             velocity,
         }
     }
@@ -310,11 +302,13 @@ impl Collider {
     /// The offset and inverse rotation that take a world point to the shape's rest frame
     /// at time `t`; `None` when static (no transform at all).
     fn rest_pose(&self, t: f32) -> Option<(Vec3, Quat)> {
-        if self.motion.is_static() {
-            return None;
-        }
-        let (offset, rot) = self.motion.pose(t);
-        Some((offset, rot.inverse()))
+        self.placed_pose(t)
+            .map(|(offset, rot)| (offset, rot.inverse()))
+    }
+
+    /// The motion's pose at `t`; `None` when static.
+    fn placed_pose(&self, t: f32) -> Option<(Vec3, Quat)> {
+        (!self.motion.is_static()).then(|| self.motion.pose(t))
     }
 }
 
@@ -324,9 +318,8 @@ pub struct Placed<'a> {
     pub collider: &'a Collider,
     /// See `Collider::rest_pose`.
     pose: Option<(Vec3, Quat)>,
-    /// The shape's `outside_box`, and a world box around it placed.
-    outside: Option<(Vec3, Vec3)>,
-    world: Option<(Vec3, Vec3)>,
+    /// The shape's `outside_box` (rest frame), and a world box around it placed.
+    cull: Option<((Vec3, Vec3), (Vec3, Vec3))>,
     velocity: Velocity,
 }
 
@@ -351,22 +344,14 @@ impl Placed<'_> {
     /// `Collider::may_contain` at this time, with the shape's own `outside_box`.
     #[inline]
     pub fn may_contain(&self, p: Vec3) -> bool {
-        match (self.outside, self.world) {
-            (Some(rest), Some(world)) => {
-                in_box(world, p) && (self.pose.is_none() || in_box(rest, to_rest(self.pose, p)))
-            }
-            _ => true,
-        }
+        self.cull.is_none_or(|(rest, world)| {
+            in_box(world, p) && (self.pose.is_none() || in_box(rest, to_rest(self.pose, p)))
+        })
     }
 
     /// `Collider::normal` at this time.
     pub fn normal(&self, p: Vec3, h: f32) -> Vec3 {
-        let g = Vec3::new(
-            self.sdf(p + Vec3::X * h) - self.sdf(p - Vec3::X * h),
-            self.sdf(p + Vec3::Y * h) - self.sdf(p - Vec3::Y * h),
-            self.sdf(p + Vec3::Z * h) - self.sdf(p - Vec3::Z * h),
-        );
-        g.normalize_or_zero()
+        gradient_direction(|q| self.sdf(q), p, h)
     }
 
     /// `Collider::velocity_at` at this time.
@@ -382,6 +367,17 @@ impl Placed<'_> {
             }
         }
     }
+}
+
+/// The unit gradient of `sdf` at `p`, by central differences of step `h`.
+#[inline]
+fn gradient_direction(sdf: impl Fn(Vec3) -> f32, p: Vec3, h: f32) -> Vec3 {
+    let g = Vec3::new(
+        sdf(p + Vec3::X * h) - sdf(p - Vec3::X * h),
+        sdf(p + Vec3::Y * h) - sdf(p - Vec3::Y * h),
+        sdf(p + Vec3::Z * h) - sdf(p - Vec3::Z * h),
+    );
+    g.normalize_or_zero()
 }
 
 /// `p` in the rest frame of a shape at `pose` (`Collider::rest_pose`).
