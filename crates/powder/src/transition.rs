@@ -452,6 +452,11 @@ pub fn smog_to_dust(
     // Only the cells that act, in cell order.
     let act = |c: usize, speed: f32| {
         let rho = smog.rho[c];
+        // A blown-up cell is left for the substep's check to roll back: condensed, an
+        // infinite density would ask for u32::MAX particles.
+        if !rho.is_finite() {
+            return None;
+        }
         let whole = (rho * vol / m_dust as f64).floor() as u32;
         if (rho > rho_thres && speed < t.u_min) || (speed < t.u_stop && rho > t.rho_dis as f64) {
             (whole > 0).then_some(Action::Condense(whole))
