@@ -46,3 +46,26 @@ impl Ledger {
         [self.grains, self.dust] = particles.mass_by_kind();
     }
 }
+
+/// Partial sums of a long f64 sum, taken side by side: a single running sum waits on each
+/// add (4 cycles an element; the ledger's recount took 0.4 ms a Throwing substep).
+pub(crate) const SUM_LANES: usize = 8;
+
+/// The lanes' total, pairwise in a fixed order.
+#[inline]
+pub(crate) fn fold_lanes(l: &[f64; SUM_LANES]) -> f64 {
+    ((l[0] + l[1]) + (l[2] + l[3])) + ((l[4] + l[5]) + (l[6] + l[7]))
+}
+
+/// `sum xs`, in `SUM_LANES` lanes, then the tail in order.
+pub(crate) fn lane_sum(xs: &[f64]) -> f64 {
+    let mut lanes = [0.0; SUM_LANES];
+    let x8 = xs.chunks_exact(SUM_LANES);
+    let rest = x8.remainder();
+    for x in x8 {
+        for l in 0..SUM_LANES {
+            lanes[l] += x[l];
+        }
+    }
+    rest.iter().fold(fold_lanes(&lanes), |s, x| s + x)
+}

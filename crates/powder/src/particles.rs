@@ -148,8 +148,19 @@ impl Particles {
     pub fn mass_by_kind(&self) -> [f64; 2] {
         use rayon::prelude::*;
         let chunk = |(m, k): (&[f32], &[Kind])| {
-            let mut sum = [0.0f64; 2];
-            for (&m, &k) in m.iter().zip(k) {
+            use crate::ledger::{fold_lanes, SUM_LANES};
+            let mut lanes = [[0.0f64; SUM_LANES]; 2];
+            let (m8, k8) = (m.chunks_exact(SUM_LANES), k.chunks_exact(SUM_LANES));
+            let rest = m8.remainder().iter().zip(k8.remainder());
+            for (m, k) in m8.zip(k8) {
+                for l in 0..SUM_LANES {
+                    let (m, dust) = (m[l] as f64, k[l] == Kind::Dust);
+                    lanes[0][l] += if dust { 0.0 } else { m };
+                    lanes[1][l] += if dust { m } else { 0.0 };
+                }
+            }
+            let mut sum = lanes.map(|l| fold_lanes(&l));
+            for (&m, &k) in rest {
                 sum[(k == Kind::Dust) as usize] += m as f64;
             }
             sum

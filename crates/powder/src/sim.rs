@@ -9,6 +9,7 @@ use crate::smog::SmogField;
 use crate::solids::Collider;
 use crate::step::{self, Scratch, SubstepReport};
 use crate::timing::StageTimes;
+use glam::Vec3;
 
 /// What one frame did.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -308,20 +309,28 @@ impl Simulation {
         self.is_finite()
     }
 
-    /// Whether every particle and the smog are finite.
+    /// Whether every particle and the smog are finite. The particles' masses and the
+    /// smog's density are summed into the ledger every substep, where a NaN or an infinity
+    /// shows, so only the positions and velocities are scanned, and the smog's velocity.
     pub fn is_finite(&self) -> bool {
         use rayon::prelude::*;
+        // By chunks with no early exit inside one, so that the tests vectorise: this ran
+        // at 0.45 ms a Throwing substep item by item.
+        const CHUNK: usize = 1 << 13;
+        let finite = |v: &Vec3| v.x.is_finite() & v.y.is_finite() & v.z.is_finite();
+        let vectors = |xs: &[Vec3]| {
+            xs.par_chunks(CHUNK)
+                .all(|c| c.iter().fold(true, |ok, v| ok & finite(v)))
+        };
+        let faces = |us: &[f32]| {
+            us.par_chunks(CHUNK)
+                .all(|c| c.iter().fold(true, |ok, u| ok & u.is_finite()))
+        };
         let p = &self.particles;
-        p.x.par_iter()
-            .zip(p.v.par_iter())
-            .all(|(x, v)| x.is_finite() && v.is_finite())
-            && self.smog.rho.par_iter().all(|r| r.is_finite())
-            && self
-                .smog
-                .vel
-                .iter()
-                .all(|f| f.data.par_iter().all(|u| u.is_finite()))
-            && self.ledger.total().is_finite()
+        self.ledger.total().is_finite()
+            && vectors(&p.x)
+            && vectors(&p.v)
+            && self.smog.vel.iter().all(|f| faces(&f.data))
     }
 }
 

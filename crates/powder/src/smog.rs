@@ -134,7 +134,7 @@ impl SmogField {
         let v = (self.dx as f64).powi(3);
         self.rho
             .par_chunks(4096)
-            .map(|c| c.iter().sum::<f64>())
+            .map(crate::ledger::lane_sum)
             .collect::<Vec<_>>()
             .iter()
             .sum::<f64>()
