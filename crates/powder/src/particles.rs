@@ -92,30 +92,47 @@ impl Particles {
         self.permute_by(order.len(), |p| order[p] as usize, spare);
     }
 
-    /// `permute_into` with the order given as `len` entries of `index`.
+    /// `permute_into` with the order given as `len` entries of `index`. One pass gathers all
+    /// six attributes, a chunk of particles at a time (six passes read `index` six times and
+    /// forked six times). `spare` keeps its length from the last call, so that resizing it
+    /// writes only the particles added since.
     pub fn permute_by(
         &mut self,
         len: usize,
         index: impl Fn(usize) -> usize + Sync,
         spare: &mut Particles,
     ) {
-        fn gather<T: Copy + Send + Sync>(
-            v: &mut Vec<T>,
-            out: &mut Vec<T>,
-            len: usize,
-            index: &(impl Fn(usize) -> usize + Sync),
-        ) {
-            use rayon::prelude::*;
-            out.clear();
-            out.par_extend((0..len).into_par_iter().map(|p| v[index(p)]));
-            std::mem::swap(v, out);
-        }
-        gather(&mut self.x, &mut spare.x, len, &index);
-        gather(&mut self.v, &mut spare.v, len, &index);
-        gather(&mut self.c, &mut spare.c, len, &index);
-        gather(&mut self.m, &mut spare.m, len, &index);
-        gather(&mut self.kind, &mut spare.kind, len, &index);
-        gather(&mut self.id, &mut spare.id, len, &index);
+        use rayon::prelude::*;
+        const CHUNK: usize = 4096;
+        spare.x.resize(len, Vec3::ZERO);
+        spare.v.resize(len, Vec3::ZERO);
+        spare.c.resize(len, Mat3::ZERO);
+        spare.m.resize(len, 0.0);
+        spare.kind.resize(len, Kind::Grain);
+        spare.id.resize(len, 0);
+        let src = &*self;
+        spare
+            .x
+            .par_chunks_mut(CHUNK)
+            .zip(spare.v.par_chunks_mut(CHUNK))
+            .zip(spare.c.par_chunks_mut(CHUNK))
+            .zip(spare.m.par_chunks_mut(CHUNK))
+            .zip(spare.kind.par_chunks_mut(CHUNK))
+            .zip(spare.id.par_chunks_mut(CHUNK))
+            .enumerate()
+            .for_each(|(chunk, (((((x, v), c), m), kind), id))| {
+                let first = chunk * CHUNK;
+                for q in 0..x.len() {
+                    let p = index(first + q);
+                    x[q] = src.x[p];
+                    v[q] = src.v[p];
+                    c[q] = src.c[p];
+                    m[q] = src.m[p];
+                    kind[q] = src.kind[p];
+                    id[q] = src.id[p];
+                }
+            });
+        std::mem::swap(self, spare);
     }
 
     /// `self = src`, copied in parallel into the buffers `self` already has (the retry
@@ -207,7 +224,8 @@ mod tests {
     /// permutation with long cycles, short ones and fixed points.
     #[test]
     fn permute_into_a_spare_is_a_gather() {
-        let n = 1000u32;
+        // Several of the gather's chunks.
+        let n = 10_000u32;
         let mut p = Particles::default();
         for i in 0..n {
             let f = i as f32;
@@ -240,10 +258,16 @@ mod tests {
             kind: order.iter().map(|&i| p.kind[i as usize]).collect(),
             id: order.iter().map(|&i| p.id[i as usize]).collect(),
         };
-        let mut spare = Particles::default();
-        spare.push(Vec3::ZERO, Vec3::ZERO, 1.0, Kind::Dust, 7);
-        p.permute_into(&order, &mut spare);
-        assert_eq!(p, expected);
+        // A spare shorter than the store, and one longer (as after removals).
+        for spare_len in [1, n + 500] {
+            let mut spare = Particles::default();
+            for i in 0..spare_len {
+                spare.push(Vec3::NAN, Vec3::ONE, 1.0, Kind::Dust, i);
+            }
+            let mut q = p.clone();
+            q.permute_into(&order, &mut spare);
+            assert_eq!(q, expected, "spare of {spare_len}");
+        }
     }
 
     /// `remove_marked` keeps what `retain_mask` keeps, in the same order, every attribute.
