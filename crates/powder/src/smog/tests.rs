@@ -882,3 +882,47 @@ fn band_and_rest_are_those_cell_by_cell() {
         }
     }
 }
+
+/// Advections one after another as the smog moves: `vel_src` and `hat` are copied only on
+/// the region and on the last copy, so nothing they held from the step before may leak
+/// into the next. Each step the smog moves 7 cells along x, the band and the region with
+/// it (and the faces left behind come to rest), and the faces still match the reference,
+/// which copies everything.
+#[test]
+fn velocity_advection_follows_the_band_as_it_moves() {
+    let (_, mut fast, dt) = random_smog(9, 5);
+    fast.rest_outside_band();
+    let mut slow = fast.clone();
+    let n = fast.n;
+    for step in 0..5 {
+        let before = fast.region;
+        for s in [&mut fast, &mut slow] {
+            // The density shifted by 7 cells, to the left and then back.
+            let shift = if step < 2 { -7 } else { 7 };
+            let old = s.rho.clone();
+            for (c, r) in s.rho.iter_mut().enumerate() {
+                let [i, j, k] = node_coords(n, c);
+                let from = i as isize - shift;
+                *r = if (0..n[0] as isize).contains(&from) {
+                    old[from as usize + n[0] * (j + n[1] * k)]
+                } else {
+                    0.0
+                };
+            }
+            s.update_band();
+            s.rest_outside_band();
+        }
+        assert_ne!(fast.region, before, "step {step}: the band did not move");
+        fast.advect_velocity(dt);
+        advect_velocity_reference(&mut slow, dt);
+        for a in 0..3 {
+            for (i, (x, y)) in fast.vel[a].data.iter().zip(&slow.vel[a].data).enumerate() {
+                assert_eq!(
+                    x.to_bits(),
+                    y.to_bits(),
+                    "step {step}, lattice {a}, face {i}"
+                );
+            }
+        }
+    }
+}
