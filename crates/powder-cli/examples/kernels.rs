@@ -11,7 +11,7 @@
 //! Prints the best of 10 runs (`KERNEL_RUNS`) of each kernel (or of `KERNEL` alone), in CPU ms
 //! (wall-clock ms with `KERNEL_WALL` set, for thread scaling). The smog kernels start from
 //! the checkpoint's state each time (`rebuild` is `project` on a solver that last solved on
-//! other cells, so that it rebuilds); the grain stages (`advect`, `sort`, `p2g`, `pressure`,
+//! other cells, so that it rebuilds; `smog-to-dust` condenses it as the step does); the grain stages (`advect`, `sort`, `p2g`, `pressure`,
 //! `pressure-warm`, `granular`, `friction`, `extrapolate`, `decide`, `g2p`) run after one
 //! substep, so that the grid holds that substep's velocities (`sort` on its particles
 //! advected once more, as the next substep sorts them). `pressure` starts each run
@@ -161,6 +161,25 @@ fn main() -> Result<(), Box<dyn Error>> {
         (
             "diffuse",
             Box::new(|| best(smog, |s| s.diffuse(&grid, sp.diffusion, dt))),
+        ),
+        (
+            "smog-to-dust",
+            Box::new(|| {
+                let (rules, material) = (&sim.params.transition, &sim.params.material);
+                best(smog, |s| {
+                    let (mut id, mut pending) = (0, powder::transition::Pending::default());
+                    let r = powder::transition::smog_to_dust(
+                        s,
+                        &grid,
+                        rules,
+                        material,
+                        1,
+                        &mut id,
+                        &mut pending,
+                    );
+                    std::hint::black_box((r, pending));
+                })
+            }),
         ),
     ];
     for (name, kernel) in &mut kernels {

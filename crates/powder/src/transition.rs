@@ -457,8 +457,9 @@ pub fn smog_to_dust(
         if !rho.is_finite() {
             return None;
         }
-        let whole = (rho * vol / m_dust as f64).floor() as u32;
         if (rho > rho_thres && speed < t.u_min) || (speed < t.u_stop && rho > t.rho_dis as f64) {
+            // Only here: `floor` is a call into libm on the baseline x86-64.
+            let whole = (rho * vol / m_dust as f64).floor() as u32;
             (whole > 0).then_some(Action::Condense(whole))
         } else if speed < t.u_stop {
             Some(Action::Dissipate)
@@ -472,24 +473,35 @@ pub fn smog_to_dust(
     let actions: Vec<(usize, Action)> = (0..n[2])
         .into_par_iter()
         .flat_map_iter(|k| {
-            let mut acts = Vec::new();
+            let (mut acts, mut speed) = (Vec::new(), vec![0.0f32; n[0]]);
             for j in 0..n[1] {
                 let c0 = n[0] * (j + n[1] * k);
+                // Most rows hold no smog: one test that vectorises.
+                let rho = &smog.rho[c0..c0 + n[0]];
+                if rho.iter().fold(true, |empty, &r| empty & (r <= 0.0)) {
+                    continue;
+                }
+                // The cells' speeds first, the row at once so that it vectorises (the
+                // arithmetic of `Vec3::length` of the face means).
                 let (iu, iv, iw) = (u.idx(0, j, k), v.idx(0, j, k), w.idx(0, j, k));
+                let (u0, u1) = (&u.data[iu..][..n[0]], &u.data[iu + 1..][..n[0]]);
+                let (v0, v1) = (&v.data[iv..][..n[0]], &v.data[iv + sv..][..n[0]]);
+                let (w0, w1) = (&w.data[iw..][..n[0]], &w.data[iw + sw..][..n[0]]);
                 for i in 0..n[0] {
-                    let c = c0 + i;
-                    if smog.rho[c] <= 0.0 || grid.label[c] == Label::Solid {
+                    let (x, y, z) = (
+                        0.5 * (u0[i] + u1[i]),
+                        0.5 * (v0[i] + v1[i]),
+                        0.5 * (w0[i] + w1[i]),
+                    );
+                    speed[i] = (x * x + y * y + z * z).sqrt();
+                }
+                let label = &grid.label[c0..c0 + n[0]];
+                for i in 0..n[0] {
+                    if rho[i] <= 0.0 || label[i] == Label::Solid {
                         continue;
                     }
-                    let (iu, iv, iw) = (iu + i, iv + i, iw + i);
-                    let vel = 0.5
-                        * Vec3::new(
-                            u.data[iu] + u.data[iu + 1],
-                            v.data[iv] + v.data[iv + sv],
-                            w.data[iw] + w.data[iw + sw],
-                        );
-                    if let Some(a) = act(c, vel.length()) {
-                        acts.push((c, a));
+                    if let Some(a) = act(c0 + i, speed[i]) {
+                        acts.push((c0 + i, a));
                     }
                 }
             }
