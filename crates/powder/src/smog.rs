@@ -59,13 +59,10 @@ pub struct SmogField {
     pub(crate) rested: Region,
     /// The band's cells and their neighbours, row by row: what the passes visit.
     spans: RowSpans,
-    /// The velocity before advection, and each lattice after the step back (scratch of
+    /// The velocity before advection, and one lattice after the step back (scratch of
     /// `advect_velocity`).
     vel_src: [FaceField; 3],
-    hat: [Vec<f32>; 3],
-    /// The cells whose faces hold all that is nonzero in `vel_src` and `hat`: they equal
-    /// `vel` (zero) everywhere else, so that each step copies only this and the region.
-    copied: Region,
+    hat: Vec<f32>,
     /// Per face of that lattice, the range of the values its step back interpolated.
     bounds: Vec<[f32; 2]>,
     /// Per z plane of that lattice, its moving faces in batches: found once for both steps.
@@ -97,8 +94,7 @@ impl SmogField {
             rho: vec![0.0; cells],
             vel: [lattice(0), lattice(1), lattice(2)],
             vel_src: [lattice(0), lattice(1), lattice(2)],
-            hat: Default::default(),
-            copied: Region::default(),
+            hat: Vec::new(),
             bounds: Vec::new(),
             kept: Vec::new(),
             open: grid.open,
@@ -487,35 +483,28 @@ impl SmogField {
     /// start again, and half of what it misses is added back; clamped to the values around
     /// the departure point so that it cannot overshoot. Second order where the flow is
     /// smooth: a wave carried by a uniform flow keeps the amplitude that the step back
-    /// alone would smear away. `vel` must be at rest off the band, as `rest_outside_band`
-    /// leaves it.
+    /// alone would smear away.
     pub fn advect_velocity(&mut self, dt: f32) {
         let dx = self.dx;
-        // Into buffers kept for the run: a fresh copy each substep page-faulted 3 MB. `vel`
-        // is zero off the band (`rest_outside_band`), so only the faces of the region and
-        // of the last copy need copying: the rest are zero in both already (in Interaction
-        // 2 the region is a third of the domain).
-        let copy = self.region.union(&self.copied);
+        // Into buffers kept for the run: a fresh copy each substep page-faulted 3 MB.
         let mut src = std::mem::take(&mut self.vel_src);
-        let mut hat = std::mem::take(&mut self.hat);
-        for a in 0..3 {
-            let (v, s, h) = (&self.vel[a], &mut src[a], &mut hat[a]);
-            if s.dims != v.dims || h.len() != v.data.len() {
+        for (s, v) in src.iter_mut().zip(&self.vel) {
+            if s.dims != v.dims {
                 *s = v.clone();
-                *h = v.data.clone();
-                continue;
+            } else {
+                s.data
+                    .par_iter_mut()
+                    .zip(&v.data)
+                    .for_each(|(s, v)| *s = *v);
             }
-            for_each_row_in(&mut s.data, v.dims, copy.faces(a), |i0, _, row| {
-                row.copy_from_slice(&v.data[i0..][..row.len()]);
-            });
-            for_each_row_in(h, v.dims, copy.faces(a), |i0, _, row| {
-                row.copy_from_slice(&v.data[i0..][..row.len()]);
-            });
         }
-        self.copied = self.region;
-        let mut bounds = std::mem::take(&mut self.bounds);
+        let (mut hat, mut bounds) = (
+            std::mem::take(&mut self.hat),
+            std::mem::take(&mut self.bounds),
+        );
         let mut kept = std::mem::take(&mut self.kept);
         let len = src.iter().map(|s| s.data.len()).max().unwrap_or(0);
+        hat.resize(len, 0.0);
         bounds.resize(len, [0.0; 2]);
         let kernel = MacKernel::new(1.0 / dx, [src[0].dims, src[1].dims, src[2].dims]);
         let moving = MovingFaces {
@@ -530,7 +519,8 @@ impl SmogField {
         assert!(len < u32::MAX as usize, "lattice of {len} faces");
         for a in 0..3 {
             let (phi, dims) = (&src[a].data, src[a].dims);
-            let (hat, bounds) = (&mut hat[a][..], &mut bounds[..phi.len()]);
+            let (hat, bounds) = (&mut hat[..phi.len()], &mut bounds[..phi.len()]);
+            hat.par_iter_mut().zip(phi).for_each(|(h, p)| *h = *p);
             // The step back, and the range of the values it interpolated.
             if kept.len() < dims[2] {
                 kept.resize(dims[2], Vec::new());

@@ -883,11 +883,11 @@ fn band_and_rest_are_those_cell_by_cell() {
     }
 }
 
-/// Advections one after another as the smog moves: `vel_src` and `hat` are copied only on
-/// the region and on the last copy, so nothing they held from the step before may leak
-/// into the next. Each step the smog moves 7 cells along x, the band and the region with
-/// it (and the faces left behind come to rest), and the faces still match the reference,
-/// which copies everything.
+/// Advections one after another as the smog moves: nothing the advection's buffers kept
+/// from the step before (the copy of the velocity, the step back, the batches of moving
+/// faces) may leak into the next. Each step the smog moves 7 cells along x, the band and
+/// the region with it (and the faces left behind come to rest), and the faces still match
+/// the reference, which starts afresh every step.
 #[test]
 fn velocity_advection_follows_the_band_as_it_moves() {
     let (_, mut fast, dt) = random_smog(9, 5);
