@@ -11,10 +11,11 @@
 //! Prints the best of 10 runs (`KERNEL_RUNS`) of each kernel (or of `KERNEL` alone), in CPU ms
 //! (wall-clock ms with `KERNEL_WALL` set, for thread scaling). The smog kernels start from
 //! the checkpoint's state each time (`rebuild` is `project` on a solver that last solved on
-//! other cells, so that it rebuilds; `smog-to-dust` condenses it as the step does); the grain stages (`advect`, `sort`, `p2g`, `pressure`,
-//! `pressure-warm`, `granular`, `friction`, `extrapolate`, `decide`, `g2p`) run after one
-//! substep, so that the grid holds that substep's velocities (`sort` on its particles
-//! advected once more, as the next substep sorts them). `pressure` starts each run
+//! other cells, so that it rebuilds; `smog-to-dust` condenses it as the step does); the
+//! grain stages (`advect`, `sort`, `p2g`, `pressure`, `pressure-warm`, `granular`,
+//! `friction`, `extrapolate`, `decide`, `g2p`) run after one substep, so that the grid
+//! holds that substep's velocities (`sort` on its particles advected once more, as the
+//! next substep sorts them). `pressure` starts each run
 //! from a fresh solver, as a substep whose cells changed does; `pressure-warm` keeps the
 //! projection's buffers between runs, as the step does (its solver rebuilds each run all the
 //! same, since every run starts on other cells than the last one ended on).
