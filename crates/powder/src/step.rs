@@ -29,6 +29,8 @@ pub struct Scratch {
     /// The air velocity on the faces, for the smog's drag.
     pub winds: forces::FaceWinds,
     pub pending: Pending,
+    /// The cells at the surface, for the wind's exposure test.
+    pub surface: transition::SurfaceMask,
 }
 
 impl Scratch {
@@ -42,6 +44,7 @@ impl Scratch {
             smog_solver: PoissonSolver::new(grid.n, grid.pressure_boundary()),
             winds: forces::FaceWinds::default(),
             pending: Pending::default(),
+            surface: transition::SurfaceMask::default(),
         }
     }
 }
@@ -141,7 +144,7 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
     timed(&mut t.forces, || {
         forces::apply_gravity(particles, params.gravity, dt);
         if params.winds.iter().any(|w| w.active(time)) {
-            let exposed = transition::at_surface_each(grid, &particles.x);
+            let exposed = transition::at_surface_each(grid, &particles.x, &mut scratch.surface);
             forces::apply_wind(particles, &params.winds, &exposed, time, dt);
         }
         forces::apply_explosions(particles, &params.explosions, time, dt);

@@ -65,21 +65,97 @@ pub fn at_surface(grid: &MacGrid, x: Vec3) -> bool {
     cell_at_surface(grid, grid.cell_of(x))
 }
 
-/// `at_surface` of every particle. Particles come mostly in cell order, so the last cell's
-/// test is remembered (a pure memo: the result does not depend on how rayon splits).
-pub fn at_surface_each(grid: &MacGrid, x: &[Vec3]) -> Vec<bool> {
+/// `at_surface` of every particle, through `mask` (refreshed here from the grid's labels).
+pub fn at_surface_each(grid: &MacGrid, x: &[Vec3], mask: &mut SurfaceMask) -> Vec<bool> {
+    mask.update(grid);
+    let cells = &mask.cells;
     x.par_iter()
-        .map_init(
-            || (usize::MAX, false),
-            |memo, &x| {
-                let c = grid.cell_of(x);
-                if memo.0 != c {
-                    *memo = (c, cell_at_surface(grid, c));
-                }
-                memo.1
-            },
-        )
+        .map(|&x| {
+            let c = grid.cell_of(x);
+            // The mask counts the cell itself, which is Air only here (a particle that moved
+            // into an Air cell since the labels were made): that cell takes the exact test.
+            if grid.label[c] == Label::Air {
+                cell_at_surface(grid, c)
+            } else {
+                cells[c]
+            }
+        })
         .collect()
+}
+
+/// Per cell, whether an Air cell lies among the 27 of its 3 x 3 x 3 block, a cell beyond an
+/// open side counting as Air: `cell_at_surface` of every cell that is not Air itself. Three
+/// separable passes of a 3-wide OR over the whole grid, where the 26-neighbour test per
+/// cell took 4 ms of a Sandstorm substep (49k Material cells).
+#[derive(Clone, Debug, Default)]
+pub struct SurfaceMask {
+    cells: Vec<bool>,
+    tmp: Vec<bool>,
+}
+
+impl SurfaceMask {
+    fn update(&mut self, grid: &MacGrid) {
+        let (n, open) = (grid.n, grid.open);
+        let (nx, plane) = (n[0], n[0] * n[1]);
+        let len = grid.cell_count();
+        self.cells.resize(len, false);
+        self.tmp.resize(len, false);
+        let label = &grid.label;
+        // Along x, into `tmp`: a neighbour beyond the grid is its side's openness.
+        self.tmp
+            .par_chunks_mut(nx)
+            .enumerate()
+            .for_each(|(r, out)| {
+                let air = |i: usize| label[r * nx + i] == Label::Air;
+                if nx == 1 {
+                    out[0] = open[0] | air(0) | open[1];
+                    return;
+                }
+                let l = &label[r * nx..][..nx];
+                let (lo, mid, hi) = (&l[..nx - 2], &l[1..nx - 1], &l[2..]);
+                for (((o, &a), &b), &c) in out[1..nx - 1].iter_mut().zip(lo).zip(mid).zip(hi) {
+                    *o = (a == Label::Air) | (b == Label::Air) | (c == Label::Air);
+                }
+                out[0] = open[0] | air(0) | air(1);
+                out[nx - 1] = air(nx - 2) | air(nx - 1) | open[1];
+            });
+        // Along y, into `cells`; then along z, back into `tmp`. A row (plane) beyond the
+        // grid is its side's openness whatever lies along the axes before: in
+        // `cell_at_surface` the last axis out of range names the side.
+        let side = |open: bool, len: usize| vec![open; len];
+        let (south, north) = (side(open[2], nx), side(open[3], nx));
+        let tmp = &self.tmp;
+        self.cells
+            .par_chunks_mut(plane)
+            .enumerate()
+            .for_each(|(k, out)| {
+                let at = |j: usize| &tmp[k * plane + j * nx..][..nx];
+                for (j, row) in out.chunks_mut(nx).enumerate() {
+                    let lo = if j > 0 { at(j - 1) } else { &south };
+                    let hi = if j + 1 < n[1] { at(j + 1) } else { &north };
+                    or3(row, lo, at(j), hi);
+                }
+            });
+        let (below, above) = (side(open[4], plane), side(open[5], plane));
+        let cells = &self.cells;
+        self.tmp
+            .par_chunks_mut(plane)
+            .enumerate()
+            .for_each(|(k, out)| {
+                let at = |k: usize| &cells[k * plane..][..plane];
+                let lo = if k > 0 { at(k - 1) } else { &below };
+                let hi = if k + 1 < n[2] { at(k + 1) } else { &above };
+                or3(out, lo, at(k), hi);
+            });
+        std::mem::swap(&mut self.cells, &mut self.tmp);
+    }
+}
+
+/// `out = a | b | c`, element by element.
+fn or3(out: &mut [bool], a: &[bool], b: &[bool], c: &[bool]) {
+    for (((o, &a), &b), &c) in out.iter_mut().zip(a).zip(b).zip(c) {
+        *o = a | b | c;
+    }
 }
 
 /// `at_surface` of the particles in cell `c`.
@@ -748,6 +824,65 @@ mod tests {
                 wrong, None,
                 "beta {beta}: the first particle decided otherwise"
             );
+        }
+    }
+
+    /// The surface mask is `cell_at_surface` on every cell that is not Air, and
+    /// `at_surface_each` is `at_surface` for every particle: random labels (Air, Material,
+    /// Solid), every combination of open sides, and grids one cell thin along each axis.
+    #[test]
+    fn the_surface_mask_is_the_26_cell_test() {
+        let mut s = 5u64;
+        let mut unit = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut mask = SurfaceMask::default();
+        for resolution in [[9, 7, 6], [1, 6, 5], [6, 1, 5], [6, 5, 1], [2, 2, 2]] {
+            for sides in 0..64u32 {
+                let domain = Domain {
+                    resolution,
+                    cell_size: 0.1,
+                    open: [0, 1, 2, 3, 4, 5].map(|b| sides >> b & 1 == 1),
+                };
+                let mut grid = MacGrid::new(&domain, &[], 0.5);
+                // Mostly Material, so that the Air cells are sparse and the test has to
+                // look around.
+                for l in grid.label.iter_mut() {
+                    *l = match unit() {
+                        u if u < 0.1 => Label::Air,
+                        u if u < 0.2 => Label::Solid,
+                        _ => Label::Fluid,
+                    };
+                }
+                let n = grid.n;
+                let x: Vec<Vec3> = (0..200)
+                    .map(|_| {
+                        Vec3::new(unit(), unit(), unit())
+                            * Vec3::new(n[0] as f32, n[1] as f32, n[2] as f32)
+                            * 0.1
+                    })
+                    .collect();
+                let each = at_surface_each(&grid, &x, &mut mask);
+                for c in 0..grid.cell_count() {
+                    if grid.label[c] != Label::Air {
+                        assert_eq!(
+                            mask.cells[c],
+                            cell_at_surface(&grid, c),
+                            "{resolution:?}, open sides {sides:06b}, cell {c}"
+                        );
+                    }
+                }
+                for (x, e) in x.iter().zip(&each) {
+                    assert_eq!(
+                        *e,
+                        at_surface(&grid, *x),
+                        "{resolution:?}, {sides:06b}, {x}"
+                    );
+                }
+            }
         }
     }
 }
