@@ -328,11 +328,18 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
     let grain_mass = sim.params.material.grain_mass(sim.grid.dx);
     let (particles, grid, solver) = (&sim.particles, &sim.grid, &sim.params.solver);
     if want("decide") {
+        // Sorted, with the sort's cells, as the step decides on them.
+        let (mut sorted, mut cells) = (particles.clone(), Vec::new());
+        transfer::sort_by_cell_with(&mut sorted, grid, &mut cells, &mut SortScratch::default());
         let t = best(
             || (),
             |_| {
                 std::hint::black_box(powder::transition::decide(
-                    particles, grid, &rules, grain_mass,
+                    &sorted,
+                    grid,
+                    Some(&cells),
+                    &rules,
+                    grain_mass,
                 ));
             },
         );

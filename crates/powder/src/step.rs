@@ -187,8 +187,10 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
     scratch.pending.remove.clear();
     if transitions_on {
         report = timed(&mut t.transition, || {
-            let fates =
-                transition::decide(particles, grid, &rules, params.material.grain_mass(grid.dx));
+            // The particles have not moved since the sort.
+            let cells = Some(&scratch.cell_start[..]);
+            let grain_mass = params.material.grain_mass(grid.dx);
+            let fates = transition::decide(particles, grid, cells, &rules, grain_mass);
             transition::particles_to_smog_and_dust(
                 particles,
                 &fates,

@@ -200,7 +200,17 @@ fn cell_at_surface(grid: &MacGrid, c: usize) -> bool {
 /// Most particles are slow in still grid: a bound on `|v - mean|` from the largest
 /// `vel_old` around the particle's cell (shared by the cell's particles, which are sorted
 /// by cell) settles them without the interpolation; the rest take the same test as ever.
-pub fn decide(particles: &Particles, grid: &MacGrid, t: &Transition, grain_mass: f32) -> Vec<Fate> {
+///
+/// `cell_start`, when given, is the sort's (`transfer::sort_by_cell_with`) for these
+/// particles where they are: each particle's cell is then read off it as the particles
+/// go, not worked out from its position.
+pub fn decide(
+    particles: &Particles,
+    grid: &MacGrid,
+    cell_start: Option<&[u32]>,
+    t: &Transition,
+    grain_mass: f32,
+) -> Vec<Fate> {
     let vel = &grid.vel_old;
     let kernel = MacKernel::new(1.0 / grid.dx, [vel[0].dims, vel[1].dims, vel[2].dims]);
     let p = particles;
@@ -214,6 +224,8 @@ pub fn decide(particles: &Particles, grid: &MacGrid, t: &Transition, grain_mass:
         .for_each(|(chunk, fates)| {
             let (mut memo, mut near) = ((usize::MAX, false), NearBound::default());
             let first = chunk * DECIDE_CHUNK;
+            // The cell of particle `first`: the last whose run starts at or before it.
+            let mut cell = cell_start.map(|s| s.partition_point(|&p| p as usize <= first) - 1);
             let range = first..first + fates.len();
             let (x, v, m, kind) = (
                 &p.x[range.clone()],
@@ -223,14 +235,22 @@ pub fn decide(particles: &Particles, grid: &MacGrid, t: &Transition, grain_mass:
             );
             for (q, fate) in fates.iter_mut().enumerate() {
                 let (x, v, m, kind) = (x[q], v[q], m[q], kind[q]);
+                let c = match (cell_start, cell.as_mut()) {
+                    (Some(starts), Some(c)) => {
+                        while starts[*c + 1] as usize <= first + q {
+                            *c += 1;
+                        }
+                        debug_assert_eq!(*c, grid.cell_of(x));
+                        *c
+                    }
+                    _ => grid.cell_of(x),
+                };
                 let scale = size_scale(t, m, grain_mass);
                 let speed = v.length();
                 // A fast particle moves on whatever its relative velocity.
                 if speed < t.u_max * scale {
                     // No bound settles a particle as fast as `u_rel` itself.
-                    if speed < t.u_rel * scale
-                        && near.settles(grid, grid.cell_of(x), speed, t.u_rel * scale)
-                    {
+                    if speed < t.u_rel * scale && near.settles(grid, c, speed, t.u_rel * scale) {
                         debug_assert!(near.covers(&kernel.stencil(x)), "{x}");
                         continue;
                     }
@@ -239,7 +259,6 @@ pub fn decide(particles: &Particles, grid: &MacGrid, t: &Transition, grain_mass:
                         continue;
                     }
                 }
-                let c = grid.cell_of(x);
                 if memo.0 != c {
                     memo = (c, cell_at_surface(grid, c));
                 }
@@ -816,13 +835,24 @@ mod tests {
         for beta in [0.0, 0.5] {
             rules.size_exponent = beta;
             let want = decide_reference(&p, &grid, &rules, 1.0);
-            let got = decide(&p, &grid, &rules, 1.0);
+            let got = decide(&p, &grid, None, &rules, 1.0);
             let stays = want.iter().filter(|f| **f == Fate::Stays).count();
             assert!(stays > 10_000 && stays < 39_000, "{stays} stay");
             let wrong = (0..p.len()).find(|&q| got[q] != want[q]);
             assert_eq!(
                 wrong, None,
                 "beta {beta}: the first particle decided otherwise"
+            );
+            // Sorted, with the cells read off the sort's `cell_start`, as the step has it.
+            let (mut sorted, mut cells) = (p.clone(), Vec::new());
+            let mut scratch = crate::transfer::SortScratch::default();
+            crate::transfer::sort_by_cell_with(&mut sorted, &grid, &mut cells, &mut scratch);
+            let want = decide_reference(&sorted, &grid, &rules, 1.0);
+            let got = decide(&sorted, &grid, Some(&cells), &rules, 1.0);
+            let wrong = (0..p.len()).find(|&q| got[q] != want[q]);
+            assert_eq!(
+                wrong, None,
+                "beta {beta}, sorted: a particle decided otherwise"
             );
         }
     }

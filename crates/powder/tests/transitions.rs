@@ -271,6 +271,7 @@ fn momentum_is_kept_through_particle_to_smog_and_back() {
     let fates = decide(
         &s.particles,
         &s.grid,
+        None,
         &rules,
         s.params.material.grain_mass(0.01),
     );
