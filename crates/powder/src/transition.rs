@@ -224,8 +224,9 @@ pub fn decide(
         .for_each(|(chunk, fates)| {
             let (mut memo, mut near) = ((usize::MAX, false), NearBound::default());
             let first = chunk * DECIDE_CHUNK;
-            // The cell of particle `first`: the last whose run starts at or before it.
-            let mut cell = cell_start.map(|s| s.partition_point(|&p| p as usize <= first) - 1);
+            // The sort's starts and the cell of particle `first`: the last cell whose run
+            // starts at or before it.
+            let mut cell = cell_start.map(|s| (s, s.partition_point(|&p| p as usize <= first) - 1));
             let range = first..first + fates.len();
             let (x, v, m, kind) = (
                 &p.x[range.clone()],
@@ -235,15 +236,15 @@ pub fn decide(
             );
             for (q, fate) in fates.iter_mut().enumerate() {
                 let (x, v, m, kind) = (x[q], v[q], m[q], kind[q]);
-                let c = match (cell_start, cell.as_mut()) {
-                    (Some(starts), Some(c)) => {
+                let c = match &mut cell {
+                    Some((starts, c)) => {
                         while starts[*c + 1] as usize <= first + q {
                             *c += 1;
                         }
                         debug_assert_eq!(*c, grid.cell_of(x));
                         *c
                     }
-                    _ => grid.cell_of(x),
+                    None => grid.cell_of(x),
                 };
                 let scale = size_scale(t, m, grain_mass);
                 let speed = v.length();
@@ -862,13 +863,8 @@ mod tests {
     /// Solid), every combination of open sides, and grids one cell thin along each axis.
     #[test]
     fn the_surface_mask_is_the_26_cell_test() {
-        let mut s = 5u64;
-        let mut unit = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = Rng::new(5);
+        let mut unit = || rng.next_f32();
         let mut mask = SurfaceMask::default();
         for resolution in [[9, 7, 6], [1, 6, 5], [6, 1, 5], [6, 5, 1], [2, 2, 2]] {
             for sides in 0..64u32 {
