@@ -129,6 +129,10 @@ fn main() -> Result<(), Box<dyn Error>> {
             Box::new(|| best(smog, |s| s.advect_velocity(dt))),
         ),
         (
+            "advect-drag",
+            Box::new(|| best(smog, |s| s.advect_velocity_in_still_air(dt, sp.air_drag))),
+        ),
+        (
             "project",
             Box::new(|| {
                 best(smog, |s| {

@@ -140,6 +140,11 @@ impl FaceWinds {
         self.active = Some(active);
     }
 
+    /// No wind blows (as of the last `update`): the air is still everywhere.
+    pub fn calm(&self) -> bool {
+        self.faces[0].data.is_empty()
+    }
+
     /// Component `a` of the air velocity at entry `idx` of lattice `a`.
     #[inline(always)]
     pub fn at(&self, a: usize, idx: usize) -> f32 {

@@ -485,6 +485,19 @@ impl SmogField {
     /// smooth: a wave carried by a uniform flow keeps the amplitude that the step back
     /// alone would smear away.
     pub fn advect_velocity(&mut self, dt: f32) {
+        self.advect_velocity_then_drag(dt, 0.0);
+    }
+
+    /// [`advect_velocity`](Self::advect_velocity), then [`apply_air_drag`](Self::apply_air_drag)
+    /// at rate `k` towards still air, to the same bits: each moving face is dragged as it is
+    /// written, and the band's other faces are at rest, where drag towards rest keeps them.
+    /// One pass over the lattices less (a tenth of the velocity step in Throwing).
+    pub fn advect_velocity_in_still_air(&mut self, dt: f32, k: f32) {
+        self.advect_velocity_then_drag(dt, 1.0 - (-k * dt).exp());
+    }
+
+    /// The advection, each moving face then moved the share `drag` of the way to rest.
+    fn advect_velocity_then_drag(&mut self, dt: f32, drag: f32) {
         let dx = self.dx;
         // Into buffers kept for the run: a fresh copy each substep page-faulted 3 MB.
         let mut src = std::mem::take(&mut self.vel_src);
@@ -551,11 +564,14 @@ impl SmogField {
                     let corrected = hat[i] + 0.5 * (phi[i] - again[q]);
                     let [lo, hi] = bounds[i];
                     // `lo > hi` only when the samples are NaN: leave that to the step's check.
-                    out[l] = if lo <= hi {
+                    let u = if lo <= hi {
                         corrected.clamp(lo, hi)
                     } else {
                         corrected
                     };
+                    // `apply_air_drag`'s arithmetic with no wind; none at all without drag,
+                    // where adding its zero would turn a -0.0 into +0.0.
+                    out[l] = if drag == 0.0 { u } else { u + (0.0 - u) * drag };
                 }
             });
         }

@@ -238,9 +238,13 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         timed(&mut t.smog_velocity, || {
             smog.update_band();
             smog.rest_outside_band();
-            smog.advect_velocity(dt);
             scratch.winds.update(&params.winds, grid.n, grid.dx, time);
-            smog.apply_air_drag(sp.air_drag, &scratch.winds, dt);
+            if scratch.winds.calm() {
+                smog.advect_velocity_in_still_air(dt, sp.air_drag);
+            } else {
+                smog.advect_velocity(dt);
+                smog.apply_air_drag(sp.air_drag, &scratch.winds, dt);
+            }
             for e in params
                 .explosions
                 .iter()

@@ -811,6 +811,41 @@ fn velocity_advection_is_that_face_by_face() {
     }
 }
 
+/// In still air the drag folded into the advection gives what the drag pass after it
+/// gives: at every face the same value (a face at rest may keep a -0.0 that the pass
+/// makes +0.0), NaN where that is NaN.
+#[test]
+fn drag_in_still_air_is_the_drag_pass() {
+    let k = 2.0;
+    for (inset, seed) in [(0, 4), (5, 9), (0, 31)] {
+        let (_, mut base, dt) = random_smog(inset, seed);
+        if seed == 31 {
+            base.vel[0]
+                .data
+                .iter_mut()
+                .step_by(4)
+                .for_each(|v| *v = -0.0);
+            base.vel[2].data[200] = f32::NAN;
+        }
+        base.rest_outside_band();
+        let (mut folded, mut passes) = (base.clone(), base.clone());
+        folded.advect_velocity_in_still_air(dt, k);
+        passes.advect_velocity(dt);
+        let undragged = passes.clone();
+        passes.apply_air_drag(k, &FaceWinds::default(), dt);
+        let mut moving = 0;
+        for a in 0..3 {
+            let faces = folded.vel[a].data.iter().zip(&passes.vel[a].data);
+            for (i, (x, y)) in faces.enumerate() {
+                let same = x == y || (x.is_nan() && y.is_nan());
+                assert!(same, "seed {seed}, lattice {a}, face {i}: {x} against {y}");
+                moving += usize::from(*x != 0.0 && *x != undragged.vel[a].data[i]);
+            }
+        }
+        assert!(moving > 100, "seed {seed}: only {moving} faces dragged");
+    }
+}
+
 /// The band cell by cell: within `BAND` cells (along each axis) of smog denser than
 /// `QUIET_DENSITY`, and the region its box grown by `BAND + 1`.
 fn band_reference(s: &SmogField) -> (Vec<bool>, Region) {
