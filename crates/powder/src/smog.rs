@@ -1048,14 +1048,13 @@ impl SmogField {
         // What `sum` starts from (-0.0 or 0.0), so that a select-sum is the same.
         let zero: f64 = std::iter::empty::<f64>().sum();
         let [mut r, mut prev] = std::mem::take(&mut self.sweep);
-        spans.for_each_row(&mut prev, None, n, region, |c0, _, row| {
-            row.copy_from_slice(&rho0[c0..c0 + row.len()])
-        });
-        for _ in 0..sweeps {
+        for sweep in 0..sweeps {
+            // The first sweep starts from `rho` itself: a band cell reads only the spans.
+            let from: &[f64] = if sweep == 0 { rho0 } else { &prev };
             spans.for_each_row(&mut r, None, n, region, |c0, _, row| {
                 let m = row.len();
                 if inner(c0, m) {
-                    let [xl, xh, yl, yh, zl, zh] = around(&prev, offsets, c0, m);
+                    let [xl, xh, yl, yh, zl, zh] = around(from, offsets, c0, m);
                     let (l, r0) = (&links[c0..][..m], &rho0[c0..][..m]);
                     // Known lengths, so that the loop has no bounds checks.
                     let (xl, xh, yl, yh, zl, zh) =
@@ -1086,7 +1085,7 @@ impl SmogField {
                         continue;
                     }
                     let count = (links[c] & 0x3f).count_ones() as f64;
-                    let sum: f64 = neighbours(c).map(|q| prev[q]).sum();
+                    let sum: f64 = neighbours(c).map(|q| from[q]).sum();
                     *out = (rho0[c] + lambda * sum) / (1.0 + lambda * count);
                 }
             });
