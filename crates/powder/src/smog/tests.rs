@@ -878,6 +878,44 @@ fn band_reference(s: &SmogField) -> (Vec<bool>, Region) {
     (band, region)
 }
 
+/// The band on grids thinner than `BAND` along some axis, and around a few dense cells at
+/// the edges, the corners and inside: the passes' runs are cut at the grid's sides.
+#[test]
+fn band_is_that_cell_by_cell_on_thin_grids_and_at_the_edges() {
+    let mut rng = crate::sampling::Rng::new(11);
+    for resolution in [
+        [1, 1, 1],
+        [5, 1, 4],
+        [3, 2, 1],
+        [1, 7, 2],
+        [20, 12, 9],
+        [9, 4, 13],
+    ] {
+        let domain = crate::params::Domain {
+            resolution,
+            cell_size: 0.1,
+            open: [false; 6],
+        };
+        let mut s = SmogField::new(&MacGrid::new(&domain, &[], 0.0));
+        let n = s.n;
+        for step in 0..6 {
+            s.rho.iter_mut().for_each(|r| *r = 0.0);
+            for _ in 0..step {
+                let c = [0, 1, 2].map(|a| match rng.next_f32() {
+                    x if x < 0.3 => 0,
+                    x if x < 0.6 => n[a] - 1,
+                    x => ((x * n[a] as f32) as usize).min(n[a] - 1),
+                });
+                s.rho[cell_index(n, c)] = 1.0;
+            }
+            s.update_band();
+            let (band, region) = band_reference(&s);
+            assert_eq!(s.band, band, "{resolution:?}, step {step}");
+            assert_eq!(s.region, region, "{resolution:?}, step {step}");
+        }
+    }
+}
+
 /// `update_band` and `rest_outside_band` by rows give the band, region and faces at rest
 /// of the cell-by-cell and face-by-face references, as the smog moves (so that an old band
 /// is cleared) and when it is gone.
