@@ -387,12 +387,24 @@ fn u16_bytes_mut(v: &mut [u16]) -> &mut [u8] {
 /// Coarse cells per chunk of a row in [`coarse_labels`] (its stack buffer).
 const LABEL_CHUNK: usize = 128;
 
-/// Coarse labels: a coarse cell is Air if any of its children is Air (so the free surface
-/// is kept on every level, as in McAdams et al. 2010), else Fluid if any child is Fluid, else
-/// Solid. Children beyond an odd-sized fine grid are ignored.
+/// Coarse labels: a coarse cell with a Fluid child is Fluid unless more than one in eight
+/// of its children that are not Solid are Air ([`coarse_label`]); else it is Air if any
+/// child is Air, else Solid. Children beyond an odd-sized fine grid are ignored.
 ///
-/// By chunks of a row: the labels of the (up to 4) fine rows are or-ed as bits cell by cell,
-/// then pairwise, which vectorises where a loop over each coarse cell's children does not.
+/// McAdams et al. 2010 make a coarse cell Air if any child is, so that the free surface is
+/// kept on every level. On a heap that erodes the rough top and the layers one or two cells
+/// deep: they get no coarse correction and make the slow tail of the solve. One Air child
+/// in eight is such roughness; more is a surface or the holes of sparse grains, where a
+/// Fluid coarse cell would be a stiffer problem than its children's and the correction
+/// overshoots. Measured (iterations a substep, all rounds, to 1e-6): Throwing at frame 31
+/// 13.7 -> 11.2, Sandstorm and Interaction 2 at 13-14 12.7 -> 11.0 and 11.0 -> 9.0, and
+/// `powder bench --resolution` 10.6 -> 9.1 at 64^3 and 11.4 -> 11.1 at 128^3 (at most 15
+/// -> 19). Counting a simple majority, or two Fluid children to one Air, took 20-30% fewer
+/// on the heaps but 30-85% more on the sparse 1-per-cell ball of `--resolution`.
+///
+/// By chunks of a row: the children's counts of the (up to 4) fine rows are added cell by
+/// cell, then pairwise, which vectorises where a loop over each coarse cell's children does
+/// not.
 pub(crate) fn coarse_labels(
     fine: &Layout,
     fine_labels: &[Cell],
@@ -404,8 +416,8 @@ pub(crate) fn coarse_labels(
     let fb = crate::as_bytes(fine_labels);
     // Padded children of padded coarse `p` along an axis of fine size `n`.
     let kids = |p: usize, n: usize| (2 * p - 1)..=(2 * p).min(n);
-    // One bit per label, `1 << Cell` (Fluid 1, Air 2, Solid 4), without a variable shift.
-    let bit = |c: u8| (c + 1) + (c >> 1);
+    // A child's count: Fluid 1, Air 16, Solid 0 (at most 8 of each fit in a nibble).
+    let count = |c: u8| (1 + 15 * c) * (1 - (c >> 1));
     let f = |(k, plane): (usize, &mut [Cell])| {
         let mut acc = [0u16; LABEL_CHUNK];
         for j in 0..lay.s[1] {
@@ -438,25 +450,19 @@ pub(crate) fn coarse_labels(
                         acc[nf..].fill(0);
                         let first = &fb[rows[0] + 2 * i0 + 1..][..nf];
                         for (a, &c) in acc.iter_mut().zip(first) {
-                            *a = bit(c);
+                            *a = count(c);
                         }
                         for &r in &rows[1..] {
                             let src = &fb[r + 2 * i0 + 1..][..nf];
                             for (a, &c) in acc.iter_mut().zip(src) {
-                                *a |= bit(c);
+                                *a += count(c);
                             }
                         }
                         // Both children of a coarse cell in one 16-bit lane, which
                         // vectorises where pairs of bytes do not.
                         for (out, &w) in row[i0..i0 + m].iter_mut().zip(&*pairs) {
-                            let m = (w | (w >> 8)) as u8;
-                            *out = if m & 2 != 0 {
-                                Cell::Air
-                            } else if m & 1 != 0 {
-                                Cell::Fluid
-                            } else {
-                                Cell::Solid
-                            };
+                            let t = ((w & 0xff) + (w >> 8)) as u8;
+                            *out = coarse_label(t & 15, t >> 4);
                         }
                         i0 += m;
                     }
@@ -468,6 +474,19 @@ pub(crate) fn coarse_labels(
         labels.par_chunks_mut(pl).enumerate().for_each(f);
     } else {
         labels.chunks_mut(pl).enumerate().for_each(f);
+    }
+}
+
+/// The label of a coarse cell with `fluid` Fluid and `air` Air children: Fluid where at
+/// most one in eight of those are Air (see [`coarse_labels`]).
+#[inline(always)]
+fn coarse_label(fluid: u8, air: u8) -> Cell {
+    if fluid > 0 && fluid >= 7 * air {
+        Cell::Fluid
+    } else if air > 0 {
+        Cell::Air
+    } else {
+        Cell::Solid
     }
 }
 
@@ -503,21 +522,16 @@ pub(crate) fn coarse_labels_reference(
                     }
                     let rows = &rows[..nr];
                     let n0 = fine.n[0];
-                    // One bit per label (`1 << Cell`), or-ed over the children.
-                    let bit = |c: Cell| 1u8 << (c as u8);
                     for (i, out) in (1..).zip(row.iter_mut()) {
                         let (lo, hi) = (2 * i - 1, (2 * i).min(n0));
-                        let mut m = 0u8;
+                        let (mut fluid, mut air) = (0, 0);
                         for &r in rows {
-                            m |= bit(fine_labels[r + lo]) | bit(fine_labels[r + hi]);
+                            for c in (lo..=hi).map(|i| fine_labels[r + i]) {
+                                fluid += u8::from(c == Cell::Fluid);
+                                air += u8::from(c == Cell::Air);
+                            }
                         }
-                        *out = if m & bit(Cell::Air) != 0 {
-                            Cell::Air
-                        } else if m & bit(Cell::Fluid) != 0 {
-                            Cell::Fluid
-                        } else {
-                            Cell::Solid
-                        };
+                        *out = coarse_label(fluid, air);
                     }
                 },
             );
@@ -770,6 +784,38 @@ mod tests {
                 coarse_labels_reference(&fine, &fl, &lay, &boundary, &mut want);
                 coarse_labels(&fine, &fl, &lay, &boundary, &mut got);
                 assert_eq!(got, want, "{dims:?} {fluid}%");
+            }
+        }
+    }
+
+    /// A coarse cell with a Fluid child is Fluid unless more than one in eight of its
+    /// children that are not Solid are Air; else Air if any is Air, else Solid: the rule on
+    /// one 2 x 2 x 2 block.
+    #[test]
+    fn coarse_cells_are_fluid_unless_an_eighth_of_their_open_children_are_air() {
+        use Cell::{Air as A, Fluid as F, Solid as S};
+        let cases: [([Cell; 8], Cell); 9] = [
+            ([F; 8], F),
+            ([A; 8], A),
+            ([S; 8], S),
+            ([F, S, S, S, S, S, S, S], F),
+            ([A, S, S, S, S, S, S, S], A),
+            ([A, F, F, F, F, F, F, F], F),
+            ([F, A, F, F, S, F, F, F], A),
+            ([F, F, A, S, S, S, S, S], A),
+            ([F, F, F, F, F, F, A, A], A),
+        ];
+        let fine = Layout::new([2, 2, 2]);
+        let lay = fine.coarse();
+        for (children, want) in cases {
+            let mut fl = vec![Cell::Solid; fine.len()];
+            for (q, c) in children.into_iter().enumerate() {
+                fl[fine.idx(1 + (q & 1), 1 + (q >> 1 & 1), 1 + (q >> 2))] = c;
+            }
+            for f in [coarse_labels, coarse_labels_reference] {
+                let mut got = vec![Cell::Air; lay.len()];
+                f(&fine, &fl, &lay, &[Cell::Solid; 6], &mut got);
+                assert_eq!(got[lay.idx(1, 1, 1)], want, "{children:?}");
             }
         }
     }

@@ -2,8 +2,9 @@
 //! Teran 2010, "A parallel multigrid Poisson solver for fluids simulation on large grids").
 //!
 //! - Levels coarsen by 2 in every dimension (`ceil(n / 2)`) while all dimensions are at
-//!   least 4. Coarse labels come from [`grid::coarse_labels`]: Air dominates, so the free
-//!   surface survives on every level, as in McAdams et al. Each level re-discretises the same
+//!   least 4. Coarse labels come from [`grid::coarse_labels`]: Air wins, as in McAdams et
+//!   al., so that the free surface survives on every level, but for one Air child in eight,
+//!   which is a rough surface and would erode it. Each level re-discretises the same
 //!   operator on its own labels.
 //! - Transfers: cell-centred trilinear prolongation `P` that extrapolates across walls
 //!   instead of reading zeros there (see [`Weights`]), and restriction `R = P^T / 2`, both
