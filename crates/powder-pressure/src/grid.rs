@@ -399,8 +399,8 @@ const LABEL_CHUNK: usize = 128;
 /// overshoots. Measured (iterations a substep, all rounds, to 1e-6): Throwing at frame 31
 /// 13.7 -> 11.2, Sandstorm and Interaction 2 at 13-14 12.7 -> 11.0 and 11.0 -> 9.0, and
 /// `powder bench --resolution` 10.6 -> 9.1 at 64^3 and 11.4 -> 11.1 at 128^3 (at most 15
-/// -> 19). Counting a simple majority, or two Fluid children to one Air, took 20-30% fewer
-/// on the heaps but 30-85% more on the sparse 1-per-cell ball of `--resolution`.
+/// -> 19). Two Fluid children to one Air took 26% fewer on the heaps, but 24% and 87% more
+/// at 64^3 and 128^3 on the sparse ball of `--resolution` (1 particle per cell).
 ///
 /// By chunks of a row: the children's counts of the (up to 4) fine rows are added cell by
 /// cell, then pairwise, which vectorises where a loop over each coarse cell's children does
