@@ -9,8 +9,8 @@
 //!
 //! The solver is conjugate gradient preconditioned by a geometric multigrid V-cycle (MGPCG,
 //! McAdams, Sifakis & Teran 2010), or by the diagonal (Jacobi) for comparison; see
-//! [`Preconditioner`]. The V-cycle coarsens by 2 per axis with Air-dominant coarse labels,
-//! re-discretises the operator on every level, smooths with two red-black Gauss-Seidel sweeps
+//! [`Preconditioner`]. The V-cycle coarsens by 2 per axis with Air-dominant coarse labels
+//! (one Air child in eight aside), re-discretises the operator on every level, smooths with two red-black Gauss-Seidel sweeps
 //! before and after the coarse correction (in mirrored order, so the cycle is symmetric), uses
 //! trilinear transfers that extrapolate across Solid and Air instead of reading zeros there,
 //! and ends in a fixed number of red-black sweeps on the coarsest grid. Iteration counts stay
