@@ -10,11 +10,12 @@
 //! The solver is conjugate gradient preconditioned by a geometric multigrid V-cycle (MGPCG,
 //! McAdams, Sifakis & Teran 2010), or by the diagonal (Jacobi) for comparison; see
 //! [`Preconditioner`]. The V-cycle coarsens by 2 per axis with Air-dominant coarse labels
-//! (one Air child in eight aside), re-discretises the operator on every level, smooths with two red-black Gauss-Seidel sweeps
-//! before and after the coarse correction (in mirrored order, so the cycle is symmetric), uses
-//! trilinear transfers that extrapolate across Solid and Air instead of reading zeros there,
-//! and ends in a fixed number of red-black sweeps on the coarsest grid. Iteration counts stay
-//! flat as the grid grows (6 to `1e-6` for a half-full tank at 32^3 to 128^3).
+//! (one Air child in eight aside), re-discretises the operator on every level, smooths with
+//! two red-black Gauss-Seidel sweeps before and after the coarse correction (in mirrored
+//! order, so the cycle is symmetric), uses trilinear transfers that extrapolate across Solid
+//! and Air instead of reading zeros there, and ends in a fixed number of red-black sweeps on
+//! the coarsest grid. Iteration counts stay flat as the grid grows (6 to `1e-6` for a
+//! half-full tank at 32^3 to 128^3).
 //!
 //! Results are bit-for-bit reproducible whatever the rayon thread count: every reduction is
 //! summed plane by plane in a fixed order, and the smoother is red-black.

@@ -489,9 +489,10 @@ impl SmogField {
     }
 
     /// [`advect_velocity`](Self::advect_velocity), then [`apply_air_drag`](Self::apply_air_drag)
-    /// at rate `k` towards still air, to the same bits: each moving face is dragged as it is
-    /// written, and the band's other faces are at rest, where drag towards rest keeps them.
-    /// One pass over the lattices less (a tenth of the velocity step in Throwing).
+    /// at rate `k` towards still air, to the same values: each moving face is dragged as it
+    /// is written, and the band's other faces are at rest, where drag towards rest keeps
+    /// them (a -0.0 among them stays, where the pass makes it +0.0). One pass over the
+    /// lattices less (a tenth of the velocity step in Throwing).
     pub fn advect_velocity_in_still_air(&mut self, dt: f32, k: f32) {
         self.advect_velocity_then_drag(dt, 1.0 - (-k * dt).exp());
     }

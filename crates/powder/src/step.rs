@@ -240,6 +240,7 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
             smog.rest_outside_band();
             scratch.winds.update(&params.winds, grid.n, grid.dx, time);
             if scratch.winds.calm() {
+                // The drag towards rest is applied as the advection writes each face.
                 smog.advect_velocity_in_still_air(dt, sp.air_drag);
             } else {
                 smog.advect_velocity(dt);
