@@ -62,6 +62,49 @@ fn tank(d: Dims, fill: f64) -> Vec<Cell> {
 
 /// A tank with a solid sphere and a solid slab inside, an air bubble in the fluid, a fluid
 /// blob hanging in the air and a sealed fluid pocket inside a solid box.
+/// A heap as the particles leave it: a mound whose top is rough by a cell or two, on a
+/// floor that a sheet of one cell covers.
+fn rough_heap(d: Dims, seed: u64) -> Vec<Cell> {
+    let mut rng = Rng::new(seed);
+    let mut cells = vec![Cell::Air; len(d)];
+    let (cx, cz) = (d[0] as f64 / 2.0, d[2] as f64 / 2.0);
+    for k in 0..d[2] {
+        for i in 0..d[0] {
+            let r = ((i as f64 - cx).powi(2) + (k as f64 - cz).powi(2)).sqrt();
+            let top = (0.6 * d[1] as f64 - 0.8 * r).max(1.0) + 3.0 * rng.f();
+            for j in 0..d[1] {
+                if (j as f64) < top.max(1.0) {
+                    cells[idx(d, i, j, k)] = Cell::Fluid;
+                }
+            }
+        }
+    }
+    cells
+}
+
+/// The coarse levels keep a heap's rough top and its thin sheet (one Air child in eight
+/// does not make a coarse cell Air): MGPCG reaches 1e-6 there in 7-8 iterations, where
+/// coarse labels that turn Air at the first Air child took 9-10.
+#[test]
+fn a_rough_heap_converges_in_few_iterations() {
+    for (d, seed) in [([48, 24, 48], 5), ([64, 32, 64], 6), ([40, 40, 24], 7)] {
+        let cells = rough_heap(d, seed);
+        let b = random_rhs(&cells, seed);
+        let (x, st) = solve(
+            d,
+            WALLS_OPEN_TOP,
+            Preconditioner::Multigrid,
+            &cells,
+            &b,
+            1e-6,
+        );
+        eprintln!("rough heap {d:?}: {} iterations", st.iterations);
+        assert!(st.converged, "{d:?} {st:?}");
+        assert!(check_residual(d, WALLS_OPEN_TOP, &cells, &b, &x) <= 1e-6 * 1.0001);
+        assert!(st.iterations <= 8, "{d:?}: {} iterations", st.iterations);
+    }
+}
+
 fn irregular(d: Dims) -> Vec<Cell> {
     let mut cells = tank(d, 0.6);
     let f = |i: usize, n: usize| (i as f64 + 0.5) / n as f64;
