@@ -21,7 +21,7 @@ seed = 3
 resolution = [16, 16, 16]
 cell_size = 0.02
 [time]
-frames = 20
+frames = 24
 [solver]
 # Loose, so that the pressure solves' warm starts show in the frames.
 pressure_tolerance = 1e-4
@@ -38,7 +38,7 @@ velocity = [0.0, 0.0, 0.5]
 start = 0.0
 end = 10.0
 "#;
-const FRAMES: u32 = 20;
+const FRAMES: u32 = 24;
 
 fn root() -> &'static Path {
     static ROOT: OnceLock<PathBuf> = OnceLock::new();
@@ -208,22 +208,33 @@ fn killed_runs_resume_to_identical_files() {
     let mut rng = Rng(0x5EED_0FC0_FFEE);
     let mut kills = 0;
     let mut resumed = false;
-    // The first try is killed a seeded 0-150 ms after it starts (perhaps before its first
-    // checkpoint); later ones once a frame 2-4 past the last checkpoint has appeared, then
-    // after a seeded 0-40 ms: mid-step, mid-write or mid-checkpoint.
+    // The first try is killed a seeded 0-80 ms after it starts (perhaps before its first
+    // checkpoint); later ones once a frame 3-4 past the last checkpoint has appeared, then
+    // after a seeded share of the frame before it took: mid-step, mid-write or
+    // mid-checkpoint of the next frame, however fast frames are. (A fixed 0-40 ms let the
+    // run finish first once frames took 10 ms.)
     for t in 0..6 {
         let done = if resumed { checkpoint_frame(&b) } else { 0 };
         // Two frames short of the end at least, so that the kill lands before the run ends:
-        // a frame appears while the next one is computed.
-        if done + 2 > FRAMES - 2 {
+        // a frame appears while the next one is computed. The frame before the target is
+        // past the last checkpoint by two, so no killed try left it on disk.
+        if done + 3 > FRAMES - 2 {
             break;
         }
-        let target = done + 2 + rng.below(3.min(FRAMES - done - 3) as u64) as u32;
-        let extra = rng.below(if t == 0 { 150 } else { 40 });
+        let target = done + 3 + rng.below(2.min(FRAMES - done - 4) as u64) as u32;
+        let share = rng.below(1000) as f64 / 1000.0;
         let mut cmd = powder(&b, if resumed { &["--resume"] } else { &[] });
         let mut child = cmd.spawn().unwrap();
-        if t == 0 || wait_for_frame(&mut child, &b, target) {
-            std::thread::sleep(Duration::from_millis(extra));
+        let wait = if t == 0 {
+            Some(Duration::from_millis(rng.below(80)))
+        } else if wait_for_frame(&mut child, &b, target - 1) {
+            let before = Instant::now();
+            wait_for_frame(&mut child, &b, target).then(|| before.elapsed().mul_f64(share))
+        } else {
+            None
+        };
+        if let Some(wait) = wait {
+            std::thread::sleep(wait);
             signal(&child, libc::SIGKILL);
         }
         let status = child.wait().unwrap();
@@ -232,7 +243,7 @@ fn killed_runs_resume_to_identical_files() {
         } else {
             format!("frame {target}")
         };
-        println!("try {t}: from frame {done}, killed {extra} ms after {when}: {status:?}");
+        println!("try {t}: from frame {done}, killed {wait:?} after {when}: {status:?}");
         if status.code() == Some(0) {
             break;
         }
