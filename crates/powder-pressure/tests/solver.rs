@@ -60,8 +60,6 @@ fn tank(d: Dims, fill: f64) -> Vec<Cell> {
     cells
 }
 
-/// A tank with a solid sphere and a solid slab inside, an air bubble in the fluid, a fluid
-/// blob hanging in the air and a sealed fluid pocket inside a solid box.
 /// A heap as the particles leave it: a mound whose top is rough by a cell or two, on a
 /// floor that a sheet of one cell covers.
 fn rough_heap(d: Dims, seed: u64) -> Vec<Cell> {
@@ -105,6 +103,8 @@ fn a_rough_heap_converges_in_few_iterations() {
     }
 }
 
+/// A tank with a solid sphere and a solid slab inside, an air bubble in the fluid, a fluid
+/// blob hanging in the air and a sealed fluid pocket inside a solid box.
 fn irregular(d: Dims) -> Vec<Cell> {
     let mut cells = tank(d, 0.6);
     let f = |i: usize, n: usize| (i as f64 + 0.5) / n as f64;
