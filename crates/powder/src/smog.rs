@@ -494,7 +494,7 @@ impl SmogField {
     /// them (a -0.0 among them stays, where the pass makes it +0.0). One pass over the
     /// lattices less (a tenth of the velocity step in Throwing).
     pub fn advect_velocity_in_still_air(&mut self, dt: f32, k: f32) {
-        self.advect_velocity_then_drag(dt, 1.0 - (-k * dt).exp());
+        self.advect_velocity_then_drag(dt, drag_share(k, dt));
     }
 
     /// The advection, each moving face then moved the share `drag` of the way to rest.
@@ -570,9 +570,13 @@ impl SmogField {
                     } else {
                         corrected
                     };
-                    // `apply_air_drag`'s arithmetic with no wind; none at all without drag,
-                    // where adding its zero would turn a -0.0 into +0.0.
-                    out[l] = if drag == 0.0 { u } else { u + (0.0 - u) * drag };
+                    // None at all without drag, where adding its zero would turn a -0.0
+                    // into +0.0.
+                    out[l] = if drag == 0.0 {
+                        u
+                    } else {
+                        dragged(u, 0.0, drag)
+                    };
                 }
             });
         }
@@ -610,8 +614,8 @@ impl SmogField {
 
     /// Relaxes `u_d` towards the air velocity `wind` at rate `k` (exact for any `dt`).
     pub fn apply_air_drag(&mut self, k: f32, wind: &FaceWinds, dt: f32) {
-        let s = 1.0 - (-k * dt).exp();
-        self.update_faces(|a, i, _, u| *u += (wind.at(a, i) - *u) * s);
+        let s = drag_share(k, dt);
+        self.update_faces(|a, i, _, u| *u = dragged(*u, wind.at(a, i), s));
     }
 
     /// Adds `kick(x)` to the smog velocity at every face (an explosion).
@@ -1176,6 +1180,19 @@ impl SmogField {
         self.rho.par_iter_mut().for_each(|r| *r *= keep);
         before - self.mass()
     }
+}
+
+/// The share of the way to the air's velocity that drag at rate `k` moves the smog in `dt`
+/// (exact for any `dt`).
+fn drag_share(k: f32, dt: f32) -> f32 {
+    1.0 - (-k * dt).exp()
+}
+
+/// `u` moved the share `s` of the way to `wind`: the one arithmetic of the drag, in the
+/// pass and folded into the advection alike (their bits must agree).
+#[inline(always)]
+fn dragged(u: f32, wind: f32, s: f32) -> f32 {
+    u + (wind - u) * s
 }
 
 /// Jacobi sweeps of the diffusion at `lambda = mu dt / dx^2`. A sweep contracts the error
