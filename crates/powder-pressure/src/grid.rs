@@ -651,13 +651,15 @@ pub(crate) fn diag_codes_reference(lay: &Layout, labels: &[Cell], sp: &Span, cod
 
 /// Per padded row `j + s[1] k` of a level, the half-open run `[lo, hi)` of padded `i` from
 /// its first Fluid cell to its last (`lo == hi`: none). The kernels work on these runs
-/// only, so a solve costs what the Fluid cells cost, not their bounding box.
+/// only (the CG and the smoother on their [`Segs`]), so a solve costs what the Fluid cells
+/// cost, not their bounding box.
 ///
 /// Every buffer that a kernel reads off the runs (a stencil's neighbours, a transfer's
 /// window) is 0 there: nothing else is ever written, and a rebuild clears what the old runs
-/// left ([`zero_stale`]). Outside them the true values are 0 too (0 off the
-/// Fluid cells, or a transfer of such zeros), so reading there needs no mask. Buffers read
-/// only on the runs, where they are written first, may keep old values off them.
+/// left ([`clear_stale_row`], [`zero_stale_segs`]). Outside them the true values are 0 too
+/// (0 off the Fluid cells, or a transfer of such zeros), so reading there needs no mask.
+/// Buffers read only on the runs, where they are written first, may keep old values off
+/// them.
 pub(crate) type Runs = Vec<[u32; 2]>;
 
 /// Runs of the Fluid cells of `labels` in `bx` (every other row empty).
@@ -701,47 +703,184 @@ pub(crate) fn clear_stale_row<T: Copy>(row: &mut [T], old: [u32; 2], new: [u32; 
     row[d.max(a).min(b)..b].fill(zero);
 }
 
-/// Sets `v` to 0 on the parts of the runs `old` that are not in the runs `new` (rows of
-/// `row_len` entries, `rows` rows per plane; a run may index past a shorter row, which is
-/// clipped): where a buffer is written on all of its runs before it is read, this restores
-/// "0 outside the runs".
-pub(crate) fn zero_stale<T: Copy + Send + Sync>(
-    old: &[[u32; 2]],
-    new: &[[u32; 2]],
+/// Non-Fluid cells between two Fluid cells of a run from which [`Segs`] splits it: below
+/// this a stretch costs less to sweep than to start anew.
+pub(crate) const SEG_GAP: usize = 8;
+
+/// Each row's run cut into the stretches that hold its Fluid cells: a run is split wherever
+/// [`SEG_GAP`] or more cells that are not Fluid lie between two Fluid cells. Scattered
+/// grains (an explosion, a falling stream) leave runs that are mostly gaps: the Explosion's
+/// runs hold 2-3 times its Fluid cells, its segments 1.1 times.
+///
+/// The kernels that touch only Fluid cells and their stencils (the CG's, the smoother's)
+/// work on the segments; the transfers and the labels' setup on the whole runs. A buffer
+/// that a stencil reads is therefore 0 off the segments, gaps included: written on the
+/// segments only, it is cleared where old segments are not new ones ([`zero_stale_segs`]).
+pub(crate) struct Segs {
+    /// Per plane: the range of `list` that holds its segments.
+    planes: Vec<[u32; 2]>,
+    /// The segments `[j, lo, hi]` (row `j`, padded `i` in `lo..hi`), plane by plane and
+    /// row by row: a kernel visits only rows that have one.
+    list: Vec<[u32; 3]>,
+    /// Each plane's segments while they are found, in parallel.
+    found: Vec<Vec<[u32; 3]>>,
+}
+
+impl Segs {
+    pub fn new(lay: &Layout) -> Self {
+        Self {
+            planes: vec![[0, 0]; lay.s[2]],
+            list: Vec::new(),
+            found: vec![Vec::new(); lay.s[2]],
+        }
+    }
+
+    /// The segments of plane `k`.
+    #[inline]
+    pub fn plane(&self, k: usize) -> &[[u32; 3]] {
+        let [a, b] = self.planes[k];
+        &self.list[a as usize..b as usize]
+    }
+
+    /// The segments of `runs` over `labels` (a level's padded labels and its runs). The
+    /// lists keep their capacity: only more segments than ever allocate.
+    pub fn build(&mut self, lay: &Layout, labels: &[Cell], runs: &[[u32; 2]]) {
+        let (s1, sy, sz) = (lay.s[1], lay.sy(), lay.sz());
+        debug_assert_eq!(self.found.len(), lay.s[2]);
+        let f = |(k, (list, runs)): (usize, SegPlane)| {
+            list.clear();
+            for (j, &[lo, hi]) in runs.iter().enumerate() {
+                if lo >= hi {
+                    continue;
+                }
+                let (lo, hi) = (lo as usize, hi as usize);
+                let cells = &labels[sy * j + sz * k..][lo..hi];
+                let (mut a, mut last) = (lo, lo);
+                for (i, cell) in (lo..).zip(cells).skip(1) {
+                    if *cell == Cell::Fluid {
+                        if i - last > SEG_GAP {
+                            list.push([j as u32, a as u32, last as u32 + 1]);
+                            a = i;
+                        }
+                        last = i;
+                    }
+                }
+                list.push([j as u32, a as u32, hi as u32]);
+            }
+        };
+        if lay.par(lay.len()) {
+            let planes = self.found.par_iter_mut().zip(runs.par_chunks(s1));
+            planes.enumerate().for_each(f);
+        } else {
+            self.found
+                .iter_mut()
+                .zip(runs.chunks(s1))
+                .enumerate()
+                .for_each(f);
+        }
+        self.list.clear();
+        for (range, found) in self.planes.iter_mut().zip(&self.found) {
+            let at = self.list.len() as u32;
+            self.list.extend_from_slice(found);
+            *range = [at, self.list.len() as u32];
+        }
+    }
+
+    /// Makes `self` a copy of `other` (the same layout), keeping its capacity.
+    pub fn copy_from(&mut self, other: &Segs) {
+        self.planes.copy_from_slice(&other.planes);
+        self.list.clear();
+        self.list.extend_from_slice(&other.list);
+    }
+}
+
+/// A plane of [`Segs::build`]: its list of segments and its runs.
+type SegPlane<'a> = (&'a mut Vec<[u32; 3]>, &'a [[u32; 2]]);
+
+/// Sets `row` to 0 on the segments `old` off the segments `new`, `[lo, hi)` each (both in
+/// order; clipped to the row).
+pub(crate) fn clear_stale_segs<T: Copy>(
+    row: &mut [T],
+    old: impl Iterator<Item = [u32; 2]>,
+    new: impl Iterator<Item = [u32; 2]>,
+    zero: T,
+) {
+    let mut new = new.map(|[c, d]| (c as usize, d as usize)).peekable();
+    for [a, b] in old {
+        let (mut a, b) = (a as usize, (b as usize).min(row.len()));
+        while a < b {
+            // The first new segment that ends past `a`: it may cover the next old one too.
+            while new.next_if(|&(_, d)| d <= a).is_some() {}
+            match new.peek() {
+                Some(&(c, d)) if c < b => {
+                    if a < c {
+                        row[a..c].fill(zero);
+                    }
+                    a = d;
+                }
+                _ => {
+                    row[a..b].fill(zero);
+                    a = b;
+                }
+            }
+        }
+    }
+}
+
+/// Sets `v` to 0 on the cells of the segments `old` that are not in `new` (rows of `row_len`
+/// entries, `rows` rows per plane): for a buffer written on its segments only, this
+/// restores "0 off the segments".
+pub(crate) fn zero_stale_segs<T: Copy + Send + Sync>(
+    old: &Segs,
+    new: &Segs,
     row_len: usize,
     rows: usize,
     v: &mut [T],
     zero: T,
 ) {
-    if v.is_empty() || old.is_empty() {
+    if v.is_empty() {
         return;
     }
-    let f = |(k, (plane, old)): (usize, (&mut [T], &[[u32; 2]]))| {
-        for (j, &o) in old.iter().enumerate() {
-            if o[0] < o[1] {
-                let n = new.get(j + rows * k).copied().unwrap_or([0, 0]);
-                clear_stale_row(&mut plane[row_len * j..row_len * (j + 1)], o, n, zero);
+    let f = |(k, plane): (usize, &mut [T])| {
+        let (old, new) = (old.plane(k), new.plane(k));
+        if old == new {
+            return;
+        }
+        // Row by row: the old row's segments against the new row's.
+        let mut n = 0;
+        let mut o = 0;
+        while o < old.len() {
+            let j = old[o][0];
+            let o_end = o + old[o..].iter().take_while(|s| s[0] == j).count();
+            while n < new.len() && new[n][0] < j {
+                n += 1;
             }
+            let n_end = n + new[n..].iter().take_while(|s| s[0] == j).count();
+            let row = &mut plane[row_len * j as usize..row_len * (j as usize + 1)];
+            let seg = |s: &[u32; 3]| [s[1], s[2]];
+            clear_stale_segs(
+                row,
+                old[o..o_end].iter().map(seg),
+                new[n..n_end].iter().map(seg),
+                zero,
+            );
+            (o, n) = (o_end, n_end);
         }
     };
     if v.len() >= PAR_MIN_CELLS {
-        v.par_chunks_mut(row_len * rows)
-            .zip(old.par_chunks(rows))
-            .enumerate()
-            .for_each(f);
+        v.par_chunks_mut(row_len * rows).enumerate().for_each(f);
     } else {
-        v.chunks_mut(row_len * rows)
-            .zip(old.chunks(rows))
-            .enumerate()
-            .for_each(f);
+        v.chunks_mut(row_len * rows).enumerate().for_each(f);
     }
 }
 
-/// A level's box `wb` (its planes and rows) with the runs of each row.
+/// A level's box `wb` (its planes and rows) with the runs of each row, and where a kernel
+/// works on them, their segments.
 #[derive(Clone, Copy)]
 pub(crate) struct Span<'a> {
     pub wb: Box3,
     runs: &'a [[u32; 2]],
+    segs: Option<&'a Segs>,
     rows: usize,
 }
 
@@ -750,14 +889,33 @@ impl<'a> Span<'a> {
         Self {
             wb,
             runs,
+            segs: None,
             rows: lay.s[1],
         }
     }
+
+    /// The span whose [`Span::segs`] are `segs` (of the same runs).
+    pub fn with_segs(self, segs: &'a Segs) -> Self {
+        Self {
+            segs: Some(segs),
+            ..self
+        }
+    }
+
     /// First padded `i` and length of the run of row `(j, k)`, `None` when empty.
     #[inline]
     pub fn row(&self, j: usize, k: usize) -> Option<(usize, usize)> {
         let [lo, hi] = self.runs[j + self.rows * k];
         (lo < hi).then_some((lo as usize, (hi - lo) as usize))
+    }
+
+    /// Row, first padded `i` and length of each segment of plane `k`, in order.
+    #[inline]
+    pub fn segs(&self, k: usize) -> impl Iterator<Item = (usize, usize, usize)> + 'a {
+        let plane = self.segs.expect("a span with segments").plane(k);
+        plane
+            .iter()
+            .map(|&[j, lo, hi]| (j as usize, lo as usize, (hi - lo) as usize))
     }
 }
 
@@ -899,30 +1057,100 @@ mod tests {
         }
     }
 
-    /// `zero_stale` clears exactly the old runs' cells that the new runs miss.
-    #[test]
-    fn zero_stale_clears_the_old_runs_off_the_new() {
-        let mut rng = Rng(0x0123_4567_89ab_cdef);
-        let (row_len, rows, planes) = (19, 5, 4);
-        for _ in 0..200 {
-            let mut run = || {
-                let (a, b) = ((rng.next() % 20) as u32, (rng.next() % 20) as u32);
-                if rng.next().is_multiple_of(4) {
-                    [0, 0]
+    /// Random labels with gaps of every length along x, their runs and their segments.
+    fn random_segs(rng: &mut Rng, lay: &Layout) -> (Vec<Cell>, Runs, Segs) {
+        let fluid = rng.next() % 60 + 10;
+        let labels: Vec<Cell> = (0..lay.len())
+            .map(|c| {
+                let [s0, s1, _] = lay.s;
+                let [i, j, k] = [c % s0, c / s0 % s1, c / (s0 * s1)];
+                if [i, j, k]
+                    .into_iter()
+                    .zip(lay.n)
+                    .any(|(p, n)| p == 0 || p > n)
+                {
+                    Cell::Solid
                 } else {
-                    [a.min(b), a.max(b)]
+                    rng.cell(fluid)
                 }
-            };
-            let old: Vec<[u32; 2]> = (0..rows * planes).map(|_| run()).collect();
-            let new: Vec<[u32; 2]> = (0..rows * planes).map(|_| run()).collect();
-            let mut v = vec![1u8; row_len * rows * planes];
-            zero_stale(&old, &new, row_len, rows, &mut v, 0);
-            for (r, (o, n)) in old.iter().zip(&new).enumerate() {
-                for i in 0..row_len {
-                    let inside = |x: &[u32; 2]| (x[0] as usize..x[1] as usize).contains(&i);
-                    let want = u8::from(!inside(o) || inside(n));
-                    assert_eq!(v[r * row_len + i], want, "{o:?} {n:?} {i}");
+            })
+            .collect();
+        let bx = Box3 {
+            lo: [1; 3],
+            hi: lay.n,
+        };
+        let mut runs = Runs::new();
+        fluid_runs(lay, &labels, &bx, &mut runs);
+        let mut segs = Segs::new(lay);
+        segs.build(lay, &labels, &runs);
+        (labels, runs, segs)
+    }
+
+    /// The segments of a run start and end on Fluid cells, hold all of its Fluid cells, and
+    /// split it exactly where `SEG_GAP` or more cells that are not Fluid lie between two.
+    #[test]
+    fn segments_split_the_runs_at_long_gaps_only() {
+        let mut rng = Rng(0x2545_f491_4f6c_dd1d);
+        let lay = Layout::new([61, 5, 4]);
+        for _ in 0..50 {
+            let (labels, runs, segs) = random_segs(&mut rng, &lay);
+            for k in 0..lay.s[2] {
+                for j in 0..lay.s[1] {
+                    let row = &labels[lay.idx(0, j, k)..][..lay.s[0]];
+                    let fluid: Vec<usize> =
+                        (0..row.len()).filter(|&i| row[i] == Cell::Fluid).collect();
+                    // The reference: a new segment wherever the gap from the last Fluid cell
+                    // is long enough.
+                    let mut want: Vec<[u32; 3]> = Vec::new();
+                    for (q, &i) in fluid.iter().enumerate() {
+                        match want.last_mut() {
+                            Some(s) if i - fluid[q - 1] - 1 < SEG_GAP => s[2] = i as u32 + 1,
+                            _ => want.push([j as u32, i as u32, i as u32 + 1]),
+                        }
+                    }
+                    let got: Vec<[u32; 3]> = segs
+                        .plane(k)
+                        .iter()
+                        .filter(|s| s[0] == j as u32)
+                        .copied()
+                        .collect();
+                    assert_eq!(got, want, "row {j} plane {k}");
+                    let [lo, hi] = runs[j + lay.s[1] * k];
+                    if let (Some(a), Some(b)) = (got.first(), got.last()) {
+                        assert_eq!([a[1], b[2]], [lo, hi], "the run's ends");
+                    }
                 }
+            }
+            // In order, row by row.
+            for k in 0..lay.s[2] {
+                let p = segs.plane(k);
+                assert!(p
+                    .windows(2)
+                    .all(|w| (w[0][0], w[0][2]) < (w[1][0], w[1][1])));
+            }
+        }
+    }
+
+    /// `zero_stale_segs` clears exactly the old segments' cells that the new ones miss.
+    #[test]
+    fn zero_stale_segs_clears_the_old_segments_off_the_new() {
+        let mut rng = Rng(0x0123_4567_89ab_cdef);
+        let lay = Layout::new([45, 4, 3]);
+        let (row_len, rows) = (lay.s[0], lay.s[1]);
+        let inside = |segs: &Segs, c: usize| {
+            let (i, j, k) = (c % row_len, c / row_len % rows, c / (row_len * rows));
+            let hit =
+                |s: &&[u32; 3]| s[0] as usize == j && (s[1] as usize..s[2] as usize).contains(&i);
+            segs.plane(k).iter().any(|s| hit(&s))
+        };
+        for _ in 0..100 {
+            let (_, _, old) = random_segs(&mut rng, &lay);
+            let (_, _, new) = random_segs(&mut rng, &lay);
+            let mut v = vec![1u8; lay.len()];
+            zero_stale_segs(&old, &new, row_len, rows, &mut v, 0);
+            for (c, v) in v.iter().enumerate() {
+                let want = u8::from(!inside(&old, c) || inside(&new, c));
+                assert_eq!(*v, want, "cell {c}");
             }
         }
     }

@@ -62,7 +62,7 @@ mod test_rng {
 }
 
 use components::Components;
-use grid::{Box3, Layout, Runs, Span, COUNT_MASK, FLUID_BIT};
+use grid::{Box3, Layout, Runs, Segs, Span, COUNT_MASK, FLUID_BIT};
 use mg::{Multigrid, Real};
 use rayon::prelude::*;
 
@@ -108,10 +108,10 @@ pub enum Preconditioner {
     MultigridF64,
 }
 
-/// The solver's [`Span`], borrowing only its `runs` field.
+/// The solver's [`Span`] with its segments, borrowing only its `runs` and `segs` fields.
 macro_rules! span {
     ($s:expr) => {
-        Span::new(&$s.lay, $s.wb, &$s.runs)
+        Span::new(&$s.lay, $s.wb, &$s.runs).with_segs(&$s.segs)
     };
 }
 
@@ -137,8 +137,10 @@ pub struct PoissonSolver {
     wb: Box3,
     /// Runs of the Fluid cells in each row of `wb` (see [`grid::Runs`]).
     runs: Runs,
-    /// The last cells' runs, during a rebuild.
-    old_runs: Runs,
+    /// The runs' segments (see [`grid::Segs`]), where the CG's kernels work, and the last
+    /// cells' ones.
+    segs: Segs,
+    old_segs: Segs,
     x: Vec<f64>,
     r: Vec<f64>,
     z: Vec<f64>,
@@ -177,7 +179,8 @@ impl PoissonSolver {
             wb: unit,
             // Sized now: a rebuild swaps them and allocates nothing.
             runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
-            old_runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
+            segs: Segs::new(&lay),
+            old_segs: Segs::new(&lay),
             x: vec![0.0; n],
             r: vec![0.0; n],
             z: vec![0.0; n],
@@ -219,7 +222,8 @@ impl PoissonSolver {
     /// Fluid cells are set to 0. With sealed regions, `b` and the start are projected first
     /// (see the crate docs). A non-finite `b` gives `x = 0` and an infinite residual.
     ///
-    /// Allocates nothing once the first call has sized the sealed-region bookkeeping.
+    /// Allocates nothing once the first calls have sized the sealed-region bookkeeping and
+    /// the lists of segments (a rebuild allocates only for more segments than ever).
     ///
     /// Runs on a rayon worker: called from outside the pool, every parallel kernel would
     /// otherwise be injected into it and waited for across threads, some 50 wake-ups per
@@ -385,7 +389,6 @@ impl PoissonSolver {
 
     fn rebuild(&mut self, cells: &[Cell]) -> bool {
         let lay = self.lay;
-        std::mem::swap(&mut self.runs, &mut self.old_runs);
         let found = grid::fine_labels(
             &lay,
             &self.boundary,
@@ -394,15 +397,17 @@ impl PoissonSolver {
             &mut self.runs,
             &mut self.plane_boxes,
         );
-        // What the last cells left (see `grid::Runs`), in the vectors read off the runs:
+        std::mem::swap(&mut self.segs, &mut self.old_segs);
+        self.segs.build(&lay, &self.labels, &self.runs);
+        // What the last cells left (see `grid::Segs`), in the vectors read off the segments:
         // `x` and `p` by the stencil, `x` and `z` by `copy_out` over all of `wb`. Each is
-        // written on all of the runs before it is read, so only the old runs' cells off the
-        // new ones need clearing. The others are only read on the runs.
-        let (old, runs) = (&self.old_runs, &self.runs);
+        // written on all of the segments before it is read, so only the old segments' cells
+        // off the new ones need clearing. The others are only read on the segments.
+        let (old, segs, runs) = (&self.old_segs, &self.segs, &self.runs);
         let (x, z, p) = (&mut self.x, &mut self.z, &mut self.p);
         let clear = || {
             for v in [x, z, p] {
-                grid::zero_stale(old, runs, lay.s[0], lay.s[1], v, 0.0);
+                grid::zero_stale_segs(old, segs, lay.s[0], lay.s[1], v, 0.0);
             }
         };
         let Some(bx) = found else {
@@ -424,10 +429,10 @@ impl PoissonSolver {
                 || comps.analyze(&lay, &bx, codes, rows, &sp),
                 || {
                     if let Some(mg) = mg32 {
-                        mg.setup(labels, codes, bx, runs, boundary);
+                        mg.setup(labels, codes, bx, runs, segs, boundary);
                     }
                     if let Some(mg) = mg64 {
-                        mg.setup(labels, codes, bx, runs, boundary);
+                        mg.setup(labels, codes, bx, runs, segs, boundary);
                     }
                 },
             )
@@ -502,10 +507,10 @@ fn as_bytes(cells: &[Cell]) -> &[u8] {
     unsafe { std::slice::from_raw_parts(cells.as_ptr().cast::<u8>(), cells.len()) }
 }
 
-// CG kernels on padded f64 vectors over the runs of `wb` (`Span`). Every vector is 0 on
-// the non-Fluid cells, inside the runs and (see `grid::Runs`) outside them.
+// CG kernels on padded f64 vectors over the segments of the runs of `wb` (`Span`). Every
+// vector is 0 on the non-Fluid cells, inside the segments and (see `grid::Segs`) off them.
 
-/// Padded `dst = src` on Fluid cells, 0 elsewhere on the runs.
+/// Padded `dst = src` on Fluid cells, 0 elsewhere on the segments.
 fn copy_in(
     lay: &Layout,
     sp: &Span,
@@ -518,11 +523,8 @@ fn copy_in(
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = sp.wb;
     grid::reduce_planes(lay, &wb, dst, partial, |k, d| {
-        for j in wb.lo[1]..=wb.hi[1] {
-            // Runs hold Fluid cells only, which are interior.
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        // Runs hold Fluid cells only, which are interior.
+        for (j, i0, n) in sp.segs(k) {
             let l = sy * j;
             let s = &src[(i0 - 1) + n0 * ((j - 1) + n1 * (k - 1))..][..n];
             let c = &codes[l + sz * k + i0..][..n];
@@ -558,27 +560,44 @@ fn copy_out(lay: &Layout, wb: &Box3, src: &[f64], dst: &mut [f64]) {
     }
 }
 
-/// `sum a b` over the runs.
+/// `sum a b` over the segments.
 fn dot(lay: &Layout, sp: &Span, a: &[f64], b: &[f64], partial: &mut [f64]) -> f64 {
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = sp.wb;
+    // -0.0 is where `Sum` starts, as the rows' sums did.
     grid::sum_planes(lay, &wb, partial, |k| {
-        let mut acc = 0.0;
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        by_rows(sp, k, -0.0, |j, i0, n, sum| {
             let row = sy * j + sz * k + i0;
             let (a, b) = (&a[row..row + n], &b[row..row + n]);
-            acc += a.iter().zip(b).map(|(a, b)| a * b).sum::<f64>();
-        }
-        acc
+            a.iter().zip(b).fold(sum, |s, (a, b)| s + a * b)
+        })
     })
 }
 
+/// The sum over the rows of plane `k` of each row's fold `f(j, i0, n, sum)` over its
+/// segments from `init`: the sums of the whole runs, rounded alike, as their gaps' terms are
+/// zeros.
+#[inline(always)]
+fn by_rows(
+    sp: &Span,
+    k: usize,
+    init: f64,
+    mut f: impl FnMut(usize, usize, usize, f64) -> f64,
+) -> f64 {
+    let (mut acc, mut sum, mut row) = (0.0, init, usize::MAX);
+    for (j, i0, n) in sp.segs(k) {
+        if j != row {
+            acc += sum;
+            (sum, row) = (init, j);
+        }
+        sum = f(j, i0, n, sum);
+    }
+    acc + sum
+}
+
 /// `out = A v` along one row of `n` cells from padded index `c` (`base` is added to the
-/// result: `b - A v` with `base = b` and `sign = -1`); returns `sum w . out` with `w = v` or
-/// `out` itself, per `dot_with_v`.
+/// result: `b - A v` with `base = b` and `sign = -1`); returns `acc + sum w . out` with
+/// `w = v` or `out` itself, per `dot_with_v`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn stencil_row(
@@ -590,11 +609,11 @@ fn stencil_row(
     sz: usize,
     base: Option<&[f64]>,
     out: &mut [f64],
+    mut acc: f64,
 ) -> f64 {
     let [vc, vw, ve, vs, vn, vd, vu] = grid::stencil_rows(v, c, n, sy, sz);
     let cd = &codes[c..c + n];
     let out = &mut out[..n];
-    let mut acc = 0.0;
     match base {
         None => {
             for t in 0..n {
@@ -635,19 +654,14 @@ fn laplacian(
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = sp.wb;
     grid::reduce_planes(lay, &wb, q, partial, |k, q| {
-        let mut acc = 0.0;
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        by_rows(sp, k, 0.0, |j, i0, n, sum| {
             let l = i0 + sy * j;
-            acc += stencil_row(codes, p, l + sz * k, n, sy, sz, None, &mut q[l..]);
-        }
-        acc
+            stencil_row(codes, p, l + sz * k, n, sy, sz, None, &mut q[l..], sum)
+        })
     })
 }
 
-/// `r = b - A x`, returns `r . r`. Cells of the runs that are not Fluid get 0.
+/// `r = b - A x`, returns `r . r`. Cells of the segments that are not Fluid get 0.
 fn residual(
     lay: &Layout,
     sp: &Span,
@@ -660,15 +674,10 @@ fn residual(
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = sp.wb;
     grid::reduce_planes(lay, &wb, r, partial, |k, r| {
-        let mut acc = 0.0;
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        by_rows(sp, k, 0.0, |j, i0, n, sum| {
             let l = i0 + sy * j;
-            acc += stencil_row(codes, x, l + sz * k, n, sy, sz, Some(b), &mut r[l..]);
-        }
-        acc
+            stencil_row(codes, x, l + sz * k, n, sy, sz, Some(b), &mut r[l..], sum)
+        })
     })
 }
 
@@ -691,10 +700,7 @@ fn cg_update<T: Real>(
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
     let f = |k: usize, x: &mut [f64], r: &mut [f64], mut nr: Option<&mut [T]>| {
         let mut acc = 0.0;
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        for (j, i0, n) in sp.segs(k) {
             let row = sy * j;
             let (lo, hi) = (row + i0, row + i0 + n - 1);
             let (p, q) = (&p[lo + sz * k..=hi + sz * k], &q[lo + sz * k..=hi + sz * k]);
@@ -758,10 +764,7 @@ fn p_update<T: Real>(
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = sp.wb;
     grid::reduce_planes(lay, &wb, p, partial, |k, p| {
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        for (j, i0, n) in sp.segs(k) {
             let row = sy * j;
             let (lo, hi) = (row + i0, row + i0 + n - 1);
             let z = &z[lo + sz * k..=hi + sz * k];
@@ -793,10 +796,7 @@ fn jacobi(
     let wb = sp.wb;
     grid::reduce_planes(lay, &wb, z, partial, |k, z| {
         let mut acc = 0.0;
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        for (j, i0, n) in sp.segs(k) {
             let l = i0 + sy * j;
             let c = l + sz * k;
             let (cd, r, z) = (&codes[c..c + n], &r[c..c + n], &mut z[l..l + n]);
@@ -848,10 +848,7 @@ fn from_cycle<T: Real>(
         // The same sums in the same order as below.
         return grid::sum_planes(lay, &wb, partial, |k| {
             let mut acc = 0.0;
-            for j in wb.lo[1]..=wb.hi[1] {
-                let Some((i0, n)) = sp.row(j, k) else {
-                    continue;
-                };
+            for (j, i0, n) in sp.segs(k) {
                 let (lo, hi) = (sy * j + sz * k + i0, sy * j + sz * k + i0 + n - 1);
                 for (x, r) in x[lo..=hi].iter().zip(&r[lo..=hi]) {
                     acc += r * x.to_f64();
@@ -862,10 +859,7 @@ fn from_cycle<T: Real>(
     };
     grid::reduce_planes(lay, &wb, z, partial, |k, z| {
         let mut acc = 0.0;
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        for (j, i0, n) in sp.segs(k) {
             let row = sy * j;
             let (lo, hi) = (row + i0, row + i0 + n - 1);
             let (x, r) = (&x[lo + sz * k..=hi + sz * k], &r[lo + sz * k..=hi + sz * k]);

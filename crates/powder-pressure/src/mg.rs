@@ -24,14 +24,14 @@
 //!
 //! Work is confined to runs. `bx` holds every Fluid cell of the level (level 0: their
 //! bounding box; coarser levels: the parents of the finer box), and each row of it has a
-//! run from its first Fluid cell to its last ([`grid::Runs`]): `x`, `b`, `res`, `diag` and
-//! `inv` are written on the runs only, `t1` and `t2` on the runs' parents and their
-//! neighbours (`t1r`, `t2r`), so a cycle costs what the Fluid cells cost, not their box.
-//! Everything read outside the runs (`x`, `res`, `t1`, `t2`) is 0 there (a new setup clears
-//! what the old runs left), which is also what a kernel over the whole box would have put
-//! there.
+//! run from its first Fluid cell to its last ([`grid::Runs`]): `diag` and `inv` are written
+//! on the runs only, `x`, `b` and `res` on the runs' segments (the runs split at long gaps,
+//! [`grid::Segs`]), `t1` and `t2` on the runs' parents and their neighbours (`t1r`, `t2r`),
+//! so a cycle costs what the Fluid cells cost, not their box. Everything read off the
+//! segments (`x`, `res`) or the runs (`t1`, `t2`) is 0 there (a new setup clears what the
+//! old ones left), which is also what a kernel over the whole box would have put there.
 
-use crate::grid::{self, Box3, Layout, Runs, Span, SyncPtr, COUNT_MASK};
+use crate::grid::{self, Box3, Layout, Runs, Segs, Span, SyncPtr, COUNT_MASK};
 use crate::Cell;
 use rayon::prelude::*;
 
@@ -103,10 +103,11 @@ pub(crate) struct Level<T> {
     bx: Box3,
     pub wb: Box3,
     /// Runs of the level's Fluid cells (see [`grid::Runs`]): every kernel of the level
-    /// works on these only.
+    /// works on these only, the smoother on their segments (see [`grid::Segs`]).
     runs: Runs,
-    /// The last setup's runs, during a setup.
-    old_runs: Runs,
+    segs: Segs,
+    /// The last setup's segments, during a setup.
+    old_segs: Segs,
     /// Coarse `i` runs of `t1` per fine row `(j, k)`, and of `t2` per row `(J, k)`: the
     /// parents of the runs and their neighbours (empty on the coarsest).
     t1r: Runs,
@@ -153,7 +154,8 @@ impl<T: Real> Level<T> {
             },
             // Sized now: a setup swaps them and allocates nothing.
             runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
-            old_runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
+            segs: Segs::new(&lay),
+            old_segs: Segs::new(&lay),
             t1r: Runs::new(),
             t2r: Runs::new(),
             plane_work: Vec::with_capacity(lay.s[2] + 1),
@@ -164,15 +166,16 @@ impl<T: Real> Level<T> {
         self.lay.par(self.wb.cells())
     }
 
-    /// `plane_work` for the runs: a smoother's cost, the runs' cells and a little per row.
+    /// `plane_work` for the segments: a smoother's cost, their cells and a little per
+    /// segment.
     fn weigh_planes(&mut self) {
-        let (bx, sp) = (self.bx, Span::new(&self.lay, self.wb, &self.runs));
+        let bx = self.bx;
+        let sp = Span::new(&self.lay, self.wb, &self.runs).with_segs(&self.segs);
         let mut sum = 0;
         self.plane_work.clear();
         self.plane_work.push(0);
         for k in bx.lo[2]..=bx.hi[2] {
-            let rows = (bx.lo[1]..=bx.hi[1]).filter_map(|j| sp.row(j, k));
-            sum += rows.map(|(_, len)| len + ROW_WORK).sum::<usize>();
+            sum += sp.segs(k).map(|(_, _, len)| len + ROW_WORK).sum::<usize>();
             self.plane_work.push(sum);
         }
     }
@@ -237,14 +240,15 @@ impl<T: Real> Level<T> {
 }
 
 impl<T: Real> Level<T> {
-    /// Clears what the last setup left in `x` and `res` (see [`grid::Runs`]): the smoother
-    /// and the transfers read them off the runs. Both are written on all of the runs
-    /// before they are read, so only the old runs' cells off the new ones need it. `b`,
-    /// `diag` and `inv` are only read on the runs, where they are written first.
+    /// Clears what the last setup left in `x` and `res` (see [`grid::Segs`]): the smoother
+    /// and the transfers read them off the segments. Both are written on all of the
+    /// segments before they are read, so only the old segments' cells off the new ones need
+    /// it. `b` is only read on the segments, `diag` and `inv` on the runs, where they are
+    /// written first.
     fn zero_stale(&mut self) {
         let (s0, s1) = (self.lay.s[0], self.lay.s[1]);
         for v in [&mut self.x, &mut self.res] {
-            grid::zero_stale(&self.old_runs, &self.runs, s0, s1, v, T::ZERO);
+            grid::zero_stale_segs(&self.old_segs, &self.segs, s0, s1, v, T::ZERO);
         }
     }
 
@@ -757,22 +761,25 @@ impl<T: Real> Multigrid<T> {
     }
 
     /// Rebuilds labels, diagonals and boxes for new fine labels (`diag0` as built by
-    /// [`grid::diag_codes`] on `bx0` grown by 2).
+    /// [`grid::diag_codes`] on `bx0` grown by 2, `runs0` and `segs0` the labels' runs and
+    /// segments).
     pub fn setup(
         &mut self,
         fine_labels: &[Cell],
         diag0: &[u8],
         bx0: Box3,
         runs0: &[[u32; 2]],
+        segs0: &Segs,
         boundary: &[Cell; 6],
     ) {
         let nl = self.levels.len();
         let l0 = &mut self.levels[0];
         l0.bx = bx0;
         l0.wb = bx0.grow(2, &l0.lay);
-        std::mem::swap(&mut l0.runs, &mut l0.old_runs);
         l0.runs.clear();
         l0.runs.extend_from_slice(runs0);
+        std::mem::swap(&mut l0.segs, &mut l0.old_segs);
+        l0.segs.copy_from(segs0);
         l0.zero_stale();
         // The code of a cell that is not Fluid is 0.
         l0.set_diag(Codes::Given(diag0));
@@ -783,8 +790,9 @@ impl<T: Real> Multigrid<T> {
             grid::coarse_labels(&f.lay, fl, &c.lay, boundary, &mut c.labels);
             c.bx = f.bx.parents();
             c.wb = c.bx.grow(2, &c.lay);
-            std::mem::swap(&mut c.runs, &mut c.old_runs);
             grid::fluid_runs(&c.lay, &c.labels, &c.bx, &mut c.runs);
+            std::mem::swap(&mut c.segs, &mut c.old_segs);
+            c.segs.build(&c.lay, &c.labels, &c.runs);
             c.zero_stale();
             let labels = std::mem::take(&mut c.labels);
             c.set_diag(Codes::Labels(&labels));
@@ -831,14 +839,11 @@ fn to_level<T: Real>(r: &[f64], lv: &mut Level<T>) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = lv.wb;
-    let sp = Span::new(&lay, wb, &lv.runs);
+    let sp = Span::new(&lay, wb, &lv.runs).with_segs(&lv.segs);
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
     let f = |(d, b): (usize, &mut [T])| {
         let k = k0 + d;
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        for (j, i0, n) in sp.segs(k) {
             let l = i0 + sy * j;
             let c = l + sz * k;
             for (b, r) in b[l..l + n].iter_mut().zip(&r[c..c + n]) {
@@ -1003,7 +1008,6 @@ fn pipeline_in<T: Real>(
 struct Pass<'a, T> {
     sy: usize,
     sz: usize,
-    bx: Box3,
     sp: Span<'a>,
     b: &'a [T],
     inv: &'a [T],
@@ -1019,8 +1023,7 @@ impl<'a, T: Real> Pass<'a, T> {
         Self {
             sy: lay.sy(),
             sz: lay.sz(),
-            bx: lv.bx,
-            sp: Span::new(&lay, lv.wb, &lv.runs),
+            sp: Span::new(&lay, lv.wb, &lv.runs).with_segs(&lv.segs),
             b: &lv.b,
             inv: &lv.inv,
             diag: &lv.diag,
@@ -1036,17 +1039,14 @@ impl<'a, T: Real> Pass<'a, T> {
         let (b, inv, diag) = (self.b, self.inv, self.diag);
         let x = self.x.get();
         let mut tmp = [T::ZERO; CHUNK];
-        for j in self.bx.lo[1]..=self.bx.hi[1] {
-            let Some((i0, len)) = self.sp.row(j, k) else {
-                continue;
-            };
+        for (j, i0, len) in self.sp.segs(k) {
             let row = sy * j + sz * k;
             debug_assert!(row + i0 + len + sz < self.len && row + i0 > sz);
             match st {
                 Stage::InitRed => {
                     let c = row + i0;
                     let (bb, iv) = (&b[c..c + len], &inv[c..c + len]);
-                    // Red cells of this row are those at even offsets when the first is red.
+                    // Red cells of a segment are at even offsets when its first is red.
                     let first_red = (i0 + j + k) & 1 == RED;
                     for t in 0..len {
                         let red = (t & 1 == 0) == first_red;
@@ -1060,16 +1060,17 @@ impl<'a, T: Real> Pass<'a, T> {
                     }
                 }
                 Stage::Sweep(color) => {
-                    // Offset of the first `color` cell of the row (chunks have even length).
+                    // Offset of the segment's first `color` cell (chunks have even length).
                     let off = (i0 + j + k + color) & 1;
                     let mut i = i0;
                     while i < i0 + len {
                         let n = (i0 + len - i).min(CHUNK);
                         let c = row + i;
                         let (bb, iv) = (&b[c..c + n], &inv[c..c + n]);
-                        // SAFETY: every index is inside storage (the runs are off the outermost
-                        // layer); this task alone writes plane `k`, and no task writes planes
-                        // `k +- 1` while it runs (see `pipeline`). Raw reads and writes only.
+                        // SAFETY: every index is inside storage (the runs are off the
+                        // outermost layer); this task alone writes plane `k`, and no task
+                        // writes planes `k +- 1` while it runs (see `pipeline`). Raw reads
+                        // and writes only.
                         unsafe {
                             for t in 0..n {
                                 let q = c + t;

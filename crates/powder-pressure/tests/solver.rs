@@ -674,3 +674,49 @@ fn alternating_cells_give_the_bits_of_fresh_solvers() {
         }
     }
 }
+
+/// The kernels skip the long gaps of a row's run (see `grid::Segs`) and trust them to be 0:
+/// a solver that last solved where the gaps are now (and one whose gaps move from solve to
+/// solve) must give the bits of fresh solvers. Rows of scattered cells, as after a blast.
+#[test]
+fn gaps_that_held_fluid_give_the_bits_of_fresh_solvers() {
+    let d = [48, 14, 12];
+    // Fluid rows at both ends of x and, in `full`, across the middle too: the middle is a
+    // gap of 30 cells in `ends`, and `holes` has gaps of 9 (split) and 5 (kept) elsewhere.
+    let shape = |middle: bool, holes: bool| {
+        let mut cells = vec![Cell::Air; len(d)];
+        for k in 1..d[2] - 1 {
+            for j in 0..8 {
+                for i in 0..d[0] {
+                    let end = !(9..39).contains(&i);
+                    let hole = holes && ((12..21).contains(&i) || (27..32).contains(&i));
+                    if end || (middle && !hole) {
+                        cells[idx(d, i, j, k)] = Cell::Fluid;
+                    }
+                }
+            }
+        }
+        cells
+    };
+    let (full, ends, holes) = (shape(true, false), shape(false, false), shape(true, true));
+    for pc in ALL {
+        let mut used = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+        for (step, cells) in [&full, &ends, &holes, &full, &holes, &ends]
+            .into_iter()
+            .enumerate()
+        {
+            let rhs = random_rhs(cells, 40 + step as u64);
+            let mut x = vec![1.0; len(d)];
+            let st = used.solve(cells, &rhs, &mut x, 1e-8, 200);
+            let mut y = vec![1.0; len(d)];
+            let mut fresh = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+            let st_fresh = fresh.solve(cells, &rhs, &mut y, 1e-8, 200);
+            assert_eq!(st, st_fresh, "{pc:?} step {step}");
+            assert!(
+                x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()),
+                "{pc:?} step {step}: a reused solver differs from a fresh one"
+            );
+            assert!(check_residual(d, WALLS_OPEN_TOP, cells, &rhs, &x) <= 1e-8);
+        }
+    }
+}

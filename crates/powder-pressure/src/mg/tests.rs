@@ -5,17 +5,15 @@ use super::*;
 use crate::test_rng::Rng;
 use crate::{PoissonSolver, Preconditioner};
 
-/// Random values on the runs of `lv` (0 elsewhere, as the kernels expect).
-fn fill_runs<T: Real>(lv: &Level<T>, v: &mut [T], rng: &mut Rng) {
+/// Random values on the segments of `lv` (0 elsewhere, as the kernels expect).
+fn fill_segs<T: Real>(lv: &Level<T>, v: &mut [T], rng: &mut Rng) {
     let (sy, sz) = (lv.lay.sy(), lv.lay.sz());
-    let sp = Span::new(&lv.lay, lv.wb, &lv.runs);
+    let sp = Span::new(&lv.lay, lv.wb, &lv.runs).with_segs(&lv.segs);
     v.iter_mut().for_each(|v| *v = T::ZERO);
     for k in lv.wb.lo[2]..=lv.wb.hi[2] {
-        for j in lv.wb.lo[1]..=lv.wb.hi[1] {
-            if let Some((i0, n)) = sp.row(j, k) {
-                for i in i0..i0 + n {
-                    v[i + sy * j + sz * k] = T::from_f64(rng.f());
-                }
+        for (j, i0, n) in sp.segs(k) {
+            for i in i0..i0 + n {
+                v[i + sy * j + sz * k] = T::from_f64(rng.f());
             }
         }
     }
@@ -32,10 +30,10 @@ fn pipelined_smoothing_matches<T: Real>(mg: &mut Multigrid<T>, rng: &mut Rng) {
     for l in 0..nl {
         let lv = &mut mg.levels[l];
         let mut b = std::mem::take(&mut lv.b);
-        fill_runs(lv, &mut b, rng);
+        fill_segs(lv, &mut b, rng);
         lv.b = b;
         let mut x0 = lv.x.clone();
-        fill_runs(lv, &mut x0, rng);
+        fill_segs(lv, &mut x0, rng);
         let last = l + 1 == nl;
         let cases: Vec<Vec<Stage>> = vec![
             vec![
@@ -153,26 +151,23 @@ fn pipelined_smoothing_on(kind: impl Fn(usize, &mut Rng) -> u64) {
     }
 }
 
-/// First half-sweep from a zero guess, over all of the runs: red cells get `b / diag`
+/// First half-sweep from a zero guess, over the segments: red cells get `b / diag`
 /// (their black neighbours are 0), every other cell 0. This also clears what the previous
 /// cycle left. The reference of [`Stage::InitRed`].
 fn init_red<T: Real>(lv: &mut Level<T>) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = lv.wb;
-    let sp = Span::new(&lay, wb, &lv.runs);
+    let sp = Span::new(&lay, wb, &lv.runs).with_segs(&lv.segs);
     let (inv, b) = (&lv.inv, &lv.b);
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
     let f = |(d, x): (usize, &mut [T])| {
         let k = k0 + d;
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        for (j, i0, n) in sp.segs(k) {
             let l = i0 + sy * j;
             let c = l + sz * k;
             let (bb, iv, out) = (&b[c..c + n], &inv[c..c + n], &mut x[l..l + n]);
-            // Red cells of this row are those at even offsets when the first is red.
+            // Red cells of a segment are at even offsets when its first is red.
             let first_red = (i0 + j + k) & 1 == RED;
             for t in 0..n {
                 let red = (t & 1 == 0) == first_red;
@@ -193,7 +188,7 @@ fn init_red<T: Real>(lv: &mut Level<T>) {
     }
 }
 
-/// One Gauss-Seidel half-sweep over the cells of `color` in the runs.
+/// One Gauss-Seidel half-sweep over the cells of `color` in the segments.
 ///
 /// Each row is computed in chunks for every cell, which vectorises, and only the cells of
 /// `color` are stored: those values read only the other colour, which this sweep never
@@ -204,17 +199,14 @@ fn half_sweep<T: Real>(lv: &mut Level<T>, color: usize) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
     let bx = lv.bx;
-    let sp = Span::new(&lay, lv.wb, &lv.runs);
+    let sp = Span::new(&lay, lv.wb, &lv.runs).with_segs(&lv.segs);
     let (inv, b) = (&lv.inv, &lv.b);
     let xp = SyncPtr::new(&mut lv.x);
     let plane = |k: usize| {
         let x = xp.get();
         let mut tmp = [T::ZERO; CHUNK];
-        for j in bx.lo[1]..=bx.hi[1] {
-            let Some((i0, len)) = sp.row(j, k) else {
-                continue;
-            };
-            // Offset of the first `color` cell of the row (chunks have even length).
+        for (j, i0, len) in sp.segs(k) {
+            // Offset of the segment's first `color` cell (chunks have even length).
             let off = (i0 + j + k + color) & 1;
             let row = sy * j + sz * k;
             let mut i = i0;
@@ -252,21 +244,18 @@ fn half_sweep<T: Real>(lv: &mut Level<T>, color: usize) {
     }
 }
 
-/// `res = b - A x` on Fluid cells, 0 elsewhere, over the runs. The reference of
+/// `res = b - A x` on Fluid cells, 0 elsewhere, over the segments. The reference of
 /// [`Stage::Residual`].
 fn residual<T: Real>(lv: &mut Level<T>) {
     let lay = lv.lay;
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = lv.wb;
-    let sp = Span::new(&lay, wb, &lv.runs);
+    let sp = Span::new(&lay, wb, &lv.runs).with_segs(&lv.segs);
     let (inv, diag, x, b) = (&lv.inv, &lv.diag, &lv.x, &lv.b);
     let (k0, k1) = (wb.lo[2], wb.hi[2]);
     let f = |(d, res): (usize, &mut [T])| {
         let k = k0 + d;
-        for j in wb.lo[1]..=wb.hi[1] {
-            let Some((i0, n)) = sp.row(j, k) else {
-                continue;
-            };
+        for (j, i0, n) in sp.segs(k) {
             let l = i0 + sy * j;
             let c = l + sz * k;
             let [xc, xw, xe, xs, xn, xd, xu] = grid::stencil_rows(x, c, n, sy, sz);
@@ -305,7 +294,7 @@ fn transfers_match<T: Real>(mg: &mut Multigrid<T>, rng: &mut Rng) {
         let (head, tail) = mg.levels.split_at_mut(l + 1);
         let (f, c) = (&mut head[l], &mut tail[0]);
         let mut res = std::mem::take(&mut f.res);
-        fill_runs(f, &mut res, rng);
+        fill_segs(f, &mut res, rng);
         f.res = res;
         c.b.iter_mut().for_each(|b| *b = seven);
         restrict_passes(f, c);
@@ -324,10 +313,10 @@ fn transfers_match<T: Real>(mg: &mut Multigrid<T>, rng: &mut Rng) {
             assert!(bits(&c.b) == want, "restrict, level {l}");
         }
         let mut cx = std::mem::take(&mut c.x);
-        fill_runs(c, &mut cx, rng);
+        fill_segs(c, &mut cx, rng);
         c.x = cx;
         let mut x0 = f.x.clone();
-        fill_runs(f, &mut x0, rng);
+        fill_segs(f, &mut x0, rng);
         f.x.copy_from_slice(&x0);
         prolong_add_passes(c, f);
         let want = bits(&f.x);
