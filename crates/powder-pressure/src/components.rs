@@ -435,8 +435,16 @@ mod tests {
                 let mut labels = vec![Cell::Air; lay.len()];
                 let mut runs = Runs::new();
                 let mut boxes = vec![None; lay.s[2]];
-                let found =
-                    grid::fine_labels(&lay, &boundary, &cells, &mut labels, &mut runs, &mut boxes);
+                let all = grid::Window::whole(&lay);
+                let found = grid::fine_labels(
+                    &lay,
+                    all,
+                    &boundary,
+                    &cells,
+                    &mut labels,
+                    &mut runs,
+                    &mut boxes,
+                );
                 let Some(bx) = found else {
                     continue;
                 };

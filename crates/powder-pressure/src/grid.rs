@@ -285,18 +285,64 @@ fn last_fluid(row: &[Cell]) -> Option<usize> {
 /// A plane of [`fine_labels`]: its labels, runs and box.
 type PlaneOut<'a> = ((&'a mut [Cell], &'a mut [[u32; 2]]), &'a mut Option<Box3>);
 
-/// Padded labels of the fine grid from the caller's cells, and the runs of their Fluid
-/// cells (as [`fluid_runs`] would find them in the returned box); returns the bounding box
-/// of the Fluid cells (padded coordinates), `None` when there are none.
+/// Where a layout's cells lie in the caller's grid: from `x0` along x, in the caller's rows
+/// of `n0` cells (the other axes are the caller's).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Window {
+    pub x0: usize,
+    pub n0: usize,
+}
+
+impl Window {
+    /// The caller's grid is the layout's.
+    pub fn whole(lay: &Layout) -> Self {
+        Self {
+            x0: 0,
+            n0: lay.n[0],
+        }
+    }
+
+    /// The caller's index of padded interior cell `(i, j, k)` of `lay`.
+    #[inline]
+    pub fn at(&self, lay: &Layout, i: usize, j: usize, k: usize) -> usize {
+        self.x0 + (i - 1) + self.n0 * ((j - 1) + lay.n[1] * (k - 1))
+    }
+}
+
+/// The first and last `i` of the Fluid cells of `cells` (a grid of `dims`), `None` when
+/// there are none.
+pub(crate) fn fluid_x_extent(dims: [usize; 3], cells: &[Cell]) -> Option<(usize, usize)> {
+    if dims.contains(&0) {
+        return None;
+    }
+    let row = |r: &[Cell]| first_fluid(r).map(|a| (a, last_fluid(r).unwrap()));
+    let both = |a: Option<(usize, usize)>, b: Option<(usize, usize)>| match (a, b) {
+        (Some(a), Some(b)) => Some((a.0.min(b.0), a.1.max(b.1))),
+        (a, b) => a.or(b),
+    };
+    let plane = |p: &[Cell]| p.chunks(dims[0]).map(row).fold(None, both);
+    let plane_len = dims[0] * dims[1];
+    if cells.len() >= PAR_MIN_CELLS {
+        cells.par_chunks(plane_len).map(plane).reduce(|| None, both)
+    } else {
+        cells.chunks(plane_len).map(plane).fold(None, both)
+    }
+}
+
+/// Padded labels of the fine grid from the caller's cells (the window `from` of them), and
+/// the runs of their Fluid cells (as [`fluid_runs`] would find them in the returned box);
+/// returns the bounding box of the Fluid cells (padded coordinates), `None` when there are
+/// none.
 pub(crate) fn fine_labels(
     lay: &Layout,
+    from: Window,
     boundary: &[Cell; 6],
     cells: &[Cell],
     labels: &mut [Cell],
     runs: &mut Runs,
     plane_boxes: &mut [Option<Box3>],
 ) -> Option<Box3> {
-    let [n0, n1, _] = lay.n;
+    let n0 = lay.n[0];
     let (s0, s1, pl) = (lay.s[0], lay.s[1], lay.sz());
     runs.clear();
     runs.resize(s1 * lay.s[2], [0, 0]);
@@ -310,7 +356,7 @@ pub(crate) fn fine_labels(
                 k,
                 &mut plane[s0 * j..s0 * (j + 1)],
                 |row| {
-                    let src = &cells[n0 * ((j - 1) + n1 * (k - 1))..][..n0];
+                    let src = &cells[from.at(lay, 1, j, k)..][..n0];
                     row.copy_from_slice(src);
                     // Most rows have no Fluid cell: one fold over the row finds them.
                     if crate::as_bytes(src).iter().fold(u8::MAX, |m, &v| m.min(v)) != 0 {
@@ -359,22 +405,6 @@ pub(crate) fn fine_labels(
                 },
             })
         })
-}
-
-/// Whether the interior of padded `labels` is `cells` (the caller's layout), as
-/// [`fine_labels`] left it.
-pub(crate) fn holds_cells(lay: &Layout, labels: &[Cell], cells: &[Cell]) -> bool {
-    let [n0, n1, n2] = lay.n;
-    let (sy, sz) = (lay.sy(), lay.sz());
-    let (l, c) = (crate::as_bytes(labels), crate::as_bytes(cells));
-    let plane = |k: usize| {
-        (1..=n1).all(|j| l[sy * j + sz * k + 1..][..n0] == c[n0 * ((j - 1) + n1 * (k - 1))..][..n0])
-    };
-    if lay.par(lay.len()) {
-        (1..=n2).into_par_iter().all(plane)
-    } else {
-        (1..=n2).all(plane)
-    }
 }
 
 /// `v` as bytes.
@@ -786,6 +816,17 @@ impl Segs {
         }
     }
 
+    /// No segments, for `lay` (a new layout), keeping the capacity where it has as many
+    /// planes.
+    pub fn reset(&mut self, lay: &Layout) {
+        if self.planes.len() == lay.s[2] {
+            self.planes.fill([0, 0]);
+            self.list.clear();
+        } else {
+            *self = Segs::new(lay);
+        }
+    }
+
     /// Makes `self` a copy of `other` (the same layout), keeping its capacity.
     pub fn copy_from(&mut self, other: &Segs) {
         self.planes.copy_from_slice(&other.planes);
@@ -993,7 +1034,16 @@ mod tests {
                 let mut labels = vec![Cell::Solid; lay.len()];
                 let mut runs = Runs::new();
                 let mut boxes = vec![None; lay.s[2]];
-                let bx = fine_labels(&lay, &boundary, &cells, &mut labels, &mut runs, &mut boxes);
+                let all = Window::whole(&lay);
+                let bx = fine_labels(
+                    &lay,
+                    all,
+                    &boundary,
+                    &cells,
+                    &mut labels,
+                    &mut runs,
+                    &mut boxes,
+                );
                 let mut want = vec![[0u32; 2]; lay.s[1] * lay.s[2]];
                 let mut want_box: Option<Box3> = None;
                 for k in 1..=dims[2] {
@@ -1041,8 +1091,16 @@ mod tests {
                 let mut labels = vec![Cell::Solid; lay.len()];
                 let mut runs = Runs::new();
                 let mut boxes = vec![None; lay.s[2]];
-                let found =
-                    fine_labels(&lay, &boundary, &cells, &mut labels, &mut runs, &mut boxes);
+                let all = Window::whole(&lay);
+                let found = fine_labels(
+                    &lay,
+                    all,
+                    &boundary,
+                    &cells,
+                    &mut labels,
+                    &mut runs,
+                    &mut boxes,
+                );
                 let Some(bx) = found else {
                     continue;
                 };

@@ -62,7 +62,7 @@ mod test_rng {
 }
 
 use components::Components;
-use grid::{Box3, Layout, Runs, Segs, Span, COUNT_MASK, FLUID_BIT};
+use grid::{Box3, Layout, Runs, Segs, Span, Window, COUNT_MASK, FLUID_BIT};
 use mg::{Multigrid, Real};
 use rayon::prelude::*;
 
@@ -116,16 +116,24 @@ macro_rules! span {
 }
 
 /// Reusable solver: buffers are allocated once per grid size.
+///
+/// It works on the part of the caller's grid along x that holds the Fluid cells (see
+/// [`window_for`]): a region in a wide grid costs what it would in a grid of its own width.
 pub struct PoissonSolver {
     dims: Dims,
     boundary: Boundary,
+    /// The layout of the window of the caller's grid the solver works on, the window, and
+    /// its sides (the caller's, Air where the window cuts the grid).
     lay: Layout,
+    from: Window,
+    sides: Boundary,
     precond: Preconditioner,
     /// Padded labels of the last `solve`.
     labels: Vec<Cell>,
+    /// The caller's cells of the last rebuild.
+    last_cells: Vec<Cell>,
     /// Whether the cells `prepare` last ran on had a Fluid cell (`None`: nothing prepared).
-    /// Those cells are the interior of `labels`: a solve on the same cells reuses the
-    /// hierarchy.
+    /// A solve on the same cells reuses the hierarchy.
     prepared: Option<bool>,
     /// Per-cell codes (see `grid::diag_codes`), valid on the runs (only read there), and
     /// the summary of each row of `wb`.
@@ -169,8 +177,11 @@ impl PoissonSolver {
             dims,
             boundary,
             lay,
+            from: Window::whole(&lay),
+            sides: boundary,
             precond: Preconditioner::Jacobi,
             labels: vec![Cell::Air; n],
+            last_cells: Vec::new(),
             prepared: None,
             codes: vec![0; n],
             row_codes: vec![0; lay.s[1] * lay.s[2]],
@@ -207,6 +218,55 @@ impl PoissonSolver {
             Preconditioner::MultigridF64 => self.mg64 = Some(Multigrid::new(self.lay)),
         }
         self
+    }
+
+    /// Moves the solver to the window `[x0, x0 + w)` of the caller's grid along x: every
+    /// buffer is laid out anew (in the memory it has) and cleared, as in a new solver.
+    fn move_window(&mut self, (x0, w): (usize, usize)) {
+        let [n0, n1, n2] = self.dims;
+        let lay = Layout::new([w, n1, n2]);
+        self.lay = lay;
+        self.from = Window { x0, n0 };
+        self.sides = self.boundary;
+        if x0 > 0 {
+            self.sides[0] = Cell::Air;
+        }
+        if x0 + w < n0 {
+            self.sides[1] = Cell::Air;
+        }
+        let (n, rows, planes) = (lay.len(), lay.s[1] * lay.s[2], lay.s[2]);
+        for v in [
+            &mut self.x,
+            &mut self.r,
+            &mut self.z,
+            &mut self.p,
+            &mut self.q,
+            &mut self.bp,
+        ] {
+            v.clear();
+            v.resize(n, 0.0);
+        }
+        self.labels.clear();
+        self.labels.resize(n, Cell::Air);
+        self.codes.clear();
+        self.codes.resize(n, 0);
+        self.row_codes.clear();
+        self.row_codes.resize(rows, 0);
+        self.runs.clear();
+        self.runs.resize(rows, [0, 0]);
+        self.plane_boxes.clear();
+        self.plane_boxes.resize(planes, None);
+        self.partial.clear();
+        self.partial.resize(planes, 0.0);
+        self.segs.reset(&lay);
+        self.old_segs.reset(&lay);
+        if let Some(mg) = &mut self.mg32 {
+            mg.relayout(lay);
+        }
+        if let Some(mg) = &mut self.mg64 {
+            mg.relayout(lay);
+        }
+        self.prepared = None;
     }
 
     pub fn preconditioner(&self) -> Preconditioner {
@@ -265,6 +325,7 @@ impl PoissonSolver {
         let lay = self.lay;
         copy_in(
             &lay,
+            self.from,
             &span!(self),
             &self.codes,
             b,
@@ -281,6 +342,7 @@ impl PoissonSolver {
         }
         copy_in(
             &lay,
+            self.from,
             &span!(self),
             &self.codes,
             x,
@@ -343,7 +405,7 @@ impl PoissonSolver {
             &mut self.partial,
         );
         res = rr.sqrt() / bnorm;
-        copy_out(&lay, &self.wb, &self.x, x);
+        copy_out(&lay, self.from, &self.wb, &self.x, x);
         SolveStats {
             iterations: it,
             relative_residual: res,
@@ -362,6 +424,7 @@ impl PoissonSolver {
         let lay = self.lay;
         copy_in(
             &lay,
+            self.from,
             &span!(self),
             &self.codes,
             r,
@@ -370,7 +433,7 @@ impl PoissonSolver {
         );
         self.comps.project(&mut self.r);
         self.precondition(false, false);
-        copy_out(&lay, &self.wb, &self.z, z);
+        copy_out(&lay, self.from, &self.wb, &self.z, z);
     }
 
     /// Labels, codes, sealed components and the multigrid hierarchy for `cells`; false when
@@ -378,11 +441,18 @@ impl PoissonSolver {
     /// solve polishing an earlier one on the same cells).
     fn prepare(&mut self, cells: &[Cell]) -> bool {
         if let Some(fluid) = self.prepared {
-            if grid::holds_cells(&self.lay, &self.labels, cells) {
+            if as_bytes(&self.last_cells) == as_bytes(cells) {
                 return fluid;
             }
         }
+        let cur = (self.from.x0, self.lay.n[0]);
+        let window = window_for(self.dims, cur, grid::fluid_x_extent(self.dims, cells));
+        if window != cur {
+            self.move_window(window);
+        }
         let fluid = self.rebuild(cells);
+        self.last_cells.clear();
+        self.last_cells.extend_from_slice(cells);
         self.prepared = Some(fluid);
         fluid
     }
@@ -391,7 +461,8 @@ impl PoissonSolver {
         let lay = self.lay;
         let found = grid::fine_labels(
             &lay,
-            &self.boundary,
+            self.from,
+            &self.sides,
             cells,
             &mut self.labels,
             &mut self.runs,
@@ -417,7 +488,7 @@ impl PoissonSolver {
         self.bx = bx;
         self.wb = bx.grow(2, &lay);
         let sp = Span::new(&lay, self.wb, runs);
-        let (labels, boundary) = (&self.labels, &self.boundary);
+        let (labels, boundary) = (&self.labels, &self.sides);
         let (codes, rows) = (&mut self.codes, &mut self.row_codes);
         let (comps, mg32, mg64) = (&mut self.comps, &mut self.mg32, &mut self.mg64);
         // The steps below write disjoint data: in parallel, so that the serial and the
@@ -501,6 +572,48 @@ impl PoissonSolver {
     }
 }
 
+/// Cells kept beyond the Fluid cells along x when the window moves, and the step it moves by
+/// (its ends are multiples of it): a move clears every buffer, so it should be rare.
+const WINDOW_MARGIN: usize = 4;
+const WINDOW_STEP: usize = 16;
+
+/// The range `(x0, w)` of a grid of `dims` along x that a solver on Fluid cells spanning
+/// `extent` (their first and last `i`) works on, `cur` being the present one:
+///
+/// - `cur` while it holds the Fluid cells and two more cells on either side that are not
+///   cut off (the stencil and the diagonal's count reach one: the fine operator is the
+///   whole grid's), unless a new range would be more than a step narrower;
+/// - else the Fluid cells and [`WINDOW_MARGIN`] more on either side, out to multiples of
+///   [`WINDOW_STEP`];
+/// - the whole width where that is less than two steps narrower, or has fewer multigrid
+///   levels.
+///
+/// Why: a small region's short rows in a wide grid cost about twice as much per cell as in
+/// a grid of the region's width (Interaction 2's smog, 61 of 128 cells wide: 23-31 against
+/// 16-19 ms a solve). Only the preconditioner sees the cut (Air beyond it on the coarse
+/// levels), so the solution meets the same tolerance.
+fn window_for(dims: Dims, cur: (usize, usize), extent: Option<(usize, usize)>) -> (usize, usize) {
+    let n0 = dims[0];
+    let Some((lo, hi)) = extent else {
+        return cur;
+    };
+    let a = lo.saturating_sub(WINDOW_MARGIN) / WINDOW_STEP * WINDOW_STEP;
+    let b = ((hi + WINDOW_MARGIN + 1).div_ceil(WINDOW_STEP) * WINDOW_STEP).min(n0);
+    let levels = |w: usize| mg::level_count(Layout::new([w, dims[1], dims[2]]));
+    let new = if n0 - (b - a) < 2 * WINDOW_STEP || levels(b - a) != levels(n0) {
+        (0, n0)
+    } else {
+        (a, b - a)
+    };
+    let (x0, w) = cur;
+    let holds = (x0 == 0 || lo >= x0 + 2) && (x0 + w == n0 || hi + 2 < x0 + w);
+    if holds && w <= new.1 + WINDOW_STEP {
+        cur
+    } else {
+        new
+    }
+}
+
 /// The cells as bytes (a fast comparison).
 fn as_bytes(cells: &[Cell]) -> &[u8] {
     // SAFETY: `Cell` is `repr(u8)`, so its slice is a valid `u8` slice of the same length.
@@ -510,23 +623,24 @@ fn as_bytes(cells: &[Cell]) -> &[u8] {
 // CG kernels on padded f64 vectors over the segments of the runs of `wb` (`Span`). Every
 // vector is 0 on the non-Fluid cells, inside the segments and (see `grid::Segs`) off them.
 
-/// Padded `dst = src` on Fluid cells, 0 elsewhere on the segments.
+/// Padded `dst = src` on Fluid cells, 0 elsewhere on the segments (`src` in the caller's
+/// layout, whose window `from` the solver's is).
 fn copy_in(
     lay: &Layout,
+    from: Window,
     sp: &Span,
     codes: &[u8],
     src: &[f64],
     dst: &mut [f64],
     partial: &mut [f64],
 ) {
-    let [n0, n1, _] = lay.n;
     let (sy, sz) = (lay.sy(), lay.sz());
     let wb = sp.wb;
     grid::reduce_planes(lay, &wb, dst, partial, |k, d| {
         // Runs hold Fluid cells only, which are interior.
         for (j, i0, n) in sp.segs(k) {
             let l = sy * j;
-            let s = &src[(i0 - 1) + n0 * ((j - 1) + n1 * (k - 1))..][..n];
+            let s = &src[from.at(lay, i0, j, k)..][..n];
             let c = &codes[l + sz * k + i0..][..n];
             for ((d, s), c) in d[l + i0..l + i0 + n].iter_mut().zip(s).zip(c) {
                 *d = if c & FLUID_BIT != 0 { *s } else { 0.0 };
@@ -536,20 +650,22 @@ fn copy_in(
     });
 }
 
-/// Caller's `dst` from padded `src`: `src` on `wb`, 0 elsewhere.
-fn copy_out(lay: &Layout, wb: &Box3, src: &[f64], dst: &mut [f64]) {
-    let [n0, n1, _] = lay.n;
+/// Caller's `dst` from padded `src`: `src` on `wb`, 0 elsewhere (`dst` in the caller's
+/// layout, whose window `from` the solver's is).
+fn copy_out(lay: &Layout, from: Window, wb: &Box3, src: &[f64], dst: &mut [f64]) {
+    let (n0, n1) = (from.n0, lay.n[1]);
     if dst.is_empty() {
         return;
     }
-    let (i0, i1) = (wb.lo[0], wb.hi[0].min(n0));
+    let (i0, i1) = (wb.lo[0], wb.hi[0].min(lay.n[0]));
     let f = |(k, d): (usize, &mut [f64])| {
         let kp = k + 1;
         for (j, row) in (1..).zip(d.chunks_mut(n0)) {
             row.fill(0.0);
             if (wb.lo[1]..=wb.hi[1]).contains(&j) && (wb.lo[2]..=wb.hi[2]).contains(&kp) && i0 <= i1
             {
-                row[i0 - 1..i1].copy_from_slice(&src[lay.idx(i0, j, kp)..=lay.idx(i1, j, kp)]);
+                let (a, b) = (from.x0 + i0 - 1, from.x0 + i1);
+                row[a..b].copy_from_slice(&src[lay.idx(i0, j, kp)..=lay.idx(i1, j, kp)]);
             }
         }
     };
@@ -930,4 +1046,35 @@ pub fn apply_laplacian(dims: Dims, boundary: Boundary, cells: &[Cell], x: &[f64]
         }
         *o = acc;
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The window holds the Fluid cells with a margin on multiples of a step, stays put while
+    /// it holds them, and is the whole width where it would save little or lose a level.
+    #[test]
+    fn the_window_follows_the_fluid_cells_in_steps() {
+        let d = [128, 128, 64];
+        let whole = (0, 128);
+        // Interaction 2's smog: cells 21-81 of 128.
+        assert_eq!(window_for(d, whole, Some((21, 81))), (16, 80));
+        // It holds 23-83 with two cells to spare on each side: kept.
+        assert_eq!(window_for(d, (16, 80), Some((23, 83))), (16, 80));
+        // 17 is within two cells of the cut at 16: moved, out to the grid's side.
+        assert_eq!(window_for(d, (16, 80), Some((17, 83))), (0, 96));
+        // More than a step narrower than the present window: moved in.
+        assert_eq!(window_for(d, (0, 128), Some((40, 80))), (32, 64));
+        assert_eq!(window_for(d, (0, 96), Some((40, 80))), (32, 64));
+        assert_eq!(window_for(d, (16, 80), Some((40, 80))), (16, 80));
+        // 48 cells wide has a level fewer than 128 (z is 64): the whole width.
+        assert_eq!(window_for(d, whole, Some((40, 60))), whole);
+        // No Fluid cells: kept.
+        assert_eq!(window_for(d, (16, 80), None), (16, 80));
+        // Under two steps narrower than the grid: the whole width.
+        assert_eq!(window_for(d, (16, 80), Some((5, 120))), whole);
+        // A grid too narrow to cut.
+        assert_eq!(window_for([40, 40, 40], (0, 40), Some((18, 20))), (0, 40));
+    }
 }

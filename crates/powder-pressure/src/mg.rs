@@ -118,48 +118,72 @@ pub(crate) struct Level<T> {
 
 impl<T: Real> Level<T> {
     fn new(lay: Layout, first: bool, next: Option<Layout>) -> Self {
-        let n = lay.len();
-        let last = next.is_none();
-        let (t1, t2) = match next {
-            Some(c) => (
-                vec![T::ZERO; c.s[0] * lay.s[1] * lay.s[2]],
-                vec![T::ZERO; c.s[0] * c.s[1] * lay.s[2]],
-            ),
-            None => (Vec::new(), Vec::new()),
+        let unit = Box3 {
+            lo: [1; 3],
+            hi: [1; 3],
         };
-        let v = |keep: bool| if keep { vec![T::ZERO; n] } else { Vec::new() };
-        Self {
+        let mut lv = Self {
             lay,
-            labels: if first {
-                Vec::new()
-            } else {
-                vec![Cell::Air; n]
-            },
-            diag: vec![T::ZERO; n],
-            inv: vec![T::ZERO; n],
-            x: vec![T::ZERO; n],
-            b: vec![T::ZERO; n],
-            res: v(!last),
-            t1,
-            t2,
-            wp: v(!first),
-            wq: v(!first),
-            bx: Box3 {
-                lo: [1; 3],
-                hi: [1; 3],
-            },
-            wb: Box3 {
-                lo: [1; 3],
-                hi: [1; 3],
-            },
-            // Sized now: a setup swaps them and allocates nothing.
-            runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
+            labels: Vec::new(),
+            diag: Vec::new(),
+            inv: Vec::new(),
+            x: Vec::new(),
+            b: Vec::new(),
+            res: Vec::new(),
+            t1: Vec::new(),
+            t2: Vec::new(),
+            wp: Vec::new(),
+            wq: Vec::new(),
+            bx: unit,
+            wb: unit,
+            runs: Runs::new(),
             segs: Segs::new(&lay),
             old_segs: Segs::new(&lay),
             t1r: Runs::new(),
             t2r: Runs::new(),
             plane_work: Vec::with_capacity(lay.s[2] + 1),
+        };
+        lv.relayout(lay, first, next);
+        lv
+    }
+
+    /// Sizes every buffer for `lay` (`next` the next level's) and clears it: the level as
+    /// new, in the memory it has (a setup swaps the runs and segments and allocates nothing).
+    fn relayout(&mut self, lay: Layout, first: bool, next: Option<Layout>) {
+        let n = lay.len();
+        let sized = |v: &mut Vec<T>, len: usize| {
+            v.clear();
+            v.resize(len, T::ZERO);
+        };
+        let (t1, t2) = next.map_or((0, 0), |c| {
+            (c.s[0] * lay.s[1] * lay.s[2], c.s[0] * c.s[1] * lay.s[2])
+        });
+        for (v, len) in [
+            (&mut self.diag, n),
+            (&mut self.inv, n),
+            (&mut self.x, n),
+            (&mut self.b, n),
+            (&mut self.res, if next.is_some() { n } else { 0 }),
+            (&mut self.t1, t1),
+            (&mut self.t2, t2),
+            (&mut self.wp, if first { 0 } else { n }),
+            (&mut self.wq, if first { 0 } else { n }),
+        ] {
+            sized(v, len);
         }
+        self.labels.clear();
+        if !first {
+            self.labels.resize(n, Cell::Air);
+        }
+        self.runs.clear();
+        self.runs.resize(lay.s[1] * lay.s[2], [0, 0]);
+        self.segs.reset(&lay);
+        self.old_segs.reset(&lay);
+        // Sized again on the next setup (see `transfer_runs`): `t1` and `t2` are 0.
+        self.t1r.clear();
+        self.t2r.clear();
+        self.plane_work.clear();
+        self.lay = lay;
     }
 
     fn par(&self) -> bool {
@@ -737,27 +761,52 @@ pub(crate) struct Multigrid<T> {
     w: Weights<T>,
 }
 
+/// The number of levels on `lay0`: halved while every dimension is at least 4, 16 levels at
+/// most.
+pub(crate) fn level_count(lay0: Layout) -> usize {
+    let (mut lay, mut count) = (lay0, 1);
+    while count < 16 && lay.n.iter().all(|&v| v >= 4) {
+        (lay, count) = (lay.coarse(), count + 1);
+    }
+    count
+}
+
+/// Black-red pairs on the coarsest level `lay`: enough to carry information across it;
+/// capped for grids too thin to coarsen at all, where the "coarsest" level is the fine one.
+fn coarse_pairs(lay: &Layout) -> usize {
+    (2 * lay.n.into_iter().max().unwrap() + 4).min(32)
+}
+
 impl<T: Real> Multigrid<T> {
     pub fn new(lay0: Layout) -> Self {
-        let mut lays = vec![lay0];
-        while lays.len() < 16 && lays.last().unwrap().n.iter().all(|&v| v >= 4) {
-            let next = lays.last().unwrap().coarse();
-            lays.push(next);
-        }
+        let lays: Vec<Layout> = std::iter::successors(Some(lay0), |l| Some(l.coarse()))
+            .take(level_count(lay0))
+            .collect();
         let levels: Vec<Level<T>> = lays
             .iter()
             .enumerate()
             .map(|(l, lay)| Level::new(*lay, l == 0, lays.get(l + 1).copied()))
             .collect();
-        let coarsest = levels.last().unwrap().lay.n;
         Self {
             levels,
             nu: 2,
-            // Enough to carry information across the coarsest grid; capped for grids too
-            // thin to coarsen at all, where the "coarsest" level is the fine one.
-            coarse_pairs: (2 * coarsest.into_iter().max().unwrap() + 4).min(32),
+            coarse_pairs: coarse_pairs(lays.last().unwrap()),
             w: Weights::new(0.5),
         }
+    }
+
+    /// The hierarchy on a new fine layout with as many levels, every buffer cleared (in the
+    /// memory it has).
+    pub fn relayout(&mut self, lay0: Layout) {
+        let nl = self.levels.len();
+        assert_eq!(level_count(lay0), nl, "a new layout keeps the levels");
+        let mut lay = lay0;
+        for (l, lv) in self.levels.iter_mut().enumerate() {
+            let next = (l + 1 < nl).then(|| lay.coarse());
+            lv.relayout(lay, l == 0, next);
+            lay = lay.coarse();
+        }
+        self.coarse_pairs = coarse_pairs(&self.levels[nl - 1].lay);
     }
 
     /// Rebuilds labels, diagonals and boxes for new fine labels (`diag0` as built by

@@ -720,3 +720,94 @@ fn gaps_that_held_fluid_give_the_bits_of_fresh_solvers() {
         }
     }
 }
+
+/// The same cells (or values) in a grid as wide as the solver's window along x: what the
+/// solver of the wide grid solves, with Air beyond the window's cut sides.
+fn narrow<T: Copy + Default>(d: Dims, cells: &[T], (x0, w): (usize, usize)) -> (Dims, Vec<T>) {
+    let n = [w, d[1], d[2]];
+    let mut out = vec![T::default(); len(n)];
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 0..w {
+                out[idx(n, i, j, k)] = cells[idx(d, x0 + i, j, k)];
+            }
+        }
+    }
+    (n, out)
+}
+
+/// A region in a wide grid is solved on a window of the grid along x (the Fluid cells with
+/// a margin, in steps of 16 cells): the bits of a solver of a grid that is the window, with
+/// Air beyond its cut sides, and zeros elsewhere; and, as the region moves (the window
+/// with it, or to the whole width), the bits of fresh solvers.
+#[test]
+fn a_region_of_a_wide_grid_is_solved_on_its_window() {
+    let d = [160, 24, 20];
+    let blob = |x: std::ops::Range<usize>| {
+        let mut cells = vec![Cell::Air; len(d)];
+        for k in 1..d[2] - 1 {
+            for j in 0..12 {
+                for i in x.clone() {
+                    // A heap with a rough top and a Solid post in it.
+                    let post = (j..j + 3).contains(&5) && i == x.start + 6 && k == 8;
+                    if post {
+                        cells[idx(d, i, j, k)] = Cell::Solid;
+                    } else if j < 8 + (i + k) % 4 {
+                        cells[idx(d, i, j, k)] = Cell::Fluid;
+                    }
+                }
+            }
+        }
+        cells
+    };
+    // Fluid at 36-75: the window is 32-79 (4 cells of margin, out to steps of 16), which
+    // the coarse levels reach.
+    let cells = blob(36..76);
+    let boundary = WALLS_OPEN_TOP;
+    for pc in ALL {
+        let b = random_rhs(&cells, 50);
+        let (x, st) = solve(d, boundary, pc, &cells, &b, 1e-8);
+        assert!(st.converged, "{pc:?} {st:?}");
+        assert!(check_residual(d, boundary, &cells, &b, &x) <= 1e-8);
+        let (n, small) = narrow(d, &cells, (32, 48));
+        let (_, sb) = narrow(d, &b, (32, 48));
+        let mut sides = boundary;
+        (sides[0], sides[1]) = (Cell::Air, Cell::Air);
+        let (y, st_small) = solve(n, sides, pc, &small, &sb, 1e-8);
+        assert_eq!(st, st_small, "{pc:?}");
+        for k in 0..d[2] {
+            for j in 0..d[1] {
+                for i in 0..d[0] {
+                    let want = if (32..80).contains(&i) {
+                        y[idx(n, i - 32, j, k)]
+                    } else {
+                        0.0
+                    };
+                    assert_eq!(x[idx(d, i, j, k)].to_bits(), want.to_bits(), "{pc:?}");
+                }
+            }
+        }
+    }
+    // The region moves, its window with it, then spreads over the grid (the whole width).
+    let (right, wide) = (blob(100..131), blob(10..150));
+    for pc in ALL {
+        let mut used = PoissonSolver::new(d, boundary).with_preconditioner(pc);
+        for (step, cells) in [&cells, &right, &cells, &wide, &right]
+            .into_iter()
+            .enumerate()
+        {
+            let rhs = random_rhs(cells, 60 + step as u64);
+            let mut x = vec![1.0; len(d)];
+            let st = used.solve(cells, &rhs, &mut x, 1e-8, 200);
+            let mut y = vec![1.0; len(d)];
+            let mut fresh = PoissonSolver::new(d, boundary).with_preconditioner(pc);
+            let st_fresh = fresh.solve(cells, &rhs, &mut y, 1e-8, 200);
+            assert_eq!(st, st_fresh, "{pc:?} step {step}");
+            assert!(
+                x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()),
+                "{pc:?} step {step}: a reused solver differs from a fresh one"
+            );
+            assert!(check_residual(d, boundary, cells, &rhs, &x) <= 1e-8);
+        }
+    }
+}
