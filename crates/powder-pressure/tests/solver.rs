@@ -699,24 +699,28 @@ fn gaps_that_held_fluid_give_the_bits_of_fresh_solvers() {
         cells
     };
     let (full, ends, holes) = (shape(true, false), shape(false, false), shape(true, true));
+    let steps = [&full, &ends, &holes, &full, &holes, &ends];
+    reused_gives_fresh_bits(d, WALLS_OPEN_TOP, &steps, 40);
+}
+
+/// One solver on the cells of `steps` in turn gives the statistics and the bits of a fresh
+/// solver on each (right-hand sides from `seed` on), within the tolerance.
+fn reused_gives_fresh_bits(d: Dims, boundary: Boundary, steps: &[&Vec<Cell>], seed: u64) {
     for pc in ALL {
-        let mut used = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
-        for (step, cells) in [&full, &ends, &holes, &full, &holes, &ends]
-            .into_iter()
-            .enumerate()
-        {
-            let rhs = random_rhs(cells, 40 + step as u64);
+        let mut used = PoissonSolver::new(d, boundary).with_preconditioner(pc);
+        for (step, &cells) in steps.iter().enumerate() {
+            let rhs = random_rhs(cells, seed + step as u64);
             let mut x = vec![1.0; len(d)];
             let st = used.solve(cells, &rhs, &mut x, 1e-8, 200);
             let mut y = vec![1.0; len(d)];
-            let mut fresh = PoissonSolver::new(d, WALLS_OPEN_TOP).with_preconditioner(pc);
+            let mut fresh = PoissonSolver::new(d, boundary).with_preconditioner(pc);
             let st_fresh = fresh.solve(cells, &rhs, &mut y, 1e-8, 200);
             assert_eq!(st, st_fresh, "{pc:?} step {step}");
             assert!(
                 x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()),
                 "{pc:?} step {step}: a reused solver differs from a fresh one"
             );
-            assert!(check_residual(d, WALLS_OPEN_TOP, cells, &rhs, &x) <= 1e-8);
+            assert!(check_residual(d, boundary, cells, &rhs, &x) <= 1e-8);
         }
     }
 }
@@ -790,24 +794,5 @@ fn a_region_of_a_wide_grid_is_solved_on_its_window() {
     }
     // The region moves, its window with it, then spreads over the grid (the whole width).
     let (right, wide) = (blob(100..131), blob(10..150));
-    for pc in ALL {
-        let mut used = PoissonSolver::new(d, boundary).with_preconditioner(pc);
-        for (step, cells) in [&cells, &right, &cells, &wide, &right]
-            .into_iter()
-            .enumerate()
-        {
-            let rhs = random_rhs(cells, 60 + step as u64);
-            let mut x = vec![1.0; len(d)];
-            let st = used.solve(cells, &rhs, &mut x, 1e-8, 200);
-            let mut y = vec![1.0; len(d)];
-            let mut fresh = PoissonSolver::new(d, boundary).with_preconditioner(pc);
-            let st_fresh = fresh.solve(cells, &rhs, &mut y, 1e-8, 200);
-            assert_eq!(st, st_fresh, "{pc:?} step {step}");
-            assert!(
-                x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()),
-                "{pc:?} step {step}: a reused solver differs from a fresh one"
-            );
-            assert!(check_residual(d, boundary, cells, &rhs, &x) <= 1e-8);
-        }
-    }
+    reused_gives_fresh_bits(d, boundary, &[&cells, &right, &cells, &wide, &right], 60);
 }
