@@ -220,9 +220,16 @@ impl PoissonSolver {
         self
     }
 
-    /// Moves the solver to the window `[x0, x0 + w)` of the caller's grid along x: every
-    /// buffer is laid out anew (in the memory it has) and cleared, as in a new solver.
+    /// Moves the solver to the window `[x0, x0 + w)` of the caller's grid along x. What the
+    /// present layout wrote where a kernel may read it unwritten is zeroed first, in that
+    /// layout (`x`, `z` and `p` on the segments, the multigrid's own); the buffers keep their
+    /// memory and length, and pages never written stay unmapped.
     fn move_window(&mut self, (x0, w): (usize, usize)) {
+        let (n, s0, s1) = (self.lay.len(), self.lay.s[0], self.lay.s[1]);
+        self.old_segs.reset(&self.lay);
+        for v in [&mut self.x, &mut self.z, &mut self.p] {
+            grid::zero_stale_segs(&self.segs, &self.old_segs, s0, s1, &mut v[..n], 0.0);
+        }
         let [n0, n1, n2] = self.dims;
         let lay = Layout::new([w, n1, n2]);
         self.lay = lay;
@@ -234,30 +241,6 @@ impl PoissonSolver {
         if x0 + w < n0 {
             self.sides[1] = Cell::Air;
         }
-        let (n, rows, planes) = (lay.len(), lay.s[1] * lay.s[2], lay.s[2]);
-        for v in [
-            &mut self.x,
-            &mut self.r,
-            &mut self.z,
-            &mut self.p,
-            &mut self.q,
-            &mut self.bp,
-        ] {
-            v.clear();
-            v.resize(n, 0.0);
-        }
-        self.labels.clear();
-        self.labels.resize(n, Cell::Air);
-        self.codes.clear();
-        self.codes.resize(n, 0);
-        self.row_codes.clear();
-        self.row_codes.resize(rows, 0);
-        self.runs.clear();
-        self.runs.resize(rows, [0, 0]);
-        self.plane_boxes.clear();
-        self.plane_boxes.resize(planes, None);
-        self.partial.clear();
-        self.partial.resize(planes, 0.0);
         self.segs.reset(&lay);
         self.old_segs.reset(&lay);
         if let Some(mg) = &mut self.mg32 {
@@ -478,6 +461,7 @@ impl PoissonSolver {
         let (x, z, p) = (&mut self.x, &mut self.z, &mut self.p);
         let clear = || {
             for v in [x, z, p] {
+                let v = &mut v[..lay.len()];
                 grid::zero_stale_segs(old, segs, lay.s[0], lay.s[1], v, 0.0);
             }
         };

@@ -118,63 +118,77 @@ pub(crate) struct Level<T> {
 
 impl<T: Real> Level<T> {
     fn new(lay: Layout, first: bool, next: Option<Layout>) -> Self {
-        let unit = Box3 {
-            lo: [1; 3],
-            hi: [1; 3],
+        let n = lay.len();
+        let last = next.is_none();
+        let (t1, t2) = match next {
+            Some(c) => (
+                vec![T::ZERO; c.s[0] * lay.s[1] * lay.s[2]],
+                vec![T::ZERO; c.s[0] * c.s[1] * lay.s[2]],
+            ),
+            None => (Vec::new(), Vec::new()),
         };
-        let mut lv = Self {
+        let v = |keep: bool| if keep { vec![T::ZERO; n] } else { Vec::new() };
+        Self {
             lay,
-            labels: Vec::new(),
-            diag: Vec::new(),
-            inv: Vec::new(),
-            x: Vec::new(),
-            b: Vec::new(),
-            res: Vec::new(),
-            t1: Vec::new(),
-            t2: Vec::new(),
-            wp: Vec::new(),
-            wq: Vec::new(),
-            bx: unit,
-            wb: unit,
-            runs: Runs::new(),
+            labels: if first {
+                Vec::new()
+            } else {
+                vec![Cell::Air; n]
+            },
+            diag: vec![T::ZERO; n],
+            inv: vec![T::ZERO; n],
+            x: vec![T::ZERO; n],
+            b: vec![T::ZERO; n],
+            res: v(!last),
+            t1,
+            t2,
+            wp: v(!first),
+            wq: v(!first),
+            bx: Box3 {
+                lo: [1; 3],
+                hi: [1; 3],
+            },
+            wb: Box3 {
+                lo: [1; 3],
+                hi: [1; 3],
+            },
+            // Sized now: a setup swaps them and allocates nothing.
+            runs: vec![[0, 0]; lay.s[1] * lay.s[2]],
             segs: Segs::new(&lay),
             old_segs: Segs::new(&lay),
             t1r: Runs::new(),
             t2r: Runs::new(),
             plane_work: Vec::with_capacity(lay.s[2] + 1),
-        };
-        lv.relayout(lay, first, next);
-        lv
+        }
     }
 
-    /// Sizes every buffer for `lay` (`next` the next level's) and clears it: the level as
-    /// new, in the memory it has (a setup swaps the runs and segments and allocates nothing).
-    fn relayout(&mut self, lay: Layout, first: bool, next: Option<Layout>) {
-        let n = lay.len();
-        let sized = |v: &mut Vec<T>, len: usize| {
-            v.clear();
-            v.resize(len, T::ZERO);
-        };
-        let (t1, t2) = next.map_or((0, 0), |c| {
-            (c.s[0] * lay.s[1] * lay.s[2], c.s[0] * c.s[1] * lay.s[2])
-        });
-        for (v, len) in [
-            (&mut self.diag, n),
-            (&mut self.inv, n),
-            (&mut self.x, n),
-            (&mut self.b, n),
-            (&mut self.res, if next.is_some() { n } else { 0 }),
-            (&mut self.t1, t1),
-            (&mut self.t2, t2),
-            (&mut self.wp, if first { 0 } else { n }),
-            (&mut self.wq, if first { 0 } else { n }),
-        ] {
-            sized(v, len);
+    /// Zeroes what this layout wrote where a kernel may read it unwritten: `x` and `res` on
+    /// the segments, `t1` and `t2` (in rows of the next level's `next` layout) on their runs.
+    /// Every buffer is then 0 but where a layout writes before it reads, and a new layout
+    /// may start; the rest of the memory is not touched (pages never written stay unmapped).
+    fn scrub(&mut self, next: Option<Layout>) {
+        let (n, s0, s1) = (self.lay.len(), self.lay.s[0], self.lay.s[1]);
+        self.old_segs.reset(&self.lay);
+        for v in [&mut self.x, &mut self.res] {
+            let m = n.min(v.len());
+            let v = &mut v[..m];
+            grid::zero_stale_segs(&self.segs, &self.old_segs, s0, s1, v, T::ZERO);
         }
-        self.labels.clear();
-        if !first {
-            self.labels.resize(n, Cell::Air);
+        if let Some(c) = next {
+            let rows = [(&mut self.t1, &self.t1r), (&mut self.t2, &self.t2r)];
+            for (v, runs) in rows {
+                for (r, &run) in runs.iter().enumerate() {
+                    let row = &mut v[c.s[0] * r..c.s[0] * (r + 1)];
+                    grid::clear_stale_row(row, run, [0, 0], T::ZERO);
+                }
+            }
         }
+    }
+
+    /// The level on layout `lay`, no larger than the one it was made for, after a
+    /// [`Level::scrub`]: its buffers keep their memory and length.
+    fn relayout(&mut self, lay: Layout) {
+        debug_assert!(self.x.len() >= lay.len(), "a layout the buffers hold");
         self.runs.clear();
         self.runs.resize(lay.s[1] * lay.s[2], [0, 0]);
         self.segs.reset(&lay);
@@ -270,8 +284,10 @@ impl<T: Real> Level<T> {
     /// it. `b` is only read on the segments, `diag` and `inv` on the runs, where they are
     /// written first.
     fn zero_stale(&mut self) {
-        let (s0, s1) = (self.lay.s[0], self.lay.s[1]);
+        let (n, s0, s1) = (self.lay.len(), self.lay.s[0], self.lay.s[1]);
         for v in [&mut self.x, &mut self.res] {
+            let m = n.min(v.len());
+            let v = &mut v[..m];
             grid::zero_stale_segs(&self.old_segs, &self.segs, s0, s1, v, T::ZERO);
         }
     }
@@ -795,15 +811,18 @@ impl<T: Real> Multigrid<T> {
         }
     }
 
-    /// The hierarchy on a new fine layout with as many levels, every buffer cleared (in the
-    /// memory it has).
+    /// The hierarchy on a new fine layout with as many levels, no larger than the one it was
+    /// made for: what the present one wrote is zeroed first, in its own layout.
     pub fn relayout(&mut self, lay0: Layout) {
         let nl = self.levels.len();
         assert_eq!(level_count(lay0), nl, "a new layout keeps the levels");
+        for l in 0..nl {
+            let next = self.levels.get(l + 1).map(|c| c.lay);
+            self.levels[l].scrub(next);
+        }
         let mut lay = lay0;
-        for (l, lv) in self.levels.iter_mut().enumerate() {
-            let next = (l + 1 < nl).then(|| lay.coarse());
-            lv.relayout(lay, l == 0, next);
+        for lv in &mut self.levels {
+            lv.relayout(lay);
             lay = lay.coarse();
         }
         self.coarse_pairs = coarse_pairs(&self.levels[nl - 1].lay);
@@ -836,7 +855,8 @@ impl<T: Real> Multigrid<T> {
             let (head, tail) = self.levels.split_at_mut(l);
             let (f, c) = (&head[l - 1], &mut tail[0]);
             let fl: &[Cell] = if l == 1 { fine_labels } else { &f.labels };
-            grid::coarse_labels(&f.lay, fl, &c.lay, boundary, &mut c.labels);
+            let labels = &mut c.labels[..c.lay.len()];
+            grid::coarse_labels(&f.lay, fl, &c.lay, boundary, labels);
             c.bx = f.bx.parents();
             c.wb = c.bx.grow(2, &c.lay);
             grid::fluid_runs(&c.lay, &c.labels, &c.bx, &mut c.runs);
