@@ -378,7 +378,7 @@ impl Components {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::{self, Runs};
+    use crate::grid;
     use crate::test_rng::Rng;
     use crate::Cell;
 
@@ -432,19 +432,7 @@ mod tests {
                     })
                     .collect();
                 let boundary = [Cell::Solid; 6];
-                let mut labels = vec![Cell::Air; lay.len()];
-                let mut runs = Runs::new();
-                let mut boxes = vec![None; lay.s[2]];
-                let all = grid::Window::whole(&lay);
-                let found = grid::fine_labels(
-                    &lay,
-                    all,
-                    &boundary,
-                    &cells,
-                    &mut labels,
-                    &mut runs,
-                    &mut boxes,
-                );
+                let (labels, runs, found) = grid::whole_labels(&lay, &boundary, &cells);
                 let Some(bx) = found else {
                     continue;
                 };

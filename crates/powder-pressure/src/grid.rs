@@ -282,6 +282,30 @@ fn last_fluid(row: &[Cell]) -> Option<usize> {
     words.remainder().iter().rposition(|&v| v == 0)
 }
 
+/// [`fine_labels`] of a grid that is the whole layout, into new buffers: the labels, the
+/// runs and the box. For tests.
+#[cfg(test)]
+pub(crate) fn whole_labels(
+    lay: &Layout,
+    boundary: &[Cell; 6],
+    cells: &[Cell],
+) -> (Vec<Cell>, Runs, Option<Box3>) {
+    let mut labels = vec![Cell::Solid; lay.len()];
+    let mut runs = Runs::new();
+    let mut boxes = vec![None; lay.s[2]];
+    let all = Window::whole(lay);
+    let bx = fine_labels(
+        lay,
+        all,
+        boundary,
+        cells,
+        &mut labels,
+        &mut runs,
+        &mut boxes,
+    );
+    (labels, runs, bx)
+}
+
 /// A plane of [`fine_labels`]: its labels, runs and box.
 type PlaneOut<'a> = ((&'a mut [Cell], &'a mut [[u32; 2]]), &'a mut Option<Box3>);
 
@@ -1031,19 +1055,7 @@ mod tests {
                     .map(|_| rng.cell(fluid))
                     .collect();
                 let boundary = [Cell::Air; 6];
-                let mut labels = vec![Cell::Solid; lay.len()];
-                let mut runs = Runs::new();
-                let mut boxes = vec![None; lay.s[2]];
-                let all = Window::whole(&lay);
-                let bx = fine_labels(
-                    &lay,
-                    all,
-                    &boundary,
-                    &cells,
-                    &mut labels,
-                    &mut runs,
-                    &mut boxes,
-                );
+                let (labels, runs, bx) = whole_labels(&lay, &boundary, &cells);
                 let mut want = vec![[0u32; 2]; lay.s[1] * lay.s[2]];
                 let mut want_box: Option<Box3> = None;
                 for k in 1..=dims[2] {
@@ -1088,19 +1100,7 @@ mod tests {
                     .map(|_| rng.cell(fluid))
                     .collect();
                 let boundary = [0; 6].map(|_| rng.cell(0));
-                let mut labels = vec![Cell::Solid; lay.len()];
-                let mut runs = Runs::new();
-                let mut boxes = vec![None; lay.s[2]];
-                let all = Window::whole(&lay);
-                let found = fine_labels(
-                    &lay,
-                    all,
-                    &boundary,
-                    &cells,
-                    &mut labels,
-                    &mut runs,
-                    &mut boxes,
-                );
+                let (labels, runs, found) = whole_labels(&lay, &boundary, &cells);
                 let Some(bx) = found else {
                     continue;
                 };

@@ -122,11 +122,9 @@ macro_rules! span {
 pub struct PoissonSolver {
     dims: Dims,
     boundary: Boundary,
-    /// The layout of the window of the caller's grid the solver works on, the window, and
-    /// its sides (the caller's, Air where the window cuts the grid).
+    /// The layout of the window of the caller's grid the solver works on, and the window.
     lay: Layout,
     from: Window,
-    sides: Boundary,
     precond: Preconditioner,
     /// Padded labels of the last `solve`.
     labels: Vec<Cell>,
@@ -178,7 +176,6 @@ impl PoissonSolver {
             boundary,
             lay,
             from: Window::whole(&lay),
-            sides: boundary,
             precond: Preconditioner::Jacobi,
             labels: vec![Cell::Air; n],
             last_cells: Vec::new(),
@@ -234,13 +231,6 @@ impl PoissonSolver {
         let lay = Layout::new([w, n1, n2]);
         self.lay = lay;
         self.from = Window { x0, n0 };
-        self.sides = self.boundary;
-        if x0 > 0 {
-            self.sides[0] = Cell::Air;
-        }
-        if x0 + w < n0 {
-            self.sides[1] = Cell::Air;
-        }
         self.segs.reset(&lay);
         self.old_segs.reset(&lay);
         if let Some(mg) = &mut self.mg32 {
@@ -250,6 +240,18 @@ impl PoissonSolver {
             mg.relayout(lay);
         }
         self.prepared = None;
+    }
+
+    /// The sides of the window: the caller's, Air where the window cuts the grid.
+    fn sides(&self) -> Boundary {
+        let mut sides = self.boundary;
+        if self.from.x0 > 0 {
+            sides[0] = Cell::Air;
+        }
+        if self.from.x0 + self.lay.n[0] < self.dims[0] {
+            sides[1] = Cell::Air;
+        }
+        sides
     }
 
     pub fn preconditioner(&self) -> Preconditioner {
@@ -441,11 +443,11 @@ impl PoissonSolver {
     }
 
     fn rebuild(&mut self, cells: &[Cell]) -> bool {
-        let lay = self.lay;
+        let (lay, sides) = (self.lay, self.sides());
         let found = grid::fine_labels(
             &lay,
             self.from,
-            &self.sides,
+            &sides,
             cells,
             &mut self.labels,
             &mut self.runs,
@@ -472,7 +474,7 @@ impl PoissonSolver {
         self.bx = bx;
         self.wb = bx.grow(2, &lay);
         let sp = Span::new(&lay, self.wb, runs);
-        let (labels, boundary) = (&self.labels, &self.sides);
+        let (labels, boundary) = (&self.labels, &sides);
         let (codes, rows) = (&mut self.codes, &mut self.row_codes);
         let (comps, mg32, mg64) = (&mut self.comps, &mut self.mg32, &mut self.mg64);
         // The steps below write disjoint data: in parallel, so that the serial and the
@@ -557,7 +559,8 @@ impl PoissonSolver {
 }
 
 /// Cells kept beyond the Fluid cells along x when the window moves, and the step it moves by
-/// (its ends are multiples of it): a move clears every buffer, so it should be rare.
+/// (its ends are multiples of it): a move zeroes what the old layout wrote and rebuilds the
+/// hierarchy, so it should be rare.
 const WINDOW_MARGIN: usize = 4;
 const WINDOW_STEP: usize = 16;
 
