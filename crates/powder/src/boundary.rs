@@ -243,57 +243,8 @@ pub fn enforce_solid_faces(grid: &mut MacGrid) {
 /// Using the normal velocity after the wall condition (zero) would make friction vanish.
 pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) {
     let n = grid.n;
-    let cell_mass = density * grid.dx.powi(3);
     let g = &*grid;
-    // Per Material cell: the factor on each tangential component, and the velocity of the
-    // solid it slides on (friction acts on the velocity relative to the solid); 1 and 0
-    // for every other cell.
-    let factor = |ijk: [usize; 3]| {
-        let mut fac = [1.0f32; 3];
-        let mut solid_v = Vec3::ZERO;
-        let c = g.cell(ijk[0], ijk[1], ijk[2]);
-        if g.label[c] != Label::Fluid {
-            return (fac, solid_v);
-        }
-        for a in 0..3 {
-            for forward in [false, true] {
-                if g.label_beyond(ijk, a, forward) != Label::Solid {
-                    continue;
-                }
-                let mu = solid_friction(g, ijk, a, forward);
-                if mu <= 0.0 {
-                    continue;
-                }
-                // Wall face between the cell and the solid; its normal points into the solid.
-                let mut f = ijk;
-                if forward {
-                    f[a] += 1;
-                }
-                let fidx = g.vel[a].idx(f[0], f[1], f[2]);
-                let into = if forward { 1.0 } else { -1.0 };
-                let us = g.solid_velocity_beyond(ijk, a, forward);
-                solid_v = us;
-                let approach = ((g.vel_old[a].data[fidx] - us[a]) * into).max(0.0);
-                let share = (g.mass[a].data[fidx] / cell_mass).min(1.0);
-                let dun = dt * g.pressure[c].max(0.0) / (density * g.dx) + share * approach;
-                let (t1, t2) = ((a + 1) % 3, (a + 2) % 3);
-                let ut = Vec3::new(
-                    cell_centre(g, t1, ijk) - us[t1],
-                    cell_centre(g, t2, ijk) - us[t2],
-                    0.0,
-                )
-                .length();
-                let s = if ut > 0.0 {
-                    (1.0 - mu * dun / ut).max(0.0)
-                } else {
-                    0.0
-                };
-                fac[t1] *= s;
-                fac[t2] *= s;
-            }
-        }
-        (fac, solid_v)
-    };
+    let factor = |ijk: [usize; 3]| cell_factor(g, ijk, density, dt);
     // Which cells may touch a solid, so that the others (most of a heap) take the factor
     // 1 without its six tests: per row, a wall beyond it along y or z or a Solid cell in
     // the rows beside it (tested in bytes, which vectorises); per cell, a wall or a Solid
@@ -320,52 +271,45 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         (if i == 0 { wall(0) } else { solid(c - 1) })
             || (if i + 1 == n[0] { wall(1) } else { solid(c + 1) })
     };
-    // The factors of the cells of the Material runs, plane by plane and run after run,
-    // with where each row's run starts in its plane's, and per row whether any factor is
-    // below 1.
+    // The cells of the Material runs with a factor below 1, plane by plane and row after
+    // row in order of `i`, with where each row's cells start in their plane's list. Only those
+    // change a face: the others have 1 (a wall along x makes every row of a heap touch,
+    // at its two ends only).
     let fluid = &g.material;
     let ny = n[1];
-    let planes: Vec<(Vec<CellFactor>, Vec<bool>)> = (0..n[2])
+    let planes: Vec<(Vec<Acting>, Vec<u32>)> = (0..n[2])
         .into_par_iter()
         .map(|k| {
-            let (mut plane, mut acts) = (Vec::new(), vec![false; ny]);
-            for (j, acts) in acts.iter_mut().enumerate() {
+            let (mut plane, mut start) = (Vec::new(), Vec::with_capacity(ny + 1));
+            for j in 0..ny {
+                start.push(plane.len() as u32);
                 let (lo, hi) = fluid.row(None, j, k);
                 if lo >= hi {
                     continue;
                 }
                 let all = row_touches(j, k, lo, hi);
                 let c0 = g.cell(lo, j, k);
-                plane.extend((lo..hi).map(|i| {
+                for i in lo..hi {
                     if all || touches_along_x(i, c0 + i - lo) {
-                        let f = factor([i, j, k]);
-                        *acts |= f.0.iter().any(|&s| s < 1.0);
-                        f
-                    } else {
-                        ([1.0; 3], Vec3::ZERO)
+                        let (fac, us) = factor([i, j, k]);
+                        if fac.iter().any(|&s| s < 1.0) {
+                            plane.push(Acting { i, fac, us });
+                        }
                     }
-                }));
+                }
             }
-            (plane, acts)
+            start.push(plane.len() as u32);
+            (plane, start)
         })
         .collect();
-    let mut start = vec![0usize; ny * n[2]];
-    for k in 0..n[2] {
-        let mut s = 0;
-        for j in 0..ny {
-            start[j + ny * k] = s;
-            let (lo, hi) = fluid.row(None, j, k);
-            s += hi - lo;
+    // The acting cells of row `(j, k)` of cells (none beyond the grid).
+    let acting = |j: usize, k: usize| -> &[Acting] {
+        if j >= ny || k >= n[2] {
+            return &[];
         }
-    }
-    // The factors of row `(j, k)` of cells, the first being that of cell `lo`.
-    let cell_row = |fluid: &RowSpans, j: usize, k: usize| {
-        let (lo, hi) = fluid.row(None, j, k);
-        let s = start[j + ny * k];
-        (lo, s..s + (hi - lo))
+        let (plane, start) = &planes[k];
+        &plane[start[j] as usize..start[j + 1] as usize]
     };
-    let acts = |j: usize, k: usize| planes[k].1[j];
-    type Run<'a> = (usize, &'a [CellFactor]);
     // Only faces of Material cells have a factor below 1. Faces of rigid groups had their
     // friction as bodies (`granular`). The factors were found from the velocities before
     // friction, and a face reads only its own: each changes in place.
@@ -376,56 +320,57 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
         g.material
             .for_each_row(&mut vel, Some(a), dims, g.active_faces(a), |_, f, us| {
                 let [i0, j, k] = f;
-                // Faces between cells whose factors are all 1 keep their velocity.
-                let beside = match a {
-                    0 => acts(j, k),
-                    1 => (j > 0 && acts(j - 1, k)) || (j < n[1] && acts(j, k)),
-                    _ => (k > 0 && acts(j, k - 1)) || (k < n[2] && acts(j, k)),
-                };
-                if !beside {
-                    return;
-                }
-                let run = |j: usize, k: usize| -> Run {
-                    let (lo, r) = cell_row(&g.material, j, k);
-                    (lo, &planes[k].0[r])
-                };
-                // The cell rows below and above the faces (`None` beyond the grid); on
-                // lattice 0 both are row `(j, k)`, the one below one cell back in x.
-                let (below, above) = match a {
-                    0 => (Some(run(j, k)), Some(run(j, k))),
+                // The acting cells below and above the faces, each with the face it
+                // touches; on lattice 0 both are row `(j, k)`, a cell being above face `i`
+                // and below face `i + 1`.
+                let (below, above, shift) = match a {
+                    0 => (acting(j, k), acting(j, k), 1),
                     1 => (
-                        (j > 0).then(|| run(j - 1, k)),
-                        (j < n[1]).then(|| run(j, k)),
+                        j.checked_sub(1).map_or(&[][..], |j| acting(j, k)),
+                        acting(j, k),
+                        0,
                     ),
                     _ => (
-                        (k > 0).then(|| run(j, k - 1)),
-                        (k < n[2]).then(|| run(j, k)),
+                        k.checked_sub(1).map_or(&[][..], |k| acting(j, k)),
+                        acting(j, k),
+                        0,
                     ),
                 };
-                let shift = usize::from(a == 0);
+                if below.is_empty() && above.is_empty() {
+                    return;
+                }
                 let row = FaceRow::new(g, a, j, k);
-                for (q, u) in us.iter_mut().enumerate() {
-                    let i = i0 + q;
+                let (mut b, mut t) = (below.iter().peekable(), above.iter().peekable());
+                loop {
+                    // The next face either list touches, in order of `i`.
+                    let face = match (b.peek(), t.peek()) {
+                        (Some(x), Some(y)) => (x.i + shift).min(y.i),
+                        (Some(x), None) => x.i + shift,
+                        (None, Some(y)) => y.i,
+                        (None, None) => break,
+                    };
                     // The smaller factor of the two cells the face separates (the one
-                    // below on a tie), with that cell's solid; cells outside the runs
-                    // have 1.
+                    // below on a tie), with that cell's solid.
                     let mut best = (1.0f32, 0.0f32);
-                    let mut consider = |run: Option<Run>, c: Option<usize>| {
-                        let Some(((lo, run), c)) = run.zip(c) else {
-                            return;
-                        };
-                        if let Some((fac, us)) = c.checked_sub(lo).and_then(|q| run.get(q)) {
-                            if fac[a] < best.0 {
-                                best = (fac[a], us[a]);
-                            }
+                    let mut consider = |cell: &Acting| {
+                        if cell.fac[a] < best.0 {
+                            best = (cell.fac[a], cell.us[a]);
                         }
                     };
-                    consider(below, i.checked_sub(shift));
-                    consider(above, Some(i));
-                    let (s, us) = best;
-                    // The group lookup only where friction acts.
-                    if s < 1.0 && row.group(g, group, i) == NO_GROUP {
-                        *u = us + (*u - us) * s;
+                    if let Some(cell) = b.next_if(|x| x.i + shift == face) {
+                        consider(cell);
+                    }
+                    if let Some(cell) = t.next_if(|y| y.i == face) {
+                        consider(cell);
+                    }
+                    let (s, solid) = best;
+                    // Faces outside these runs are not the pass's; the group lookup only
+                    // where friction acts.
+                    let Some(u) = face.checked_sub(i0).and_then(|q| us.get_mut(q)) else {
+                        continue;
+                    };
+                    if s < 1.0 && row.group(g, group, face) == NO_GROUP {
+                        *u = solid + (*u - solid) * s;
                     }
                 }
             });
@@ -433,9 +378,64 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
     }
 }
 
-/// A cell's factor on each velocity component in Eq. 18, and the velocity of the solid it
-/// slides on.
-type CellFactor = ([f32; 3], Vec3);
+/// Per Material cell: the factor on each tangential component, and the velocity of the
+/// solid it slides on (friction acts on the velocity relative to the solid); 1 and 0 for
+/// every other cell.
+fn cell_factor(g: &MacGrid, ijk: [usize; 3], density: f32, dt: f32) -> ([f32; 3], Vec3) {
+    let cell_mass = density * g.dx.powi(3);
+    let mut fac = [1.0f32; 3];
+    let mut solid_v = Vec3::ZERO;
+    let c = g.cell(ijk[0], ijk[1], ijk[2]);
+    if g.label[c] != Label::Fluid {
+        return (fac, solid_v);
+    }
+    for a in 0..3 {
+        for forward in [false, true] {
+            if g.label_beyond(ijk, a, forward) != Label::Solid {
+                continue;
+            }
+            let mu = solid_friction(g, ijk, a, forward);
+            if mu <= 0.0 {
+                continue;
+            }
+            // Wall face between the cell and the solid; its normal points into the solid.
+            let mut f = ijk;
+            if forward {
+                f[a] += 1;
+            }
+            let fidx = g.vel[a].idx(f[0], f[1], f[2]);
+            let into = if forward { 1.0 } else { -1.0 };
+            let us = g.solid_velocity_beyond(ijk, a, forward);
+            solid_v = us;
+            let approach = ((g.vel_old[a].data[fidx] - us[a]) * into).max(0.0);
+            let share = (g.mass[a].data[fidx] / cell_mass).min(1.0);
+            let dun = dt * g.pressure[c].max(0.0) / (density * g.dx) + share * approach;
+            let (t1, t2) = ((a + 1) % 3, (a + 2) % 3);
+            let ut = Vec3::new(
+                cell_centre(g, t1, ijk) - us[t1],
+                cell_centre(g, t2, ijk) - us[t2],
+                0.0,
+            )
+            .length();
+            let s = if ut > 0.0 {
+                (1.0 - mu * dun / ut).max(0.0)
+            } else {
+                0.0
+            };
+            fac[t1] *= s;
+            fac[t2] *= s;
+        }
+    }
+    (fac, solid_v)
+}
+
+/// A Material cell whose factor in Eq. 18 is below 1 on some component: its `i`, the
+/// factor on each velocity component, and the velocity of the solid it slides on.
+struct Acting {
+    i: usize,
+    fac: [f32; 3],
+    us: Vec3,
+}
 
 /// Friction coefficient of the solid beyond cell `c` along `axis`.
 fn solid_friction(g: &MacGrid, c: [usize; 3], axis: usize, forward: bool) -> f32 {
@@ -546,7 +546,138 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grid::Region;
     use crate::params::Domain;
+
+    /// Eq. 18 through the acting cells' lists is Eq. 18 face by face: each face of the
+    /// Material runs within the active faces takes the smaller factor of the two cells it
+    /// separates (the one below on a tie) unless it belongs to a rigid group. Random solids
+    /// (inside runs and beside them, some moving), walls and open sides, an active box short
+    /// of the grid, random groups, velocities and pressures; to the bit.
+    #[test]
+    fn friction_by_acting_cells_is_friction_face_by_face() {
+        use crate::granular::face_group;
+        use crate::sampling::Rng;
+        let n = [11, 7, 6];
+        let mut total_ties = 0;
+        for seed in 0..6u64 {
+            let mut rng = Rng::new(seed);
+            let domain = Domain {
+                resolution: n,
+                cell_size: 0.1,
+                open: [0, 1, 2, 3, 4, 5].map(|s| (seed + s) % 4 == 0),
+            };
+            let mut g = MacGrid::new(&domain, &[], 0.5);
+            for c in 0..g.cell_count() {
+                if rng.next_f32() < 0.08 {
+                    g.solid[c] = true;
+                    g.solid_friction[c] = [0.0, 0.3, 0.6][(rng.next_u64() % 3) as usize];
+                    // Moving solids: a tie between two cells takes the one below's.
+                    g.solid_velocity[c] = Vec3::new(rng.next_f32(), rng.next_f32(), 0.5) * 0.05;
+                }
+            }
+            let mut cell_start = vec![0u32; g.cell_count() + 1];
+            for c in 0..g.cell_count() {
+                let full = !g.solid[c] && rng.next_f32() < 0.7;
+                cell_start[c + 1] = cell_start[c] + u32::from(full);
+            }
+            if seed % 2 == 1 {
+                g.active = Region {
+                    lo: [1, 0, 1],
+                    hi: [n[0], n[1] - 1, n[2]],
+                };
+            }
+            crate::grid::label_cells(&mut g, &cell_start);
+            for a in 0..3 {
+                // Slow against what the walls take: many factors are 0.
+                for u in g.vel[a].data.iter_mut() {
+                    *u = (rng.next_f32() * 2.0 - 1.0) * 0.1;
+                }
+                for u in g.vel_old[a].data.iter_mut() {
+                    *u = rng.next_f32() * 2.0 - 1.0;
+                }
+                for m in g.mass[a].data.iter_mut() {
+                    *m = rng.next_f32() * 2.0;
+                }
+            }
+            for p in g.pressure.iter_mut() {
+                *p = rng.next_f32() * 2000.0 - 200.0;
+            }
+            let groups: Vec<u32> = (0..g.cell_count())
+                .map(|_| {
+                    if rng.next_f32() < 0.2 {
+                        (rng.next_u64() % 3) as u32
+                    } else {
+                        NO_GROUP
+                    }
+                })
+                .collect();
+            let (density, dt) = (1600.0, 0.01);
+            let mut expect = g.clone();
+            let (mut acted, mut ties) = (0, 0);
+            for a in 0..3 {
+                let dims = g.vel[a].dims;
+                let r = g.active_faces(a);
+                for k in r.lo[2]..r.hi[2] {
+                    for j in r.lo[1]..r.hi[1] {
+                        let (lo, hi) = g.material.row(Some(a), j, k);
+                        for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
+                            let f = [i, j, k];
+                            let mut best = (1.0f32, 0.0f32);
+                            let mut below = f;
+                            let sides = [
+                                (f[a] > 0).then(|| {
+                                    below[a] -= 1;
+                                    below
+                                }),
+                                (f[a] < n[a]).then_some(f),
+                            ];
+                            // Cells outside the Material runs have 1.
+                            let in_runs = |c: &[usize; 3]| {
+                                let (lo, hi) = g.material.row(None, c[1], c[2]);
+                                (lo..hi).contains(&c[0])
+                            };
+                            for c in sides.into_iter().flatten().filter(in_runs) {
+                                let (fac, us) = cell_factor(&g, c, density, dt);
+                                if fac[a] < best.0 {
+                                    best = (fac[a], us[a]);
+                                } else if fac[a] == best.0 && fac[a] < 1.0 && us[a] != best.1 {
+                                    ties += 1;
+                                }
+                            }
+                            let (s, us) = best;
+                            if s < 1.0 && face_group(&g, &groups, a, f) == NO_GROUP {
+                                let idx = i + dims[0] * (j + dims[1] * k);
+                                let u = &mut expect.vel[a].data[idx];
+                                *u = us + (*u - us) * s;
+                                acted += 1;
+                            }
+                        }
+                    }
+                }
+            }
+            assert!(
+                acted > 20,
+                "seed {seed}: friction acted on {acted} faces only"
+            );
+            total_ties += ties;
+            apply_friction(&mut g, &groups, density, dt);
+            for a in 0..3 {
+                let (got, want) = (&g.vel[a].data, &expect.vel[a].data);
+                for (q, (x, y)) in got.iter().zip(want).enumerate() {
+                    assert_eq!(
+                        x.to_bits(),
+                        y.to_bits(),
+                        "seed {seed}, lattice {a}, face {q}"
+                    );
+                }
+            }
+        }
+        assert!(
+            total_ties > 0,
+            "no face between two equal factors and different solids"
+        );
+    }
 
     /// Eq. 18 acts on a Material cell whose solid lies inside its row's run of Material
     /// cells (a collider inside a heap), not only at the run's ends or in the rows beside
