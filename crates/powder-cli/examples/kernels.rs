@@ -253,18 +253,23 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
                 );
                 p
             },
-            |p| transfer::sort_by_cell_with(p, &grid, &mut cell_start, &mut sort),
+            // The step's: `C` stays for the transfer to read through the order.
+            |p| transfer::sort_by_cell_but_c(p, &grid, &mut cell_start, &mut sort),
         );
         report("sort", t);
     }
-    transfer::sort_by_cell_with(&mut particles, &grid, &mut cell_start, &mut sort);
+    transfer::sort_by_cell_but_c(&mut particles, &grid, &mut cell_start, &mut sort);
     let kind = sim.params.solver.transfer;
     let mut p2g = P2gScratch::new(&grid);
-    transfer::particles_to_grid(&particles, &mut grid, &cell_start, kind, &mut p2g);
+    let c = sort.affine(&particles.c);
+    transfer::particles_to_grid_with(&particles, &c, &mut grid, &cell_start, kind, &mut p2g);
     if want("p2g") {
         let t = best(
             || (),
-            |_| transfer::particles_to_grid(&particles, &mut grid, &cell_start, kind, &mut p2g),
+            |_| {
+                let g = &mut grid;
+                transfer::particles_to_grid_with(&particles, &c, g, &cell_start, kind, &mut p2g)
+            },
         );
         report("p2g", t);
     }

@@ -18,7 +18,9 @@ pub struct Particles {
     /// Velocity, m/s.
     pub v: Vec<Vec3>,
     /// APIC affine matrix: row `a` is the paper's `c_pa` (Eq. 4, 6), 1/s. Stored so that
-    /// `c.row(a).dot(x_face - x_p)` is the affine part of component `a`.
+    /// `c.row(a).dot(x_face - x_p)` is the affine part of component `a`. Within a substep,
+    /// from its sort to its transfer back to the particles (Alg. 1 lines 3-9), in the order
+    /// before the sort (see `transfer::sort_by_cell_but_c`).
     pub c: Vec<Mat3>,
     /// Mass, kg.
     pub m: Vec<f32>,
@@ -71,7 +73,8 @@ impl Particles {
 
     /// `retain_mask` in parallel, dropping the particles marked in `remove`: the kept ones
     /// are gathered through `order` into `spare`'s buffers, which are swapped in (a serial
-    /// `retain` moves the whole store, about 100 MB in the Explosion).
+    /// `retain` moves the whole store, about 100 MB in the Explosion). `c` is compacted in
+    /// place, so that no spare holds a copy of it (36 B a particle).
     pub fn remove_marked(&mut self, remove: &[bool], order: &mut Vec<u32>, spare: &mut Particles) {
         use rayon::prelude::*;
         order.clear();
@@ -80,23 +83,28 @@ impl Particles {
                 .into_par_iter()
                 .filter(|&p| !remove[p as usize]),
         );
-        self.permute_into(order, spare);
+        self.permute_but_c(order.len(), |p| order[p] as usize, spare);
+        let mut keep = remove.iter().map(|r| !r);
+        self.c.retain(|_| keep.next().unwrap_or(true));
     }
 
-    /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one,
-    /// gathering into `spare`'s buffers and swapping them in, so that no allocation is made
-    /// once `spare` has grown to the store's size. (Permuting in place by cycles saves that
-    /// second copy, 69 B a particle, but its scattered moves made the sort 1.4x slower at
-    /// 240k particles and 5x at 1.45M.)
+    /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one.
     pub fn permute_into(&mut self, order: &[u32], spare: &mut Particles) {
-        self.permute_by(order.len(), |p| order[p] as usize, spare);
+        self.permute_but_c(order.len(), |p| order[p] as usize, spare);
+        self.c = order.iter().map(|&p| self.c[p as usize]).collect();
     }
 
-    /// `permute_into` with the order given as `len` entries of `index`. One pass gathers all
-    /// six attributes, a chunk of particles at a time (six passes read `index` six times and
-    /// forked six times). `spare` keeps its length from the last call, so that resizing it
-    /// writes only the particles added since.
-    pub fn permute_by(
+    /// Reorders every attribute but `c` so that particle `p` becomes the `index(p)`-th old
+    /// one, `len` of them, gathering into `spare`'s buffers and swapping them in, so that no
+    /// allocation is made once `spare` has grown to the store's size. (Permuting in place by
+    /// cycles saves that second copy, 33 B a particle, but its scattered moves made the sort
+    /// 1.4x slower at 240k particles and 5x at 1.45M.) `c` stays as it was: the step's sort
+    /// leaves it for the transfer to read through the order (`transfer::sort_by_cell_but_c`).
+    ///
+    /// One pass gathers the five attributes, a chunk of particles at a time (five passes
+    /// read `index` five times and forked five times). `spare` keeps its length from the
+    /// last call, so that resizing it writes only the particles added since.
+    pub fn permute_but_c(
         &mut self,
         len: usize,
         index: impl Fn(usize) -> usize + Sync,
@@ -106,7 +114,6 @@ impl Particles {
         const CHUNK: usize = 4096;
         spare.x.resize(len, Vec3::ZERO);
         spare.v.resize(len, Vec3::ZERO);
-        spare.c.resize(len, Mat3::ZERO);
         spare.m.resize(len, 0.0);
         spare.kind.resize(len, Kind::Grain);
         spare.id.resize(len, 0);
@@ -115,24 +122,26 @@ impl Particles {
             .x
             .par_chunks_mut(CHUNK)
             .zip(spare.v.par_chunks_mut(CHUNK))
-            .zip(spare.c.par_chunks_mut(CHUNK))
             .zip(spare.m.par_chunks_mut(CHUNK))
             .zip(spare.kind.par_chunks_mut(CHUNK))
             .zip(spare.id.par_chunks_mut(CHUNK))
             .enumerate()
-            .for_each(|(chunk, (((((x, v), c), m), kind), id))| {
+            .for_each(|(chunk, ((((x, v), m), kind), id))| {
                 let first = chunk * CHUNK;
                 for q in 0..x.len() {
                     let p = index(first + q);
                     x[q] = src.x[p];
                     v[q] = src.v[p];
-                    c[q] = src.c[p];
                     m[q] = src.m[p];
                     kind[q] = src.kind[p];
                     id[q] = src.id[p];
                 }
             });
-        std::mem::swap(self, spare);
+        std::mem::swap(&mut self.x, &mut spare.x);
+        std::mem::swap(&mut self.v, &mut spare.v);
+        std::mem::swap(&mut self.m, &mut spare.m);
+        std::mem::swap(&mut self.kind, &mut spare.kind);
+        std::mem::swap(&mut self.id, &mut spare.id);
     }
 
     /// `self = src`, copied in parallel into the buffers `self` already has (the retry

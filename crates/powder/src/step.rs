@@ -149,13 +149,16 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
         }
         forces::apply_explosions(particles, &params.explosions, time, dt);
     });
-    // Line 3: particles to grid (Eq. 3-4), sorted by cell for a deterministic scatter.
+    // Line 3: particles to grid (Eq. 3-4), sorted by cell for a deterministic scatter. The
+    // sort leaves `C` in the order before it, where the transfer reads it; line 9 writes it
+    // in the new order.
     timed(&mut t.sort, || {
-        transfer::sort_by_cell_with(particles, grid, &mut scratch.cell_start, &mut scratch.sort)
+        transfer::sort_by_cell_but_c(particles, grid, &mut scratch.cell_start, &mut scratch.sort)
     });
     timed(&mut t.p2g, || {
-        transfer::particles_to_grid(
+        transfer::particles_to_grid_with(
             particles,
+            scratch.sort.affine(&particles.c),
             grid,
             &scratch.cell_start,
             params.solver.transfer,

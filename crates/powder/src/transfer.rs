@@ -36,8 +36,12 @@ pub struct SortScratch {
     cursors: Vec<Vec<u32>>,
     /// The sorted order, written by the chunks in parallel (each slot once).
     slots: Slots,
-    /// The permuted store is gathered here, then swapped in.
+    /// Whether the last sort moved any particle: `slots` holds its order only then.
+    moved: bool,
+    /// The permuted store is gathered here, then swapped in (all but `c`).
     spare: Particles,
+    /// `c` is gathered here by [`sort_by_cell_with`] only (the step's sort leaves it).
+    spare_c: Vec<Mat3>,
 }
 
 /// Atomic only so that the chunks can write their disjoint slots from safe code: every
@@ -58,18 +62,44 @@ const SORT_CHUNK: usize = 1 << 15;
 
 /// `sort_by_cell` with buffers that live across steps. When no particle changed its place
 /// in the order (a heap at rest), the store is left as it is.
-///
-/// A stable counting sort in parallel: each chunk of the store counts its keys over the
-/// range they span (a substep moves a particle one cell at most, so that range is its
-/// cells and a slab either side), and scatters its particles after those of the same key
-/// in earlier chunks. A stable sort has one result, so the chunking, which follows the
-/// thread count, cannot change it.
 pub fn sort_by_cell_with(
     particles: &mut Particles,
     grid: &MacGrid,
     cell_start: &mut Vec<u32>,
     s: &mut SortScratch,
 ) {
+    sort_by_cell_but_c(particles, grid, cell_start, s);
+    if s.moved {
+        let slots = &s.slots.0;
+        let c = &particles.c;
+        s.spare_c.clear();
+        s.spare_c.par_extend(
+            (0..c.len())
+                .into_par_iter()
+                .map(|p| c[slots[p].load(Relaxed) as usize]),
+        );
+        std::mem::swap(&mut particles.c, &mut s.spare_c);
+    }
+}
+
+/// [`sort_by_cell_with`] for every attribute but `c`, which stays in the order before the
+/// sort: the step's, where `c` is read once more, by the transfer to the grid (through
+/// [`SortScratch::affine`]), and then written by the transfer back (`grid_to_particles`)
+/// in the new order. Moving `c` (36 of a particle's 69 bytes) was half of the sort's
+/// traffic, and its spare copy 36 B a particle.
+///
+/// A stable counting sort in parallel: each chunk of the store counts its keys over the
+/// range they span (a substep moves a particle one cell at most, so that range is its
+/// cells and a slab either side), and scatters its particles after those of the same key
+/// in earlier chunks. A stable sort has one result, so the chunking, which follows the
+/// thread count, cannot change it.
+pub fn sort_by_cell_but_c(
+    particles: &mut Particles,
+    grid: &MacGrid,
+    cell_start: &mut Vec<u32>,
+    s: &mut SortScratch,
+) {
+    s.moved = false;
     let cells = grid.cell_count();
     let n = particles.len();
     s.keys.clear();
@@ -165,7 +195,8 @@ pub fn sort_by_cell_with(
                 *at += 1;
             }
         });
-    particles.permute_by(n, |i| slots[i].load(Relaxed) as usize, &mut s.spare);
+    particles.permute_but_c(n, |i| slots[i].load(Relaxed) as usize, &mut s.spare);
+    s.moved = true;
 }
 
 /// Gives back most of an empty `v`'s buffer when it holds far more than `len`: one
@@ -193,6 +224,19 @@ impl SortScratch {
     /// `Particles::remove_marked` with the sort's buffers.
     pub fn remove_marked(&mut self, particles: &mut Particles, remove: &[bool]) {
         particles.remove_marked(remove, &mut self.order, &mut self.spare);
+    }
+
+    /// `C` of the sorted particle `p`, from `c` in the order before the last
+    /// [`sort_by_cell_but_c`].
+    pub fn affine<'a>(&'a self, c: &'a [Mat3]) -> impl Fn(usize) -> Mat3 + Sync + 'a {
+        let (moved, slots) = (self.moved, &self.slots.0[..]);
+        move |p| {
+            if moved {
+                c[slots[p].load(Relaxed) as usize]
+            } else {
+                c[p]
+            }
+        }
     }
 }
 
@@ -260,6 +304,20 @@ impl P2gScratch {
 /// grid's active region around the particles; only its faces are written.
 pub fn particles_to_grid(
     particles: &Particles,
+    grid: &mut MacGrid,
+    cell_start: &[u32],
+    transfer: TransferKind,
+    scratch: &mut P2gScratch,
+) {
+    let c = |p: usize| particles.c[p];
+    particles_to_grid_with(particles, c, grid, cell_start, transfer, scratch);
+}
+
+/// [`particles_to_grid`] with particle `p`'s `C` from `affine_of(p)` (the step's, from the
+/// order before its sort: see [`sort_by_cell_but_c`]).
+pub fn particles_to_grid_with(
+    particles: &Particles,
+    affine_of: impl Fn(usize) -> Mat3 + Sync,
     grid: &mut MacGrid,
     cell_start: &[u32],
     transfer: TransferKind,
@@ -340,7 +398,7 @@ pub fn particles_to_grid(
             for p in range {
                 let x = particles.x[p];
                 let m = particles.m[p];
-                let c = if affine { particles.c[p] } else { Mat3::ZERO };
+                let c = if affine { affine_of(p) } else { Mat3::ZERO };
                 let st = kernel.stencil(x);
                 let (w0, w1, w2) = (st.lanes(0), st.lanes(1), st.lanes(2));
                 // Row `a` of `C` is lattice `a`'s: column `d` holds component `d` of all three.
@@ -653,6 +711,9 @@ mod tests {
             let x = Vec3::new(unit(), unit(), unit()) * size;
             p.push(x, Vec3::ZERO, 2.0, Kind::Dust, 200_000 + i);
         }
+        for (i, c) in p.c.iter_mut().enumerate() {
+            *c = Mat3::from_diagonal(Vec3::new(i as f32, -(i as f32), 0.5));
+        }
         let keys: Vec<usize> = p.x.iter().map(|&x| grid.cell_of(x)).collect();
         let mut order: Vec<u32> = (0..p.len() as u32).collect();
         order.sort_by_key(|&i| keys[i as usize]);
@@ -677,6 +738,81 @@ mod tests {
             });
             assert_eq!(start, want_start, "{threads} threads");
             assert!(got == want, "{threads} threads: not the stable order");
+            // The step's sort: the same but for `c`, which is read through the order.
+            let (mut got, mut s) = (p.clone(), SortScratch::default());
+            pool.install(|| sort_by_cell_but_c(&mut got, &grid, &mut start, &mut s));
+            assert_eq!(got.c, p.c, "{threads} threads: c moved");
+            let affine = s.affine(&got.c);
+            got.c = (0..got.len()).map(affine).collect();
+            assert!(got == want, "{threads} threads: not the stable order");
+            // Sorted already: nothing moves, and `c` is read in place.
+            let sorted_c = got.c.clone();
+            sort_by_cell_but_c(&mut got, &grid, &mut start, &mut s);
+            let affine = s.affine(&got.c);
+            assert!((0..got.len()).all(|q| affine(q) == sorted_c[q]));
         }
+    }
+
+    /// The step's transfers (the sort leaving `C`, the transfer reading it through the
+    /// order, `grid_to_particles` writing it back) give the grid and the particles that the
+    /// sort of every attribute gives, to the bit, under APIC.
+    #[test]
+    fn the_transfer_reads_c_through_the_sort() {
+        let domain = Domain {
+            resolution: [12, 10, 14],
+            cell_size: 0.1,
+            open: [false; 6],
+        };
+        let base = MacGrid::new(&domain, &[], 0.5);
+        let mut rng = crate::sampling::Rng::new(9);
+        let mut p = Particles::default();
+        let size = base.size();
+        for i in 0..30_000u32 {
+            let x = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * size;
+            let v = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5;
+            p.push(x, v, 1.0 + rng.next_f32(), Kind::Grain, i);
+        }
+        for c in p.c.iter_mut() {
+            let mut r = || Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5;
+            *c = Mat3::from_cols(r(), r(), r()) * 10.0;
+        }
+        let solver = crate::params::Params::default().solver;
+        assert_eq!(solver.transfer, TransferKind::Apic);
+        let run = |step: bool| {
+            let (mut p, mut grid) = (p.clone(), base.clone());
+            let (mut start, mut sort) = (Vec::new(), SortScratch::default());
+            let mut scratch = P2gScratch::new(&grid);
+            if step {
+                sort_by_cell_but_c(&mut p, &grid, &mut start, &mut sort);
+                let affine = sort.affine(&p.c);
+                particles_to_grid_with(
+                    &p,
+                    affine,
+                    &mut grid,
+                    &start,
+                    solver.transfer,
+                    &mut scratch,
+                );
+            } else {
+                sort_by_cell_with(&mut p, &grid, &mut start, &mut sort);
+                particles_to_grid(&p, &mut grid, &start, solver.transfer, &mut scratch);
+            }
+            grid_to_particles(&mut p, &grid, &solver);
+            (p, grid)
+        };
+        let ((p1, g1), (p2, g2)) = (run(false), run(true));
+        let bits = |v: &[f32]| v.iter().map(|u| u.to_bits()).collect::<Vec<_>>();
+        for a in 0..3 {
+            assert_eq!(bits(&g1.vel[a].data), bits(&g2.vel[a].data), "lattice {a}");
+            assert_eq!(
+                bits(&g1.mass[a].data),
+                bits(&g2.mass[a].data),
+                "lattice {a}"
+            );
+        }
+        assert!(p1 == p2, "the particles after the transfers differ");
+        // The test means something only if the sort moved particles and `C` mattered.
+        assert!(p1.id != p.id);
+        assert!(g1.vel[0].data.iter().any(|&u| u != 0.0));
     }
 }

@@ -132,3 +132,49 @@ fn transfers_keep_mass_and_linear_momentum() {
         );
     }
 }
+
+/// The step sorts the particles but leaves `C` where it was until the transfer to the
+/// grid has read it through the sort's order (`sort_by_cell_but_c`): a store in reverse
+/// order, at rest but spinning at a rate of its own on each particle, gives after a frame
+/// what the same store sorted by cell beforehand gives, to the bit.
+#[test]
+fn the_step_keeps_each_particles_c_through_its_sort() {
+    let mut p = params([16, 16, 16], 0.01);
+    p.gravity = Vec3::ZERO;
+    let ball = Shape::Sphere {
+        center: Vec3::splat(0.08),
+        radius: 0.05,
+    };
+    let mut parts = grains(&p, ball, Vec3::ZERO, Vec3::ZERO, 4);
+    // A spin (the velocity gradient of a rigid rotation) of a rate of its own on each.
+    let w = Mat3::from_cols(
+        Vec3::new(0.0, -3.0, -2.0),
+        Vec3::new(3.0, 0.0, 1.0),
+        Vec3::new(2.0, -1.0, 0.0),
+    );
+    let mut rng = powder::Rng::new(2);
+    for c in parts.c.iter_mut() {
+        *c = w * (0.5 + rng.next_f32());
+    }
+    parts.x.reverse();
+    parts.v.reverse();
+    parts.c.reverse();
+    parts.m.reverse();
+    parts.kind.reverse();
+    parts.id.reverse();
+    let grid = MacGrid::new(&p.domain, &[], 0.0);
+    let mut sorted = parts.clone();
+    sort_by_cell(&mut sorted, &grid, &mut Vec::new());
+    let (mut a, mut b) = (sim(p.clone(), vec![], parts), sim(p, vec![], sorted));
+    assert!(a.particles.id != b.particles.id, "the orders should differ");
+    a.step_frame();
+    b.step_frame();
+    assert!(
+        max_speed(&a.particles) > 0.01,
+        "C should set the ball moving"
+    );
+    assert!(
+        a.particles == b.particles,
+        "the frame depends on the store's order"
+    );
+}
