@@ -199,6 +199,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         "g2p",
         "sort",
         "p2g",
+        "p2g-moved",
         "pressure",
         "pressure-warm",
         "granular",
@@ -272,6 +273,30 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
             },
         );
         report("p2g", t);
+    }
+    if want("p2g-moved") {
+        // After a sort that moved the particles (as advected from this substep's order),
+        // `C` read through its order, as the step does.
+        let time = sim.time as f32;
+        let mut moved = sim.particles.clone();
+        powder::boundary::advect_particles(&mut moved, &sim.grid, &sim.colliders, time + dt, dt);
+        let (mut start, mut sort) = (Vec::new(), SortScratch::default());
+        transfer::sort_by_cell_but_c(&mut moved, &grid, &mut start, &mut sort);
+        let c = sort.affine(&moved.c);
+        let mut g = grid.clone();
+        let t = best(
+            || (),
+            |_| transfer::particles_to_grid_with(&moved, &c, &mut g, &start, kind, &mut p2g),
+        );
+        report("p2g-moved", t);
+        // The same with `C` moved by the sort, read in order.
+        let mut sorted = moved.clone();
+        sorted.c = (0..moved.len()).map(&c).collect();
+        let t = best(
+            || (),
+            |_| transfer::particles_to_grid(&sorted, &mut g, &start, kind, &mut p2g),
+        );
+        report("p2g-in-order", t);
     }
     powder::grid::label_cells(&mut grid, &cell_start);
     powder::boundary::enforce_solid_faces(&mut grid);
