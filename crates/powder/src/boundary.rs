@@ -475,60 +475,101 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
     wide.dilate_from(&grid.near);
     for a in 0..3 {
         let g = &*grid;
-        let near = &g.near;
+        let (n, near, label) = (g.n, &g.near, &g.label);
         let dims = g.vel[a].dims;
         let faces = g.active_faces(a);
+        let cs = cell_stride(n, a);
         // A face is valid when it has a Material or a Solid side. Outside the active
         // faces nothing moves: those count as not valid. Needed on the faces of `near`
-        // and their neighbours, which `wide` covers.
+        // and their neighbours, which `wide` covers. Between two cells by slices of the
+        // labels (which vectorise), the faces on the grid's sides one by one.
         let mut valid = vec![false; g.vel[a].data.len()];
-        wide.for_each_row(&mut valid, Some(a), dims, faces, |_, [i0, j, k], run| {
-            let row = FaceRow::new(g, a, j, k);
-            for (q, v) in run.iter_mut().enumerate() {
-                let (lo, hi) = row.sides(&g.label, i0 + q);
-                *v = lo != Label::Air || hi != Label::Air;
+        wide.for_each_row(&mut valid, Some(a), dims, faces, |_, f0, run| {
+            let (q0, q1) = inner_faces(n, a, f0[a], run.len());
+            if q0 < q1 {
+                let (m, h) = (q1 - q0, cell_index(n, f0) + q0);
+                let (ll, lh) = (&label[h - cs..][..m], &label[h..][..m]);
+                for (t, v) in run[q0..q1].iter_mut().enumerate() {
+                    *v = (ll[t] != Label::Air) | (lh[t] != Label::Air);
+                }
+            }
+            let row = FaceRow::new(g, a, f0[1], f0[2]);
+            for q in (0..q0).chain(q1.max(q0)..run.len()) {
+                let (lo, hi) = row.sides(label, f0[0] + q);
+                run[q] = lo != Label::Air || hi != Label::Air;
             }
         });
-        let valid = &valid;
-        let src = &g.vel[a];
-        let strides = [1, dims[0], dims[0] * dims[1]];
+        let valid = &valid[..];
+        let src = &g.vel[a].data[..];
+        let slab = dims[0] * dims[1];
         // A face that changes is not valid and reads only valid ones: found (slab by slab),
-        // then made.
+        // then made. Row by row, each neighbour row added to every face's sum at once
+        // (which vectorises; an invalid neighbour adds +0.0, which leaves the sum as it
+        // is: it starts at +0.0 and so is never -0.0), in the order x, y, z, the one below
+        // first.
         let changes: Vec<Vec<(usize, f32)>> = faces
             .slabs()
             .into_par_iter()
             .map(|k| {
-                let mut out = Vec::new();
+                let (mut out, mut sums, mut counts) = (Vec::new(), Vec::new(), Vec::new());
                 for j in faces.lo[1]..faces.hi[1] {
                     let (lo, hi) = near.row(Some(a), j, k);
-                    let row = src.idx(0, j, k);
-                    for i in lo.max(faces.lo[0])..hi.min(faces.hi[0]) {
-                        let idx = row + i;
-                        if valid[idx] {
-                            continue;
+                    let (lo, hi) = (lo.max(faces.lo[0]), hi.min(faces.hi[0]));
+                    if lo >= hi {
+                        continue;
+                    }
+                    // From the row's first face that is not valid to its last (inside a
+                    // heap, none).
+                    let row = &valid[g.vel[a].idx(lo, j, k)..][..hi - lo];
+                    let Some(q0) = row.iter().position(|&v| !v) else {
+                        continue;
+                    };
+                    let q1 = row.iter().rposition(|&v| !v).map_or(q0, |q| q + 1);
+                    let (lo, hi) = (lo + q0, lo + q1);
+                    let (first, m) = (g.vel[a].idx(lo, j, k), hi - lo);
+                    sums.clear();
+                    sums.resize(m, 0.0f32);
+                    counts.clear();
+                    counts.resize(m, 0u8);
+                    // Adds to the faces `q` of `range` their neighbours, that of the first
+                    // at `at0` and the next ones after it.
+                    let mut add = |at0: usize, range: std::ops::Range<usize>| {
+                        let at = at0..at0 + range.len();
+                        let (s, c) = (&mut sums[range.clone()], &mut counts[range]);
+                        let (ok, u) = (&valid[at.clone()], &src[at]);
+                        for (((s, c), &ok), &u) in s.iter_mut().zip(c).zip(ok).zip(u) {
+                            *s += if ok { u } else { 0.0 };
+                            *c += u8::from(ok);
                         }
-                        let f = [i, j, k];
-                        let mut sum = 0.0;
-                        let mut count = 0;
-                        for d in 0..3 {
-                            if f[d] > 0 && valid[idx - strides[d]] {
-                                sum += src.data[idx - strides[d]];
-                                count += 1;
-                            }
-                            if f[d] + 1 < dims[d] && valid[idx + strides[d]] {
-                                sum += src.data[idx + strides[d]];
-                                count += 1;
-                            }
-                        }
-                        if count > 0 {
-                            out.push((idx, sum / count as f32));
+                    };
+                    // Along x, none below face 0 (face 1's is at `first`) nor above the last.
+                    if lo > 0 {
+                        add(first - 1, 0..m);
+                    } else {
+                        add(first, 1..m);
+                    }
+                    add(first + 1, 0..m - usize::from(hi == dims[0]));
+                    if j > 0 {
+                        add(first - dims[0], 0..m);
+                    }
+                    if j + 1 < dims[1] {
+                        add(first + dims[0], 0..m);
+                    }
+                    if k > 0 {
+                        add(first - slab, 0..m);
+                    }
+                    if k + 1 < dims[2] {
+                        add(first + slab, 0..m);
+                    }
+                    for q in 0..m {
+                        if !valid[first + q] && counts[q] > 0 {
+                            out.push((first + q, sums[q] / counts[q] as f32));
                         }
                     }
                 }
                 out
             })
             .collect();
-        let slab = strides[2];
         let slabs = faces.slabs();
         grid.vel[a].data[slabs.start * slab..slabs.end * slab]
             .par_chunks_mut(slab)
@@ -677,6 +718,102 @@ mod tests {
             total_ties > 0,
             "no face between two equal factors and different solids"
         );
+    }
+
+    /// The extrapolation face by face: a face of the rows of `near` (within the active
+    /// faces) with neither a Material nor a Solid side takes the mean of the faces beside
+    /// it on its lattice that have one (and lie within the active faces), in the order x,
+    /// y, z, the one below first. Random labels, velocities with signed zeros, walls and
+    /// open sides, an active box short of the grid; to the bit.
+    #[test]
+    fn extrapolation_by_rows_is_extrapolation_face_by_face() {
+        use crate::sampling::Rng;
+        let n = [13, 8, 7];
+        let mut changed = 0;
+        for seed in 0..6u64 {
+            let mut rng = Rng::new(seed);
+            let domain = Domain {
+                resolution: n,
+                cell_size: 0.1,
+                open: [0, 1, 2, 3, 4, 5].map(|s| (seed + s) % 3 == 0),
+            };
+            let mut g = MacGrid::new(&domain, &[], 0.5);
+            for c in 0..g.cell_count() {
+                g.solid[c] = rng.next_f32() < 0.05;
+            }
+            let mut cell_start = vec![0u32; g.cell_count() + 1];
+            for c in 0..g.cell_count() {
+                let full = !g.solid[c] && rng.next_f32() < 0.3;
+                cell_start[c + 1] = cell_start[c] + u32::from(full);
+            }
+            if seed % 2 == 1 {
+                g.active = Region {
+                    lo: [2, 1, 0],
+                    hi: [n[0] - 1, n[1], n[2] - 1],
+                };
+            }
+            crate::grid::label_cells(&mut g, &cell_start);
+            for a in 0..3 {
+                for u in g.vel[a].data.iter_mut() {
+                    let r = rng.next_f32();
+                    *u = if r < 0.1 { -0.0 } else { r * 2.0 - 1.0 };
+                }
+            }
+            let mut expect = g.clone();
+            for a in 0..3 {
+                let (dims, r) = (g.vel[a].dims, g.active_faces(a));
+                let inside = |f: [usize; 3]| (0..3).all(|d| f[d] >= r.lo[d] && f[d] < r.hi[d]);
+                let valid = |f: [usize; 3]| {
+                    let (lo, hi) = g.face_sides(a, f);
+                    inside(f) && (lo != Label::Air || hi != Label::Air)
+                };
+                for k in 0..dims[2] {
+                    for j in 0..dims[1] {
+                        let (lo, hi) = g.near.row(Some(a), j, k);
+                        for i in lo..hi {
+                            let f = [i, j, k];
+                            if !inside(f) || valid(f) {
+                                continue;
+                            }
+                            let (mut sum, mut count) = (0.0f32, 0);
+                            for d in 0..3 {
+                                for up in [false, true] {
+                                    let mut h = f;
+                                    if up && f[d] + 1 < dims[d] {
+                                        h[d] += 1;
+                                    } else if !up && f[d] > 0 {
+                                        h[d] -= 1;
+                                    } else {
+                                        continue;
+                                    }
+                                    if valid(h) {
+                                        sum += g.vel[a].at(h[0], h[1], h[2]);
+                                        count += 1;
+                                    }
+                                }
+                            }
+                            if count > 0 {
+                                let idx = g.vel[a].idx(i, j, k);
+                                expect.vel[a].data[idx] = sum / count as f32;
+                                changed += 1;
+                            }
+                        }
+                    }
+                }
+            }
+            extrapolate_velocity(&mut g);
+            for a in 0..3 {
+                let (got, want) = (&g.vel[a].data, &expect.vel[a].data);
+                for (q, (x, y)) in got.iter().zip(want).enumerate() {
+                    assert_eq!(
+                        x.to_bits(),
+                        y.to_bits(),
+                        "seed {seed}, lattice {a}, face {q}"
+                    );
+                }
+            }
+        }
+        assert!(changed > 500, "only {changed} faces extrapolated");
     }
 
     /// Eq. 18 acts on a Material cell whose solid lies inside its row's run of Material
