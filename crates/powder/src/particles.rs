@@ -88,7 +88,9 @@ impl Particles {
         self.c.retain(|_| keep.next().unwrap_or(true));
     }
 
-    /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one.
+    /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one: the
+    /// five of [`permute_but_c`](Self::permute_but_c) through `spare`, `c` into a new buffer
+    /// (the step's sort and removals do not move `c` this way).
     pub fn permute_into(&mut self, order: &[u32], spare: &mut Particles) {
         self.permute_but_c(order.len(), |p| order[p] as usize, spare);
         self.c = order.iter().map(|&p| self.c[p as usize]).collect();

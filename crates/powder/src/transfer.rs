@@ -79,6 +79,8 @@ pub fn sort_by_cell_with(
                 .map(|p| c[slots[p].load(Relaxed) as usize]),
         );
         std::mem::swap(&mut particles.c, &mut s.spare_c);
+        // `c` is in the new order now: `affine` reads it in place.
+        s.moved = false;
     }
 }
 
@@ -224,10 +226,13 @@ impl SortScratch {
     /// `Particles::remove_marked` with the sort's buffers.
     pub fn remove_marked(&mut self, particles: &mut Particles, remove: &[bool]) {
         particles.remove_marked(remove, &mut self.order, &mut self.spare);
+        // Every attribute is in the same order again (`c` compacted with the rest).
+        self.moved = false;
     }
 
     /// `C` of the sorted particle `p`, from `c` in the order before the last
-    /// [`sort_by_cell_but_c`].
+    /// [`sort_by_cell_but_c`] (in place after a sort that moved nothing, a full sort or a
+    /// removal).
     pub fn affine<'a>(&'a self, c: &'a [Mat3]) -> impl Fn(usize) -> Mat3 + Sync + 'a {
         let (moved, slots) = (self.moved, &self.slots.0[..]);
         move |p| {
@@ -751,6 +756,19 @@ mod tests {
             let affine = s.affine(&got.c);
             assert!((0..got.len()).all(|q| affine(q) == sorted_c[q]));
         }
+        // After a full sort, or a removal, every attribute is in one order: `affine` reads
+        // `c` in place.
+        let (mut full, mut s) = (p.clone(), SortScratch::default());
+        sort_by_cell_with(&mut full, &grid, &mut Vec::new(), &mut s);
+        let affine = s.affine(&full.c);
+        assert!((0..full.len()).all(|q| affine(q) == full.c[q]));
+        let (mut kept, mut s) = (p.clone(), SortScratch::default());
+        sort_by_cell_but_c(&mut kept, &grid, &mut Vec::new(), &mut s);
+        kept.c = (0..kept.len()).map(s.affine(&kept.c)).collect();
+        let remove: Vec<bool> = (0..kept.len()).map(|q| q % 3 == 0).collect();
+        s.remove_marked(&mut kept, &remove);
+        let affine = s.affine(&kept.c);
+        assert!((0..kept.len()).all(|q| affine(q) == kept.c[q]));
     }
 
     /// The step's transfers (the sort leaving `C`, the transfer reading it through the
