@@ -589,6 +589,42 @@ mod tests {
     use super::*;
     use crate::grid::Region;
     use crate::params::Domain;
+    use crate::sampling::Rng;
+
+    /// A labelled grid of `n` cells of 0.1 m: the sides `open(side)` open, cells Solid at
+    /// the rate `solid` (each then given to `on_solid`), the others holding particles at the
+    /// rate `full`, within the active box `active` when given.
+    fn random_grid(
+        n: [usize; 3],
+        rng: &mut Rng,
+        open: impl Fn(usize) -> bool,
+        (solid, full): (f32, f32),
+        mut on_solid: impl FnMut(&mut MacGrid, usize, &mut Rng),
+        active: Option<Region>,
+    ) -> MacGrid {
+        let domain = Domain {
+            resolution: n,
+            cell_size: 0.1,
+            open: [0, 1, 2, 3, 4, 5].map(open),
+        };
+        let mut g = MacGrid::new(&domain, &[], 0.5);
+        for c in 0..g.cell_count() {
+            if rng.next_f32() < solid {
+                g.solid[c] = true;
+                on_solid(&mut g, c, rng);
+            }
+        }
+        let mut cell_start = vec![0u32; g.cell_count() + 1];
+        for c in 0..g.cell_count() {
+            let filled = !g.solid[c] && rng.next_f32() < full;
+            cell_start[c + 1] = cell_start[c] + u32::from(filled);
+        }
+        if let Some(active) = active {
+            g.active = active;
+        }
+        crate::grid::label_cells(&mut g, &cell_start);
+        g
+    }
 
     /// Eq. 18 through the acting cells' lists is Eq. 18 face by face: each face of the
     /// Material runs within the active faces takes the smaller factor of the two cells it
@@ -598,37 +634,21 @@ mod tests {
     #[test]
     fn friction_by_acting_cells_is_friction_face_by_face() {
         use crate::granular::face_group;
-        use crate::sampling::Rng;
         let n = [11, 7, 6];
         let mut total_ties = 0;
         for seed in 0..6u64 {
             let mut rng = Rng::new(seed);
-            let domain = Domain {
-                resolution: n,
-                cell_size: 0.1,
-                open: [0, 1, 2, 3, 4, 5].map(|s| (seed + s) % 4 == 0),
+            let friction = |g: &mut MacGrid, c: usize, rng: &mut Rng| {
+                g.solid_friction[c] = [0.0, 0.3, 0.6][(rng.next_u64() % 3) as usize];
+                // Moving solids: a tie between two cells takes the one below's.
+                g.solid_velocity[c] = Vec3::new(rng.next_f32(), rng.next_f32(), 0.5) * 0.05;
             };
-            let mut g = MacGrid::new(&domain, &[], 0.5);
-            for c in 0..g.cell_count() {
-                if rng.next_f32() < 0.08 {
-                    g.solid[c] = true;
-                    g.solid_friction[c] = [0.0, 0.3, 0.6][(rng.next_u64() % 3) as usize];
-                    // Moving solids: a tie between two cells takes the one below's.
-                    g.solid_velocity[c] = Vec3::new(rng.next_f32(), rng.next_f32(), 0.5) * 0.05;
-                }
-            }
-            let mut cell_start = vec![0u32; g.cell_count() + 1];
-            for c in 0..g.cell_count() {
-                let full = !g.solid[c] && rng.next_f32() < 0.7;
-                cell_start[c + 1] = cell_start[c] + u32::from(full);
-            }
-            if seed % 2 == 1 {
-                g.active = Region {
-                    lo: [1, 0, 1],
-                    hi: [n[0], n[1] - 1, n[2]],
-                };
-            }
-            crate::grid::label_cells(&mut g, &cell_start);
+            let active = (seed % 2 == 1).then_some(Region {
+                lo: [1, 0, 1],
+                hi: [n[0], n[1] - 1, n[2]],
+            });
+            let open = |s: usize| (seed + s as u64).is_multiple_of(4);
+            let mut g = random_grid(n, &mut rng, open, (0.08, 0.7), friction, active);
             for a in 0..3 {
                 // Slow against what the walls take: many factors are 0.
                 for u in g.vel[a].data.iter_mut() {
@@ -727,32 +747,16 @@ mod tests {
     /// open sides, an active box short of the grid; to the bit.
     #[test]
     fn extrapolation_by_rows_is_extrapolation_face_by_face() {
-        use crate::sampling::Rng;
         let n = [13, 8, 7];
         let mut changed = 0;
         for seed in 0..6u64 {
             let mut rng = Rng::new(seed);
-            let domain = Domain {
-                resolution: n,
-                cell_size: 0.1,
-                open: [0, 1, 2, 3, 4, 5].map(|s| (seed + s) % 3 == 0),
-            };
-            let mut g = MacGrid::new(&domain, &[], 0.5);
-            for c in 0..g.cell_count() {
-                g.solid[c] = rng.next_f32() < 0.05;
-            }
-            let mut cell_start = vec![0u32; g.cell_count() + 1];
-            for c in 0..g.cell_count() {
-                let full = !g.solid[c] && rng.next_f32() < 0.3;
-                cell_start[c + 1] = cell_start[c] + u32::from(full);
-            }
-            if seed % 2 == 1 {
-                g.active = Region {
-                    lo: [2, 1, 0],
-                    hi: [n[0] - 1, n[1], n[2] - 1],
-                };
-            }
-            crate::grid::label_cells(&mut g, &cell_start);
+            let active = (seed % 2 == 1).then_some(Region {
+                lo: [2, 1, 0],
+                hi: [n[0] - 1, n[1], n[2] - 1],
+            });
+            let open = |s: usize| (seed + s as u64).is_multiple_of(3);
+            let mut g = random_grid(n, &mut rng, open, (0.05, 0.3), |_, _, _| {}, active);
             for a in 0..3 {
                 for u in g.vel[a].data.iter_mut() {
                     let r = rng.next_f32();
