@@ -272,9 +272,9 @@ pub fn apply_friction(grid: &mut MacGrid, group: &[u32], density: f32, dt: f32) 
             || (if i + 1 == n[0] { wall(1) } else { solid(c + 1) })
     };
     // The cells of the Material runs with a factor below 1, plane by plane and row after
-    // row in order of `i`, with where each row's cells start in their plane's list. Only those
-    // change a face: the others have 1 (a wall along x makes every row of a heap touch,
-    // at its two ends only).
+    // row in order of `i`, with where each row's cells start in their plane's list. Only
+    // those change a face: the others have 1 (a wall along x makes every row of a heap
+    // touch, at its two ends only).
     let fluid = &g.material;
     let ny = n[1];
     let planes: Vec<(Vec<Acting>, Vec<u32>)> = (0..n[2])
