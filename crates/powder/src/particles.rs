@@ -84,8 +84,9 @@ impl Particles {
                 .filter(|&p| !remove[p as usize]),
         );
         self.permute_but_c(order.len(), |p| order[p] as usize, spare);
-        let mut keep = remove.iter().map(|r| !r);
-        self.c.retain(|_| keep.next().unwrap_or(true));
+        // One mark per particle, as `retain_mask` takes its mask.
+        let mut marks = remove.iter();
+        self.c.retain(|_| !*marks.next().unwrap());
     }
 
     /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one: the
