@@ -190,9 +190,11 @@ fn measure(
         failure: None,
         frames: Vec::new(),
     };
+    let checkpoint = ScratchCheckpoint::new();
+    checkpoint.write(&sim)?;
     for _ in 0..frames {
         let t = Instant::now();
-        let r = sim.step_frame();
+        let r = sim.step_frame_rolling_back(&mut |sim: &mut Simulation| checkpoint.restore(sim));
         let ms = t.elapsed().as_secs_f64() * 1e3;
         if let Some(why) = r.failure {
             rec.failure = Some(format!("frame {}: {why}", r.frame));
@@ -213,9 +215,47 @@ fn measure(
         };
         each(&row);
         rec.frames.push(row);
+        checkpoint.write(&sim)?;
     }
     rec.peak_rss_bytes = peak_rss();
     Ok(rec)
+}
+
+/// A checkpoint of the frame's start in a scratch file, written (untimed) before each
+/// frame, which rolls back from it as `powder run`'s frames do from theirs: so the peak
+/// RSS is that of a run, which holds no copy of the state in memory. Removed when dropped.
+struct ScratchCheckpoint(PathBuf);
+
+impl ScratchCheckpoint {
+    fn new() -> Self {
+        let name = format!("powder-bench-{}.checkpoint", std::process::id());
+        Self(std::env::temp_dir().join(name))
+    }
+
+    fn write(&self, sim: &Simulation) -> Result<(), Failure> {
+        use std::io::Write;
+        let fail =
+            |e: std::io::Error| Failure::Run(format!("cannot write `{}`: {e}", self.0.display()));
+        let file = std::fs::File::create(&self.0).map_err(fail)?;
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
+        sim.write_checkpoint(0, &mut w).map_err(fail)?;
+        w.flush().map_err(fail)
+    }
+
+    fn restore(&self, sim: &mut Simulation) -> Result<(), String> {
+        let at = |e: &dyn std::fmt::Display| format!("`{}`: {e}", self.0.display());
+        let mut file = std::fs::File::open(&self.0).map_err(|e| at(&e))?;
+        let len = file.metadata().map_err(|e| at(&e))?.len();
+        sim.restore_checkpoint_from(&mut file, len, 0)
+            .map(|_| ())
+            .map_err(|e| at(&e))
+    }
+}
+
+impl Drop for ScratchCheckpoint {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
 }
 
 /// A record reduced over its frame window.

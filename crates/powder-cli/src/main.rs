@@ -63,7 +63,9 @@ pub struct RunArgs {
     /// as an uninterrupted run would have made them.
     #[arg(long)]
     pub resume: bool,
-    /// Save DIR/checkpoint.bin every N frames (and after the last one) [default: 1].
+    /// Save DIR/checkpoint.bin every N frames (and after the last one) [default: 1, and
+    /// at the start]. Above 1, frames after no checkpoint keep a copy of the state in
+    /// memory to roll a failed substep back to.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     pub checkpoint_every: Option<u32>,
 }

@@ -4,8 +4,8 @@ use crate::{set_threads, Failure, RunArgs};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use powder::{CheckpointError, Simulation};
 use powder_io::{
-    write_atomic, write_ply_temporary, write_temporary, FrameOutput, FrameStats, IoError,
-    OutputDir, PublishFailure, Published, Publisher, StatsWriter, Temporary,
+    write_atomic, write_atomic_with, write_ply_temporary, write_temporary, FrameOutput, FrameStats,
+    IoError, OutputDir, PublishFailure, Published, Publisher, StatsWriter, Temporary,
 };
 use powder_scene::{bytes, Scene};
 use std::io::IsTerminal;
@@ -73,6 +73,20 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
         let header = resume(&mut sim, &checkpoint, hash, scene.frames)?;
         saved = Some(header.frame);
     }
+    // Testing hook: substeps (by their count from the run's start) that fail once each.
+    if let Some(list) = std::env::var_os("POWDER_FAIL_SUBSTEPS") {
+        let steps = list
+            .to_string_lossy()
+            .split(',')
+            .map(|n| n.trim().parse::<u64>())
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| {
+                Failure::Input(format!(
+                    "POWDER_FAIL_SUBSTEPS={list:?}: {e}; give substep counts separated by commas"
+                ))
+            })?;
+        sim.fail_substeps(&steps);
+    }
     let out = OutputDir::create(&root).map_err(io)?;
     if !args.resume && checkpoint.exists() {
         // An older run's: resuming from it after this run began would mix the two.
@@ -95,24 +109,28 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
     };
     let mut preview = crate::render::preview(args.preview, &scene, &root)?;
 
-    // One line for a fault: what failed, what is complete, and how to go on.
-    let fault = |f: PublishFailure| {
-        let complete = match f.published.frames {
+    // What is complete, and how to go on.
+    let left = |p: Published| {
+        let complete = match p.frames {
             0 => "no frame is complete".to_string(),
             1 => "frame 1 is complete".to_string(),
             n => format!("frames 1 to {n} are complete"),
         };
-        let again = match f.published.checkpoint {
+        let again = match p.checkpoint {
             Some(c) => format!("; --resume continues from frame {c}"),
             None => String::new(),
         };
-        Failure::Run(format!(
-            "{}; {complete} in {}{again}",
-            f.error,
-            root.display()
-        ))
+        format!("{complete} in {}{again}", root.display())
     };
+    // One line for a fault: what failed, what is complete, and how to go on.
+    let fault = |f: PublishFailure| Failure::Run(format!("{}; {}", f.error, left(f.published)));
     let every = args.checkpoint_every.unwrap_or(1);
+    if every == 1 && saved.is_none() {
+        // The start too, so that every frame can roll back from the checkpoint of the one
+        // before: the simulation then holds no copy of its own (see below).
+        write_atomic_with(&checkpoint, |w| sim.write_checkpoint(hash, w)).map_err(io)?;
+        saved = Some(sim.frame);
+    }
     let first = sim.frame;
     let progress = Progress::new(
         args.quiet,
@@ -134,17 +152,27 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             "cannot start the thread that writes the frames: {e}"
         ))
     })?;
+    // The frame of the checkpoint this run wrote last (in place or on its way).
+    let mut on_disk = saved;
     while sim.frame < scene.frames {
         let t = Instant::now();
-        let report = sim.step_frame();
+        // A frame that starts where the last checkpoint ends rolls back from that file if
+        // a substep fails, instead of from a copy of the state in memory: the same bits,
+        // and a checkpoint's worth of memory less (69 bytes a particle, 34 a cell).
+        let report = if on_disk == Some(sim.frame) {
+            sim.step_frame_rolling_back(&mut |sim: &mut Simulation| {
+                roll_back(sim, &mut publisher, &checkpoint, hash)
+            })
+        } else {
+            sim.step_frame()
+        };
         if let Some(why) = &report.failure {
             // Every finished frame is on disk once the queue is through; this one never is.
             let done = publisher.flush().map_err(fault)?;
             return Err(Failure::Run(format!(
-                "{label}: frame {} failed: {why}; frames 1 to {} are in {}",
+                "{label}: frame {} failed: {why}; {}",
                 report.frame,
-                done.frames,
-                root.display()
+                left(done)
             )));
         }
         let frame = report.frame;
@@ -188,6 +216,9 @@ pub fn run(args: &RunArgs) -> Result<(), Failure> {
             Ok(c) => (c, None),
             Err(e) => (None, Some(e)),
         };
+        if checkpoint.is_some() {
+            on_disk = Some(frame);
+        }
         // The frame's files go in place even without the checkpoint that failed.
         let output = FrameOutput {
             frame,
@@ -302,6 +333,25 @@ fn resume(
         )));
     }
     Ok(header)
+}
+
+/// Puts back the state of the checkpoint at `path` (the frame before the one that failed)
+/// once the publisher has put it in place.
+fn roll_back(
+    sim: &mut Simulation,
+    publisher: &mut Publisher,
+    path: &Path,
+    hash: u64,
+) -> Result<(), String> {
+    publisher.flush().map_err(|f| f.error.to_string())?;
+    let mut file = std::fs::File::open(path).map_err(|e| format!("`{}`: {e}", path.display()))?;
+    let len = file
+        .metadata()
+        .map_err(|e| format!("`{}`: {e}", path.display()))?
+        .len();
+    sim.restore_checkpoint_from(&mut file, len, hash)
+        .map(|_| ())
+        .map_err(|e| format!("`{}`: {e}", path.display()))
 }
 
 /// The command that continues this run, to print when it stops.

@@ -201,6 +201,51 @@ fn signal(child: &Child, sig: i32) {
     assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
 }
 
+/// Substeps that fail (`POWDER_FAIL_SUBSTEPS`, one of them twice) roll back from the
+/// checkpoint of the frame before (every frame has one, the start too) to the bits of the
+/// copy in memory that a run without those checkpoints keeps; and the failures did
+/// happen: their retried, shorter substeps change frame 1 on.
+#[test]
+fn failed_substeps_roll_back_from_the_checkpoint_as_from_memory() {
+    let failing = |name, args: &[&str]| {
+        let d = fresh(name);
+        let o = powder(&d, args)
+            .env("POWDER_FAIL_SUBSTEPS", "3,3,11,30")
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+        d
+    };
+    let disk = failing("fail-disk", &[]);
+    let memory = failing("fail-memory", &["--checkpoint-every", "1000"]);
+    assert_same_outputs(&memory, &disk);
+    let first = |d: &Path| std::fs::read(d.join("particles/0001.ply")).unwrap();
+    assert!(
+        first(reference()) != first(&disk),
+        "the failures changed nothing"
+    );
+
+    // A substep that fails every retry fails the first frame; the start's checkpoint
+    // stays, and the run resumes from it to the uninterrupted run's files.
+    let d = fresh("fail-first");
+    let o = powder(&d, &[])
+        .env("POWDER_FAIL_SUBSTEPS", "2,2,2,2,2")
+        .output()
+        .unwrap();
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("frame 1 failed")
+            && err.contains("no frame is complete")
+            && err.contains("--resume continues from frame 0"),
+        "{err}"
+    );
+    assert_eq!(checkpoint_frame(&d), 0);
+    run_ok(&d, &["--resume"]);
+    assert_same_outputs(reference(), &d);
+}
+
 #[test]
 fn killed_runs_resume_to_identical_files() {
     let a = reference();

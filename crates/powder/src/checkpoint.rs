@@ -287,6 +287,10 @@ impl Simulation {
         self.smog.band = state.band;
         [self.smog.region, self.smog.rested] = state.regions;
         self.smog.refresh_spans();
+        // As every frame ends (a checkpoint is taken between frames); a run restored in the
+        // middle of a frame would otherwise keep its lag.
+        self.smog_lag = crate::sim::SmogLag::default();
+        self.ends_frame = true;
         self.frame_failed = false;
         Ok(header)
     }

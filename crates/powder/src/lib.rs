@@ -34,6 +34,6 @@ pub use ledger::Ledger;
 pub use params::{Domain, Material, Params, Solver, Time, TransferKind, SIDE_NAMES};
 pub use particles::{Kind, Particles};
 pub use sampling::{fill_body, BodyFill, Rng};
-pub use sim::{FrameReport, Simulation};
+pub use sim::{FrameReport, RollBack, Simulation};
 pub use solids::{Collider, Placed, Shape};
 pub use timing::StageTimes;

@@ -76,7 +76,6 @@ pub struct Simulation {
     /// The retry's copy of the state (see `step_frame`).
     snapshot: Snapshot,
     /// Values of `steps` after which a substep fails once (the retry's tests).
-    #[cfg(test)]
     fail_at: Vec<u64>,
 }
 
@@ -109,7 +108,6 @@ impl Simulation {
             ends_frame: true,
             scratch,
             snapshot: Snapshot::default(),
-            #[cfg(test)]
             fail_at: Vec::new(),
         })
     }
@@ -124,10 +122,21 @@ impl Simulation {
     /// Runs on a rayon worker: called from outside the pool, each of the step's hundreds of
     /// parallel loops would be injected into it and waited for across threads.
     pub fn step_frame(&mut self) -> FrameReport {
-        rayon::scope(|_| self.step_frame_on_worker())
+        rayon::scope(|_| self.step_frame_on_worker(None))
     }
 
-    fn step_frame_on_worker(&mut self) -> FrameReport {
+    /// [`step_frame`](Self::step_frame) without a copy of the frame's start in memory: a
+    /// substep that fails calls `roll_back`, which must put back the state the last frame
+    /// ended with (a checkpoint written after it, with `restore_checkpoint_from`). Until a
+    /// substep fails this holds no second copy of the particles and the smog (the size of
+    /// a checkpoint: 69 bytes a particle and 34 a cell); after one, the copy is taken for
+    /// the rest of the frame. An error from `roll_back` fails the frame with its message,
+    /// and the state is then the failed substep's.
+    pub fn step_frame_rolling_back(&mut self, roll_back: RollBack<'_>) -> FrameReport {
+        rayon::scope(|_| self.step_frame_on_worker(Some(roll_back)))
+    }
+
+    fn step_frame_on_worker(&mut self, mut roll_back: Option<RollBack<'_>>) -> FrameReport {
         let frame_dt = 1.0 / self.params.time.fps as f64;
         let end = (self.frame as f64 + 1.0) * frame_dt;
         let mut report = FrameReport {
@@ -137,9 +146,16 @@ impl Simulation {
         // The copy a failed substep is rolled back to, taken once a frame: the good
         // substeps since are then replayed with the same steps, which gives their state to
         // the bit (a substep is deterministic). Copying the ~25 MB every substep cost as
-        // much as a stage.
+        // much as a stage. With `roll_back`, none until a substep fails (and its buffers
+        // are freed).
         let mut saved = std::mem::take(&mut self.snapshot);
-        saved.take(self);
+        let mut have_copy = roll_back.is_none();
+        if have_copy {
+            saved.take(self);
+        } else {
+            saved = Snapshot::default();
+        }
+        let start = (self.frame, self.steps, self.time);
         let mut saved_time = self.time;
         let mut since: Vec<f64> = Vec::new();
         while self.time < end - 1e-9 * frame_dt {
@@ -156,9 +172,23 @@ impl Simulation {
                     break sub;
                 }
                 // Back to the start of this substep; kept there for the next try.
-                saved.restore(self);
-                self.time = saved_time;
-                if !since.is_empty() {
+                let failed_at = self.time;
+                if have_copy {
+                    saved.restore(self);
+                    self.time = saved_time;
+                } else if let Err(why) = roll_back
+                    .as_mut()
+                    .map(|r| r(self))
+                    .expect("no copy without a roll back")
+                    .and_then(|()| self.is_at(start))
+                {
+                    report.failure = Some(format!(
+                        "the state became NaN or infinite at t = {failed_at:.6} s and the frame's start could not be restored: {why}"
+                    ));
+                    self.frame_failed = true;
+                    return report;
+                }
+                if !since.is_empty() || !have_copy {
                     for &d in &since {
                         self.ends_frame = false;
                         step::substep(self, d as f32);
@@ -167,6 +197,7 @@ impl Simulation {
                     since.clear();
                     saved.take(self);
                     saved_time = self.time;
+                    have_copy = true;
                 }
                 if retry == MAX_RETRIES {
                     self.snapshot = saved;
@@ -201,7 +232,9 @@ impl Simulation {
             }
             report.stage_ms.add(&sub.times);
         }
-        self.snapshot = saved;
+        if roll_back.is_none() {
+            self.snapshot = saved;
+        }
         self.time = end;
         self.frame += 1;
         report.time = self.time;
@@ -218,6 +251,10 @@ pub(crate) struct SmogLag {
     /// When the first of them began, s.
     pub since: f64,
 }
+
+/// Puts back the state a `Simulation`'s last frame ended with, or says why it cannot
+/// (see [`Simulation::step_frame_rolling_back`]).
+pub type RollBack<'a> = &'a mut (dyn FnMut(&mut Simulation) -> Result<(), String> + Send);
 
 /// Retries of a substep at half the step before a frame gives up.
 const MAX_RETRIES: u32 = 4;
@@ -299,9 +336,30 @@ impl Simulation {
         (dt, cfl_dt < min_dt)
     }
 
+    /// Testing hook: the substeps that end with `steps` at one of these values fail once
+    /// each, as if they had left a NaN behind, so that the retry can be tested end to end
+    /// (`powder run` reads them from `POWDER_FAIL_SUBSTEPS`).
+    #[doc(hidden)]
+    pub fn fail_substeps(&mut self, steps: &[u64]) {
+        self.fail_at.extend_from_slice(steps);
+    }
+
+    /// Whether frame, substep count and clock are `at`'s: a roll back reached the frame's
+    /// start, not another frame's.
+    fn is_at(&self, at: (u32, u64, f64)) -> Result<(), String> {
+        let here = (self.frame, self.steps, self.time);
+        if here == at {
+            Ok(())
+        } else {
+            Err(format!(
+                "it gave frame {} after {} substeps at t = {} s, not frame {} after {} at t = {} s",
+                here.0, here.1, here.2, at.0, at.1, at.2
+            ))
+        }
+    }
+
     /// Whether the substep just taken may stand.
     fn substep_is_good(&mut self) -> bool {
-        #[cfg(test)]
         if let Some(i) = self.fail_at.iter().position(|&s| s == self.steps) {
             self.fail_at.remove(i);
             return false;
@@ -452,5 +510,82 @@ mod tests {
         b.frame += 1;
         assert!(a.smog.mass() > 0.0);
         assert!(bits(&a) == bits(&b), "the retried run differs");
+    }
+
+    /// The same failures rolled back from a checkpoint of the frame's start give the bits
+    /// of the copy in memory, with the smog stepped every substep or every other one (a
+    /// substep that fails mid-lag); the first substep failing too. Without a failure no
+    /// copy is held.
+    #[test]
+    fn a_failed_substep_rolls_back_from_a_checkpoint() {
+        for (step_every, offsets) in [(1, &[3, 3, 5][..]), (2, &[1, 4]), (2, &[3])] {
+            let (mut a, mut b) = (thrown(), thrown());
+            for s in [&mut a, &mut b] {
+                s.params.smog.step_every = step_every;
+                s.step_frame();
+            }
+            let failures: Vec<u64> = offsets.iter().map(|&d| a.steps + d).collect();
+            let bytes = a.checkpoint(7);
+            a.fail_at = failures.clone();
+            b.fail_at = failures;
+            let mut calls = 0;
+            let ra = a.step_frame_rolling_back(&mut |s: &mut Simulation| {
+                calls += 1;
+                s.restore_checkpoint(&bytes, 7)
+                    .map(|_| ())
+                    .map_err(|e| e.to_string())
+            });
+            let rb = b.step_frame();
+            let case = format!("step_every {step_every}, failures {offsets:?}");
+            assert_eq!(
+                (ra.retries, ra.failure.as_deref()),
+                (rb.retries, None),
+                "{case}"
+            );
+            assert_eq!(ra.retries as usize, offsets.len(), "{case}");
+            assert_eq!(calls, 1, "{case}: the copy serves the later failures");
+            assert!(bits(&a) == bits(&b), "{case}: the rolled back run differs");
+            assert_eq!(
+                a.snapshot.particles.x.capacity(),
+                0,
+                "{case}: the copy is kept"
+            );
+            // A frame without failures takes no copy at all.
+            a.step_frame_rolling_back(&mut |_: &mut Simulation| Err("not called".into()));
+            b.step_frame();
+            assert!(bits(&a) == bits(&b), "{case}: the next frame differs");
+            assert_eq!(a.snapshot.particles.x.capacity(), 0, "{case}");
+        }
+    }
+
+    /// A roll back that fails, or that gives another frame's state, fails the frame with
+    /// its reason.
+    #[test]
+    fn a_roll_back_that_fails_fails_the_frame() {
+        let mut s = thrown();
+        let frame0 = s.checkpoint(7);
+        s.step_frame();
+        s.fail_at = vec![s.steps + 2];
+        let r = s.step_frame_rolling_back(&mut |_: &mut Simulation| Err("the disk is gone".into()));
+        let why = r.failure.expect("the frame fails");
+        assert!(
+            why.contains("could not be restored: the disk is gone"),
+            "{why}"
+        );
+        assert!(s.frame_failed);
+
+        let mut s = thrown();
+        s.step_frame();
+        s.fail_at = vec![s.steps + 2];
+        let r = s.step_frame_rolling_back(&mut |s: &mut Simulation| {
+            s.restore_checkpoint(&frame0, 7)
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        });
+        let why = r.failure.expect("the frame fails");
+        assert!(
+            why.contains("gave frame 0") && why.contains("not frame 1"),
+            "{why}"
+        );
     }
 }
