@@ -10,6 +10,16 @@ pub enum Kind {
     Dust = 1,
 }
 
+/// The buffers [`Particles::permute_but_c`] gathers into and swaps in, kept across calls:
+/// after one they hold the old positions or velocities, ids and kinds, which the next
+/// overwrites (the cell sort keeps its keys in `words` in between).
+#[derive(Clone, Debug, Default)]
+pub struct Spare {
+    pub vectors: Vec<Vec3>,
+    pub words: Vec<u32>,
+    pub kinds: Vec<Kind>,
+}
+
 /// One `Vec` per attribute, all the same length.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Particles {
@@ -75,7 +85,7 @@ impl Particles {
     /// are gathered through `order` into `spare`'s buffers, which are swapped in (a serial
     /// `retain` moves the whole store, about 100 MB in the Explosion). `c` is compacted in
     /// place, so that no spare holds a copy of it (36 B a particle).
-    pub fn remove_marked(&mut self, remove: &[bool], order: &mut Vec<u32>, spare: &mut Particles) {
+    pub fn remove_marked(&mut self, remove: &[bool], order: &mut Vec<u32>, spare: &mut Spare) {
         use rayon::prelude::*;
         order.clear();
         order.par_extend(
@@ -84,6 +94,12 @@ impl Particles {
                 .filter(|&p| !remove[p as usize]),
         );
         self.permute_but_c(order.len(), |p| order[p] as usize, spare);
+        self.compact_c(remove);
+    }
+
+    /// Drops the matrices marked in `remove`, in place (the other attributes are gathered
+    /// by `permute_but_c`).
+    pub(crate) fn compact_c(&mut self, remove: &[bool]) {
         // One mark per particle, as `retain_mask` takes its mask.
         let mut marks = remove.iter();
         self.c.retain(|_| !*marks.next().unwrap());
@@ -92,7 +108,7 @@ impl Particles {
     /// Reorders every attribute so that particle `p` becomes the `order[p]`-th old one: the
     /// five of [`permute_but_c`](Self::permute_but_c) through `spare`, `c` into a new buffer
     /// (the step's sort and removals do not move `c` this way).
-    pub fn permute_into(&mut self, order: &[u32], spare: &mut Particles) {
+    pub fn permute_into(&mut self, order: &[u32], spare: &mut Spare) {
         self.permute_but_c(order.len(), |p| order[p] as usize, spare);
         self.c = order.iter().map(|&p| self.c[p as usize]).collect();
     }
@@ -100,51 +116,66 @@ impl Particles {
     /// Reorders every attribute but `c` so that particle `p` becomes the `index(p)`-th old
     /// one, `len` of them, gathering into `spare`'s buffers and swapping them in, so that no
     /// allocation is made once `spare` has grown to the store's size. (Permuting in place by
-    /// cycles saves that second copy, 33 B a particle, but its scattered moves made the sort
-    /// 1.4x slower at 240k particles and 5x at 1.45M.) `c` stays as it was: the step's sort
-    /// leaves it for the transfer to read through the order (`transfer::sort_by_cell_but_c`).
+    /// cycles saves that second copy, but its scattered moves made the sort 1.4x slower at
+    /// 240k particles and 5x at 1.45M.) `c` stays as it was: the step's sort leaves it for
+    /// the transfer to read through the order (`transfer::sort_by_cell_but_c`).
     ///
-    /// One pass gathers the five attributes, a chunk of particles at a time (five passes
-    /// read `index` five times and forked five times). `spare` keeps its length from the
-    /// last call, so that resizing it writes only the particles added since.
+    /// Two passes, a chunk of particles at a time: positions, masses and kinds, then
+    /// velocities and ids, each into the buffer the pass before freed. So the spare holds
+    /// one vector and one word a particle (17 B), not a copy of all five (33 B), for one
+    /// more read of `index` (five passes read it five times and forked five times).
+    /// `spare` keeps its lengths from the last call, so that resizing it writes only the
+    /// particles added since.
     pub fn permute_but_c(
         &mut self,
         len: usize,
         index: impl Fn(usize) -> usize + Sync,
-        spare: &mut Particles,
+        spare: &mut Spare,
     ) {
         use rayon::prelude::*;
         const CHUNK: usize = 4096;
-        spare.x.resize(len, Vec3::ZERO);
-        spare.v.resize(len, Vec3::ZERO);
-        spare.m.resize(len, 0.0);
-        spare.kind.resize(len, Kind::Grain);
-        spare.id.resize(len, 0);
+        spare.vectors.resize(len, Vec3::ZERO);
+        spare.words.resize(len, 0);
+        spare.kinds.resize(len, Kind::Grain);
         let src = &*self;
         spare
-            .x
+            .vectors
             .par_chunks_mut(CHUNK)
-            .zip(spare.v.par_chunks_mut(CHUNK))
-            .zip(spare.m.par_chunks_mut(CHUNK))
-            .zip(spare.kind.par_chunks_mut(CHUNK))
-            .zip(spare.id.par_chunks_mut(CHUNK))
+            .zip(spare.words.par_chunks_mut(CHUNK))
+            .zip(spare.kinds.par_chunks_mut(CHUNK))
             .enumerate()
-            .for_each(|(chunk, ((((x, v), m), kind), id))| {
+            .for_each(|(chunk, ((x, m), kind))| {
                 let first = chunk * CHUNK;
                 for q in 0..x.len() {
                     let p = index(first + q);
                     x[q] = src.x[p];
-                    v[q] = src.v[p];
-                    m[q] = src.m[p];
+                    m[q] = src.m[p].to_bits();
                     kind[q] = src.kind[p];
+                }
+            });
+        std::mem::swap(&mut self.x, &mut spare.vectors);
+        std::mem::swap(&mut self.kind, &mut spare.kinds);
+        // The masses' bits become the masses, and their old buffer the next pass's words.
+        let m = bytemuck::allocation::cast_vec(std::mem::take(&mut spare.words));
+        spare.words = bytemuck::allocation::cast_vec(std::mem::replace(&mut self.m, m));
+        spare.vectors.truncate(len);
+        spare.words.truncate(len);
+        let src = &*self;
+        spare
+            .vectors
+            .par_chunks_mut(CHUNK)
+            .zip(spare.words.par_chunks_mut(CHUNK))
+            .enumerate()
+            .for_each(|(chunk, (v, id))| {
+                let first = chunk * CHUNK;
+                for q in 0..v.len() {
+                    let p = index(first + q);
+                    v[q] = src.v[p];
                     id[q] = src.id[p];
                 }
             });
-        std::mem::swap(&mut self.x, &mut spare.x);
-        std::mem::swap(&mut self.v, &mut spare.v);
-        std::mem::swap(&mut self.m, &mut spare.m);
-        std::mem::swap(&mut self.kind, &mut spare.kind);
-        std::mem::swap(&mut self.id, &mut spare.id);
+        std::mem::swap(&mut self.v, &mut spare.vectors);
+        std::mem::swap(&mut self.id, &mut spare.words);
     }
 
     /// `self = src`, copied in parallel into the buffers `self` already has (the retry
@@ -272,9 +303,11 @@ mod tests {
         };
         // A spare shorter than the store, and one longer (as after removals).
         for spare_len in [1, n + 500] {
-            let mut spare = Particles::default();
+            let mut spare = Spare::default();
             for i in 0..spare_len {
-                spare.push(Vec3::NAN, Vec3::ONE, 1.0, Kind::Dust, i);
+                spare.vectors.push(Vec3::NAN);
+                spare.words.push(i);
+                spare.kinds.push(Kind::Dust);
             }
             let mut q = p.clone();
             q.permute_into(&order, &mut spare);
@@ -297,7 +330,7 @@ mod tests {
             .collect();
         let mut expected = p.clone();
         expected.retain_mask(&remove.iter().map(|r| !r).collect::<Vec<_>>());
-        let (mut order, mut spare) = (Vec::new(), Particles::default());
+        let (mut order, mut spare) = (Vec::new(), Spare::default());
         p.remove_marked(&remove, &mut order, &mut spare);
         assert!(expected.len() < 16_000 && expected.len() > 12_000);
         assert_eq!(p, expected);

@@ -10,7 +10,7 @@ use crate::grid::kernel::{gather8, trilinear, MacKernel, MacStencil};
 use crate::grid::region::RowSpans;
 use crate::grid::{FaceField, MacGrid, Region};
 use crate::params::{Solver, TransferKind};
-use crate::particles::Particles;
+use crate::particles::{Particles, Spare};
 use glam::{Mat3, Vec3, Vec3A, Vec4};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicU32, Ordering::Relaxed};
@@ -28,8 +28,6 @@ pub fn sort_by_cell(particles: &mut Particles, grid: &MacGrid, cell_start: &mut 
 /// The sort's buffers, kept across steps.
 #[derive(Clone, Debug, Default)]
 pub struct SortScratch {
-    keys: Vec<u32>,
-    order: Vec<u32>,
     /// Per chunk of the store: its smallest key and its counts per key from there.
     parts: Vec<(u32, Vec<u32>)>,
     /// Per chunk: where its next particle of each key goes.
@@ -38,8 +36,9 @@ pub struct SortScratch {
     slots: Slots,
     /// Whether the last sort moved any particle: `slots` holds its order only then.
     moved: bool,
-    /// The permuted store is gathered here, then swapped in (all but `c`).
-    spare: Particles,
+    /// The permuted store is gathered here, then swapped in (all but `c`). Its words hold
+    /// the particles' cell keys from the sort's start until the gather needs them.
+    spare: Spare,
     /// `c` is gathered here by [`sort_by_cell_with`] only (the step's sort leaves it).
     spare_c: Vec<Mat3>,
 }
@@ -104,9 +103,10 @@ pub fn sort_by_cell_but_c(
     s.moved = false;
     let cells = grid.cell_count();
     let n = particles.len();
-    s.keys.clear();
-    s.keys
-        .par_extend(particles.x.par_iter().map(|&x| grid.cell_of(x) as u32));
+    let keys = &mut s.spare.words;
+    keys.clear();
+    keys.par_extend(particles.x.par_iter().map(|&x| grid.cell_of(x) as u32));
+    let keys = &s.spare.words;
     let chunk = n
         .div_ceil(rayon::current_num_threads().max(1))
         .max(SORT_CHUNK);
@@ -114,7 +114,7 @@ pub fn sort_by_cell_but_c(
     s.parts.resize_with(chunks, Default::default);
     s.parts
         .par_iter_mut()
-        .zip(s.keys.par_chunks(chunk))
+        .zip(keys.par_chunks(chunk))
         .for_each(|((lo, count), keys)| {
             let (min, max) = keys
                 .iter()
@@ -161,7 +161,7 @@ pub fn sort_by_cell_but_c(
         .zip(block_offsets)
         .for_each(|(out, o)| out.iter_mut().for_each(|c| *c += o));
     // A stable counting sort is the identity exactly when the keys are already in order.
-    let sorted = s.keys.par_windows(2).all(|w| w[0] <= w[1]);
+    let sorted = keys.par_windows(2).all(|w| w[0] <= w[1]);
     if sorted {
         return;
     }
@@ -187,7 +187,7 @@ pub fn sort_by_cell_but_c(
     let slots = &slots[..n];
     s.cursors[..chunks]
         .par_iter_mut()
-        .zip(s.keys.par_chunks(chunk))
+        .zip(keys.par_chunks(chunk))
         .enumerate()
         .for_each(|(p, (cursor, keys))| {
             let lo = parts[p].0;
@@ -223,9 +223,41 @@ fn add_overlap(out: &mut [u32], first: usize, lo: usize, count: &[u32]) {
 }
 
 impl SortScratch {
-    /// `Particles::remove_marked` with the sort's buffers.
+    /// `Particles::remove_marked` with the sort's buffers: the kept particles' order goes
+    /// into the slots of the sort's (which the transfer has read by now), so that it needs
+    /// no buffer of its own.
     pub fn remove_marked(&mut self, particles: &mut Particles, remove: &[bool]) {
-        particles.remove_marked(remove, &mut self.order, &mut self.spare);
+        const CHUNK: usize = 1 << 15;
+        let n = remove.len();
+        let slots = &mut self.slots.0;
+        if slots.len() < n {
+            slots.resize_with(n, || AtomicU32::new(0));
+        }
+        let slots = &slots[..n];
+        // Each chunk's kept particles go after those of the chunks before it.
+        let mut kept = 0;
+        let firsts: Vec<usize> = remove
+            .par_chunks(CHUNK)
+            .map(|r| r.iter().filter(|&&r| !r).count())
+            .collect::<Vec<_>>()
+            .into_iter()
+            .map(|count| {
+                kept += count;
+                kept - count
+            })
+            .collect();
+        remove
+            .par_chunks(CHUNK)
+            .zip(firsts)
+            .enumerate()
+            .for_each(|(chunk, (remove, mut at))| {
+                for (q, _) in remove.iter().enumerate().filter(|(_, &r)| !r) {
+                    slots[at].store((chunk * CHUNK + q) as u32, Relaxed);
+                    at += 1;
+                }
+            });
+        particles.permute_but_c(kept, |p| slots[p].load(Relaxed) as usize, &mut self.spare);
+        particles.compact_c(remove);
         // Every attribute is in the same order again (`c` compacted with the rest).
         self.moved = false;
     }
@@ -723,7 +755,7 @@ mod tests {
         let mut order: Vec<u32> = (0..p.len() as u32).collect();
         order.sort_by_key(|&i| keys[i as usize]);
         let mut want = p.clone();
-        want.permute_into(&order, &mut Particles::default());
+        want.permute_into(&order, &mut Spare::default());
         let mut want_start = vec![0u32; cells + 1];
         for &k in &keys {
             want_start[k + 1] += 1;
@@ -765,8 +797,14 @@ mod tests {
         let (mut kept, mut s) = (p.clone(), SortScratch::default());
         sort_by_cell_but_c(&mut kept, &grid, &mut Vec::new(), &mut s);
         kept.c = (0..kept.len()).map(s.affine(&kept.c)).collect();
-        let remove: Vec<bool> = (0..kept.len()).map(|q| q % 3 == 0).collect();
+        // Several of the removal's chunks, and runs of removed particles across them.
+        let remove: Vec<bool> = (0..kept.len())
+            .map(|q| q % 3 == 0 || (70_000..140_000).contains(&q))
+            .collect();
+        let mut want = kept.clone();
+        want.retain_mask(&remove.iter().map(|r| !r).collect::<Vec<_>>());
         s.remove_marked(&mut kept, &remove);
+        assert!(kept == want, "the removal is not retain_mask");
         let affine = s.affine(&kept.c);
         assert!((0..kept.len()).all(|q| affine(q) == kept.c[q]));
     }
