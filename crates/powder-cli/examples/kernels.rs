@@ -365,16 +365,20 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
         // Sorted, with the sort's cells, as the step decides on them.
         let (mut sorted, mut cells) = (particles.clone(), Vec::new());
         transfer::sort_by_cell_with(&mut sorted, grid, &mut cells, &mut SortScratch::default());
+        // Into the step's kept buffer.
+        let mut fates = Vec::new();
         let t = best(
             || (),
             |_| {
-                std::hint::black_box(powder::transition::decide(
+                powder::transition::decide_into(
                     &sorted,
                     grid,
                     Some(&cells),
                     &rules,
                     grain_mass,
-                ));
+                    &mut fates,
+                );
+                std::hint::black_box(&fates);
             },
         );
         report("decide", t);

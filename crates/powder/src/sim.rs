@@ -430,6 +430,16 @@ fn validate(p: &Params) -> Result<(), Error> {
             "0: must be at least 1".into(),
         );
     }
+    if p.transition.split_max > crate::transition::MAX_SPLIT {
+        return bad(
+            "transition.split_max",
+            format!(
+                "{}: must be at most {}",
+                p.transition.split_max,
+                crate::transition::MAX_SPLIT
+            ),
+        );
+    }
     if p.smog.step_every == 0 {
         return bad("smog.step_every", "0: must be at least 1".into());
     }
@@ -556,6 +566,26 @@ mod tests {
             assert!(bits(&a) == bits(&b), "{case}: the next frame differs");
             assert_eq!(a.snapshot.particles.x.capacity(), 0, "{case}");
         }
+    }
+
+    /// Parameters the step cannot honour are refused by name: a fate holds at most 255
+    /// dust particles.
+    #[test]
+    fn params_out_of_range_are_refused() {
+        let mut p = Params::default();
+        p.transition.split_max = 255;
+        assert!(Simulation::new(p.clone(), vec![], Particles::default()).is_ok());
+        p.transition.split_max = 256;
+        let e = Simulation::new(p.clone(), vec![], Particles::default()).err();
+        let e = e.expect("refused").to_string();
+        assert!(
+            e.contains("transition.split_max") && e.contains("at most 255"),
+            "{e}"
+        );
+        p.transition.split_max = 8;
+        p.smog.step_every = 0;
+        let e = Simulation::new(p, vec![], Particles::default()).err();
+        assert!(e.expect("refused").to_string().contains("smog.step_every"));
     }
 
     /// A roll back that fails, or that gives another frame's state, fails the frame with

@@ -28,6 +28,8 @@ pub struct Scratch {
     pub smog_solver: PoissonSolver,
     /// The air velocity on the faces, for the smog's drag.
     pub winds: forces::FaceWinds,
+    /// Each particle's fate in the transitions.
+    pub fates: Vec<transition::Fate>,
     pub pending: Pending,
     /// The cells at the surface, for the wind's exposure test.
     pub surface: transition::SurfaceMask,
@@ -43,6 +45,7 @@ impl Scratch {
             granular: GranularScratch::default(),
             smog_solver: PoissonSolver::new(grid.n, grid.pressure_boundary()),
             winds: forces::FaceWinds::default(),
+            fates: Vec::new(),
             pending: Pending::default(),
             surface: transition::SurfaceMask::default(),
         }
@@ -193,10 +196,11 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
             // The particles have not moved since the sort.
             let cells = Some(&scratch.cell_start[..]);
             let grain_mass = params.material.grain_mass(grid.dx);
-            let fates = transition::decide(particles, grid, cells, &rules, grain_mass);
+            let fates = &mut scratch.fates;
+            transition::decide_into(particles, grid, cells, &rules, grain_mass, fates);
             transition::particles_to_smog_and_dust(
                 particles,
-                &fates,
+                fates,
                 grid,
                 smog,
                 &params.material,

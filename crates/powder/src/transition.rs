@@ -14,15 +14,19 @@ use crate::smog::SmogField;
 use glam::Vec3;
 use rayon::prelude::*;
 
-/// What a particle does this step.
+/// What a particle does this step. Two bytes: one per particle in every substep.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Fate {
     Stays,
     /// Becomes smog in the Air cells around it.
     ToSmog,
-    /// Breaks into this many dust particles of equal mass (Eq. 16).
-    Split(u32),
+    /// Breaks into this many dust particles of equal mass (Eq. 16), at most
+    /// [`MAX_SPLIT`].
+    Split(u8),
 }
+
+/// Most dust particles one grain splits into (`transition.split_max`).
+pub const MAX_SPLIT: u32 = u8::MAX as u32;
 
 /// Changes to the particle store, applied at the end of the step.
 #[derive(Clone, Debug, Default)]
@@ -211,10 +215,26 @@ pub fn decide(
     t: &Transition,
     grain_mass: f32,
 ) -> Vec<Fate> {
+    let mut fates = Vec::new();
+    decide_into(particles, grid, cell_start, t, grain_mass, &mut fates);
+    fates
+}
+
+/// [`decide`] into `fates`, whose buffer the step keeps (allocating it every substep
+/// faulted in its pages every substep).
+pub fn decide_into(
+    particles: &Particles,
+    grid: &MacGrid,
+    cell_start: Option<&[u32]>,
+    t: &Transition,
+    grain_mass: f32,
+    fates: &mut Vec<Fate>,
+) {
     let vel = &grid.vel_old;
     let kernel = MacKernel::new(1.0 / grid.dx, [vel[0].dims, vel[1].dims, vel[2].dims]);
     let p = particles;
-    let mut fates = vec![Fate::Stays; p.len()];
+    fates.clear();
+    fates.resize(p.len(), Fate::Stays);
     // In plain loops over chunks: rayon's per-item closure was not inlined. Both memos are
     // pure (the last cell's surface test and speed bound), so the chunks cannot change
     // the result.
@@ -267,8 +287,8 @@ pub fn decide(
                 let split = || {
                     let n = (speed / (t.u_max * scale) * t.split_gain)
                         .round()
-                        .clamp(2.0, t.split_max.max(2) as f32);
-                    Fate::Split(n as u32)
+                        .clamp(2.0, t.split_max.clamp(2, MAX_SPLIT) as f32);
+                    Fate::Split(n as u8)
                 };
                 *fate = match (kind, surface) {
                     (_, true) if t.smog => Fate::ToSmog,
@@ -277,7 +297,6 @@ pub fn decide(
                 };
             }
         });
-    fates
 }
 
 /// Particles per task of `decide`.
@@ -490,7 +509,7 @@ pub fn particles_to_smog_and_dust(
             let radius = grain_radius * (m / grain_mass).cbrt();
             let mut rng =
                 Rng::new(step_seed ^ (particles.id[p] as u64).wrapping_mul(0x2545_F491_4F6C_DD1D));
-            for child in split_masses(m, n) {
+            for child in split_masses(m, n.into()) {
                 let offset = loop {
                     let o = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0;
                     if o.length_squared() <= 1.0 {
@@ -739,7 +758,7 @@ mod tests {
                         let n = (speed / (t.u_max * scale) * t.split_gain)
                             .round()
                             .clamp(2.0, t.split_max.max(2) as f32);
-                        Fate::Split(n as u32)
+                        Fate::Split(n as u8)
                     }
                     _ => Fate::Stays,
                 }
