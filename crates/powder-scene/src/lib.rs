@@ -65,19 +65,21 @@ shape = { type = "sphere", center = [0.5, 0.5, 0.5], radius = 0.30125 }
 velocity = [2.2, 0.8, 2.2]
 "#;
 
-// Memory of a run, measured as peak RSS of `powder run` on two threads (64^3 to 128^3
-// cells, 512 to 240k grains): base + cells * (solver + smog) + particles + mesh samples
-// lands within 6% of it.
+// Memory of a run, measured as peak RSS on two threads: an empty 128^3 grid, and Table 1's
+// Throwing (64^3, 246k particles) and Explosion (128^3 / 2, 1.54M). Base + cells * (solver
+// + smog) + particles + mesh samples lands within 8% of these; scenes whose grains and
+// smog fill less of the grid take less (Interaction 2 and 3: 25-30% less).
 /// Memory a run takes besides its grid and particles (code, threads, buffers), bytes.
 pub const BASE_BYTES: u64 = 16 << 20;
 /// Memory of one grid cell for the particle solver (face velocities, masses and old
 /// velocities, labels, pressure and the solver's vectors), bytes.
-pub const BYTES_PER_CELL: u64 = 224;
-/// Extra memory of one cell once smog exists (density, its MAC velocity and projection),
-/// bytes: counted whenever the scene can make smog.
-pub const BYTES_PER_SMOG_CELL: u64 = 176;
+pub const BYTES_PER_CELL: u64 = 150;
+/// Extra memory of one cell once smog exists (density, its MAC velocity and projection)
+/// and grains fill the grid (the solvers' vectors where they act), bytes: counted
+/// whenever the scene can make smog.
+pub const BYTES_PER_SMOG_CELL: u64 = 340;
 /// Memory of one particle (SoA attributes, sorting and transfer scratch), bytes.
-pub const BYTES_PER_PARTICLE: u64 = 240;
+pub const BYTES_PER_PARTICLE: u64 = 100;
 /// Memory of one sample of a mesh collider's distance field (an f32), bytes.
 pub const BYTES_PER_MESH_SAMPLE: u64 = 4;
 /// Scenes whose estimate exceeds this are refused before anything is allocated.

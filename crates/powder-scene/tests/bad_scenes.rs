@@ -724,24 +724,39 @@ fn a_lower_memory_limit_refuses_each_part_of_the_estimate() {
     let mesh = format!(
         "[domain]\nresolution = [64, 64, 64]\n[transition]\nenabled = false\n[[collider]]\nshape = {{ type = \"mesh\", path = \"{cube}\", scale = 0.6, translate = [0.02, 0.02, 0.02] }}\n"
     );
-    let limit = 76 << 20;
+    // Each limit lies between the parts before the refused one and those with it.
     let cases = [
-        ("[domain]\nresolution = [64, 64, 64]\n", "body", 2, "for the grid alone"),
-        (&mesh[..], "mesh", 6, "the mesh's distance field at dx/2 needs"),
+        (
+            "[domain]\nresolution = [64, 64, 64]\n",
+            "body",
+            76,
+            2,
+            "for the grid alone",
+        ),
+        (
+            &mesh[..],
+            "mesh",
+            58,
+            6,
+            "the mesh's distance field at dx/2 needs",
+        ),
         (
             "[domain]\nresolution = [32, 32, 32]\n[[body]]\nshape = { type = \"box\", min = [0, 0, 0], max = [0.32, 0.32, 0.32] }\n",
             "bodies",
+            45,
             4,
             "the bodies up to here may sample",
         ),
         (
             "[domain]\nresolution = [32, 32, 32]\n[[emitter]]\nshape = { type = \"sphere\", center = [0.16, 0.16, 0.16], radius = 0.05 }\nrate = 100\n",
             "emitter",
+            45,
             5,
             "the emitters up to here add about",
         ),
     ];
-    for (text, what, line, phrase) in cases {
+    for (text, what, mib, line, phrase) in cases {
+        let limit = mib << 20;
         assert!(
             Scene::from_str(text, "s.toml").is_ok(),
             "{what}: refused at 16 GiB"
@@ -750,7 +765,7 @@ fn a_lower_memory_limit_refuses_each_part_of_the_estimate() {
         let msg = err.to_string();
         assert_eq!(err.line(), Some(line), "{what}: {msg}");
         assert!(
-            msg.contains(phrase) && msg.contains("76.0 MiB"),
+            msg.contains(phrase) && msg.contains(&format!("{mib}.0 MiB")),
             "{what}: {msg}"
         );
     }

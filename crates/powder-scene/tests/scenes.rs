@@ -668,25 +668,27 @@ fn the_estimate_counts_cells_particles_and_bytes() {
     assert!(e.frame_bytes > 37 * n as u64);
 }
 
-/// Peak RSS of `powder run` measured on two threads: 64^3 cells and 240k grains with
-/// smog made, 170 MiB; 128^3 cells and 512 grains, transitions off, 450 MiB.
+/// Peak RSS measured on two threads (`powder bench --table1`, session 18): Throwing 150
+/// MiB at its most particles, the Explosion 696 MiB; an empty 128^3 grid, transitions
+/// off, 310 MiB (`powder run`).
 #[test]
 fn the_estimate_is_within_fifteen_percent_of_measured_memory() {
     let mib = |b: u64| b as f64 / (1 << 20) as f64;
-    let text = "[domain]\nresolution = [64, 64, 64]\n[[body]]\nshape = { type = \"box\", min = [0.01, 0.01, 0.01], max = [0.31, 0.26, 0.41] }\n";
-    let s = Scene::from_str(text, "b.toml").unwrap();
-    let e = s.estimate(s.particles().len());
-    assert_eq!(e.particles, 240_000);
-    assert!(
-        (mib(e.memory_bytes) / 170.0 - 1.0).abs() < 0.15,
-        "{}",
-        mib(e.memory_bytes)
-    );
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenes");
+    for (name, particles, measured) in [
+        ("throwing", 245_647, 150.0),
+        ("explosion", 1_537_126, 696.0),
+    ] {
+        let s = Scene::from_file(&std::path::Path::new(dir).join(format!("{name}.toml"))).unwrap();
+        let e = s.estimate(particles);
+        let ratio = mib(e.memory_bytes) / measured;
+        assert!((ratio - 1.0).abs() < 0.15, "{name}: {ratio}");
+    }
     let text = "[domain]\nresolution = [128, 128, 128]\n[transition]\nenabled = false\n";
     let s = Scene::from_str(text, "e.toml").unwrap();
-    let e = s.estimate(512);
+    let e = s.estimate(0);
     assert!(
-        (mib(e.memory_bytes) / 450.0 - 1.0).abs() < 0.15,
+        (mib(e.memory_bytes) / 310.0 - 1.0).abs() < 0.15,
         "{}",
         mib(e.memory_bytes)
     );
