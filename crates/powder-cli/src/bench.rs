@@ -1036,10 +1036,21 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
     .unwrap();
     writeln!(
         out,
-        "{:>5} {:>10} {:>9} {:>10} {:>16} {:>18}",
-        "ppc", "particles", "ms/frame", "ms/substep", "linear (frame)", "linear (substep)"
+        "{:>5} {:>10} {:>9} {:>10} {:>16} {:>18} {:>12}",
+        "ppc",
+        "particles",
+        "ms/frame",
+        "ms/substep",
+        "linear (frame)",
+        "linear (substep)",
+        "B/particle+"
     )
     .unwrap();
+    // Peak RSS and the most particles of a run.
+    let memory = |r: &Record| {
+        let most = r.frames.iter().map(|f| f.particles).max().unwrap_or(0);
+        r.peak_rss_bytes.map(|b| (b as f64, most as f64))
+    };
     let reference = by_label(&format!("ppc={base_ppc}")).and_then(Outcome::done);
     let mut linear = Vec::new();
     for &p in &ppcs {
@@ -1053,10 +1064,17 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
             })
         };
         let (rf, rsub) = (ratio(|s| s.ms_frame_median), ratio(|s| s.ms_substep));
+        // What a particle adds to the peak RSS over the reference's: the grid's share left
+        // out (the bar's 100 B all in cannot hold a grid of about one cell a particle).
+        let added = reference
+            .and_then(|(rr, _)| Some((memory(r)?, memory(rr)?)))
+            .filter(|((_, n), (_, nr))| n != nr)
+            .map(|((b, n), (br, nr))| (b - br) / (n - nr));
         let show = |v: Option<f64>| v.map_or_else(|| "-".into(), |v| format!("{v:.2}"));
+        let bytes = added.map_or_else(|| "-".into(), |v| format!("{v:.1}"));
         writeln!(
             out,
-            "{p:>5} {:>10} {:>9.1} {:>10.2} {:>16} {:>18}",
+            "{p:>5} {:>10} {:>9.1} {:>10.2} {:>16} {:>18} {bytes:>12}",
             r.particles_start,
             s.ms_frame_median,
             s.ms_substep,
@@ -1066,7 +1084,7 @@ fn scaling(args: &BenchArgs) -> Result<(), Failure> {
         .unwrap();
         linear.push(serde_json::json!({"ppc": p, "particles": r.particles_start,
             "ms_frame": s.ms_frame_median, "ms_substep": s.ms_substep,
-            "linear_frame": rf, "linear_substep": rsub}));
+            "linear_frame": rf, "linear_substep": rsub, "bytes_per_particle_added": added}));
     }
     // Per thread count, the means over its rounds of the median ms/frame and the mean
     // ms/substep; none if a round failed.

@@ -191,7 +191,14 @@ fn scaling_reports_the_ratio_to_linear_and_the_speed_up() {
     let s = text(&o.stdout);
     has_all(
         &s,
-        &["ppc=1", "ppc=8", "threads=1", "linear (frame)", "speed-up"],
+        &[
+            "ppc=1",
+            "ppc=8",
+            "threads=1",
+            "linear (frame)",
+            "B/particle+",
+            "speed-up",
+        ],
     );
     // The thread counts in turn, twice, each round its own run.
     let at = |l: &str| s.find(l).unwrap_or_else(|| panic!("no {l} in {s}"));
