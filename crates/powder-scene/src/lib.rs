@@ -68,7 +68,7 @@ velocity = [2.2, 0.8, 2.2]
 // Memory of a run, measured as peak RSS on two threads: an empty 128^3 grid, and Table 1's
 // Throwing (64^3, 246k particles) and Explosion (128^3 / 2, 1.54M). Base + cells * (solver
 // + smog) + particles + mesh samples lands within 8% of these; scenes whose grains and
-// smog fill less of the grid take less (Interaction 2 and 3: 25-30% less).
+// smog fill less of the grid take less (Interaction 2 and 3: 22-24% less than it says).
 /// Memory a run takes besides its grid and particles (code, threads, buffers), bytes.
 pub const BASE_BYTES: u64 = 16 << 20;
 /// Memory of one grid cell for the particle solver (face velocities, masses and old
