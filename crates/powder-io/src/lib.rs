@@ -116,9 +116,7 @@ impl OutputDir {
             .map_err(|e| IoError::new("create the smog folder", &dir, e))?;
         let density: Vec<f32> = smog.rho.iter().map(|&r| r as f32).collect();
         let npy = npy::npy_temporary(&self.smog_path(frame, "npy"), smog.n, &density)?;
-        let velocity: Vec<[f32; 3]> = (0..density.len())
-            .map(|c| smog.cell_velocity(c).to_array())
-            .collect();
+        let velocity = |c: usize| smog.cell_velocity(c).to_array();
         let vdb = vdb::vdb_temporary(
             &self.smog_path(frame, "vdb"),
             &SmogVdb {

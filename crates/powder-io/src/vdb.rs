@@ -43,11 +43,14 @@
 //! `world = dx * index + (dx/2, dx/2, dx/2)`: the cell whose corner is `(i, j, k) dx` has
 //! its centre at `((i + 0.5) dx, (j + 0.5) dx, (k + 0.5) dx)`, where the particles see it.
 //!
-//! The UUID is derived from the file's bytes rather than drawn at random, so the same
-//! smog gives the same file, bit for bit (DESIGN §4).
+//! The UUID is derived from what the file holds (sizes, voxel size and every value) rather
+//! than drawn at random, so the same smog gives the same file, bit for bit (DESIGN §4).
+//! Knowing it, and the grids' offsets from a first pass that only counts bytes, the file
+//! is written front to back without being held in memory.
 
 use crate::atomic::{write_temporary, Temporary};
 use crate::IoError;
+use std::io::Write;
 use std::path::Path;
 
 /// The file format version written: OpenVDB 10's `OPENVDB_FILE_VERSION`.
@@ -73,7 +76,7 @@ const INT4_TOTAL: u32 = 7;
 const INT5_TOTAL: u32 = 12;
 
 /// What to write: the smog grid in solver layout (x fastest, `i + nx * (j + ny * k)`).
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy)]
 pub struct SmogVdb<'a> {
     /// Cells along x, y, z.
     pub dims: [usize; 3],
@@ -81,9 +84,10 @@ pub struct SmogVdb<'a> {
     pub cell_size: f64,
     /// Density in kg/m^3; voxels holding 0 are inactive background.
     pub density: &'a [f32],
-    /// Optional cell-centred velocity in m/s, written as grid `velocity` on the voxels
-    /// where the density is non-zero (elsewhere it is background 0).
-    pub velocity: Option<&'a [[f32; 3]]>,
+    /// Optional cell-centred velocity in m/s of cell index `c`, written as grid
+    /// `velocity` on the voxels where the density is non-zero (elsewhere it is background
+    /// 0). A function, so that no copy of the grid's velocities is made for the file.
+    pub velocity: Option<&'a (dyn Fn(usize) -> [f32; 3] + Sync)>,
     /// Store voxel values as 16-bit half floats (OpenVDB's `saveFloatAsHalf`): half the
     /// bytes, about 3 significant digits, values above 65504 become infinite and values
     /// below about 3e-8 become 0 (still active).
@@ -95,20 +99,52 @@ pub fn write_vdb(path: &Path, smog: &SmogVdb) -> Result<(), IoError> {
     vdb_temporary(path, smog)?.publish()
 }
 
-/// `write_vdb`'s file, written but not yet in place (see `Temporary`).
+/// `write_vdb`'s file, written but not yet in place (see `Temporary`). Streamed: the file
+/// is never held whole (17 MB in the Explosion, beside the state it is made from).
 pub fn vdb_temporary(path: &Path, smog: &SmogVdb) -> Result<Temporary, IoError> {
-    let bytes = encode_vdb(smog).map_err(|why| {
+    let plan = Plan::new(smog).map_err(|why| {
         IoError::new(
             "encode the VDB file",
             path,
             std::io::Error::new(std::io::ErrorKind::InvalidInput, why),
         )
     })?;
-    write_temporary(path, |w| w.write_all(&bytes))
+    write_temporary(path, |w| {
+        let mut out = encode(smog, &plan, Stream::new(w));
+        out.sink.finish()
+    })
 }
 
 /// The whole file in memory.
 pub fn encode_vdb(smog: &SmogVdb) -> Result<Vec<u8>, String> {
+    let plan = Plan::new(smog)?;
+    Ok(encode(smog, &plan, Vec::new()).sink)
+}
+
+/// What the file holds before it is written: its leaves, its UUID, and each grid's
+/// offsets (found by encoding once into a counter), so that it can be written in one
+/// pass from the first byte.
+struct Plan {
+    leaves: Vec<Leaf>,
+    uuid: String,
+    offsets: Vec<[i64; 3]>,
+}
+
+impl Plan {
+    fn new(smog: &SmogVdb) -> Result<Self, String> {
+        check(smog)?;
+        let mut plan = Plan {
+            leaves: find_leaves(smog.dims, smog.density),
+            uuid: uuid_of(smog),
+            offsets: Vec::new(),
+        };
+        plan.offsets = encode(smog, &plan, Count).offsets;
+        Ok(plan)
+    }
+}
+
+/// Sizes and values that a file cannot be made from.
+fn check(smog: &SmogVdb) -> Result<(), String> {
     let dims = smog.dims;
     let n = dims[0]
         .checked_mul(dims[1])
@@ -123,46 +159,43 @@ pub fn encode_vdb(smog: &SmogVdb) -> Result<Vec<u8>, String> {
             smog.density.len()
         ));
     }
-    if let Some(v) = smog.velocity {
-        if v.len() != n {
-            return Err(format!(
-                "{dims:?} cells need {n} velocity values, got {}",
-                v.len()
-            ));
-        }
-    }
     if !(smog.cell_size.is_finite() && smog.cell_size > 0.0) {
         return Err(format!("cell size {}: must be > 0", smog.cell_size));
     }
+    Ok(())
+}
 
-    let leaves = find_leaves(dims, smog.density);
-    let mut w = Out::default();
+/// The file into `sink`, with the offsets `plan` has (none yet: zeros, and the `Out`
+/// returned records them).
+fn encode<S: Sink>(smog: &SmogVdb, plan: &Plan, sink: S) -> Out<S> {
+    let mut w = Out {
+        sink,
+        at: 0,
+        offsets: plan.offsets.clone(),
+        grids: 0,
+    };
     w.i64(MAGIC);
     w.u32(FILE_VERSION);
     w.u32(LIBRARY_VERSION.0);
     w.u32(LIBRARY_VERSION.1);
     w.u8(1); // has grid offsets
-    let uuid_at = w.0.len();
-    w.bytes(&[b'0'; 36]); // patched below
-    let body_at = w.0.len();
+    w.bytes(plan.uuid.as_bytes());
     write_meta(&mut w, &mut [("creator", Meta::Str("powder"))]);
 
     let count = 1 + smog.velocity.is_some() as i32;
     w.i32(count);
-    let density = |idx: usize, w: &mut Out| w.value(smog.density[idx], smog.half);
-    write_grid(&mut w, smog, &leaves, "density", Kind::Float, &density);
+    let leaves = &plan.leaves;
+    let density = |idx: usize, w: &mut Out<S>| w.value(smog.density[idx], smog.half);
+    write_grid(&mut w, smog, leaves, "density", Kind::Float, &density);
     if let Some(v) = smog.velocity {
-        let velocity = |idx: usize, w: &mut Out| {
-            for c in v[idx] {
+        let velocity = |idx: usize, w: &mut Out<S>| {
+            for c in v(idx) {
                 w.value(c, smog.half);
             }
         };
-        write_grid(&mut w, smog, &leaves, "velocity", Kind::Vec3, &velocity);
+        write_grid(&mut w, smog, leaves, "velocity", Kind::Vec3, &velocity);
     }
-
-    let uuid = uuid_of(&w.0[body_at..]);
-    w.0[uuid_at..uuid_at + 36].copy_from_slice(uuid.as_bytes());
-    Ok(w.0)
+    w
 }
 
 /// A leaf: its origin (a multiple of 8) and value mask, bit `(x << 6) | (y << 3) | z` of
@@ -226,13 +259,13 @@ enum Kind {
     Vec3,
 }
 
-fn write_grid(
-    w: &mut Out,
+fn write_grid<S: Sink>(
+    w: &mut Out<S>,
     smog: &SmogVdb,
     leaves: &[Leaf],
     name: &str,
     kind: Kind,
-    value: &dyn Fn(usize, &mut Out),
+    value: &dyn Fn(usize, &mut Out<S>),
 ) {
     // Descriptor (io/GridDescriptor.cc writeHeader, writeStreamPos).
     w.string(name);
@@ -243,9 +276,10 @@ fn write_grid(
     let suffix = if smog.half { "_HalfFloat" } else { "" };
     w.string(&format!("{tree}{suffix}"));
     w.string(""); // not an instance of another grid
-    let offsets_at = w.0.len();
-    w.bytes(&[0; 24]);
-    let grid_pos = w.0.len();
+    let known = w.offsets.get(w.grids).copied();
+    w.grids += 1;
+    known.unwrap_or_default().iter().for_each(|&o| w.i64(o));
+    let grid_pos = w.at;
 
     w.u32(COMPRESS_ACTIVE_MASK);
 
@@ -314,13 +348,19 @@ fn write_grid(
             }
         }
     }
-    let block_pos = w.0.len();
+    let block_pos = w.at;
 
     // Buffers (tree/LeafNode.h writeBuffers): mask, compression byte, active values.
     let [nx, ny, _] = smog.dims;
+    let voxel_bytes = components * if smog.half { 2 } else { 4 };
     for leaf in leaves {
         leaf.mask.iter().for_each(|&m| w.u64(m));
         w.u8(NO_MASK_OR_INACTIVE_VALS);
+        if S::COUNTS {
+            let voxels: u32 = leaf.mask.iter().map(|m| m.count_ones()).sum();
+            w.at += voxels as usize * voxel_bytes;
+            continue;
+        }
         let [ox, oy, oz] = leaf.origin.map(|c| c as usize);
         for (x, &word) in leaf.mask.iter().enumerate() {
             let mut bits = word;
@@ -332,17 +372,20 @@ fn write_grid(
             }
         }
     }
-    let end_pos = w.0.len();
-
-    for (k, pos) in [grid_pos, block_pos, end_pos].into_iter().enumerate() {
-        let at = offsets_at + 8 * k;
-        w.0[at..at + 8].copy_from_slice(&(pos as i64).to_le_bytes());
+    let found = [grid_pos, block_pos, w.at].map(|p| p as i64);
+    match known {
+        None => w.offsets.push(found),
+        Some(k) => debug_assert_eq!(k, found, "the counting pass wrote another file"),
     }
 }
 
 /// An internal node's child mask (bits at `offsets`) and empty value mask, then its tile
 /// values: compressed as no active tiles, all inactive values background.
-fn write_internal_masks(w: &mut Out, slots: usize, offsets: impl Iterator<Item = usize>) {
+fn write_internal_masks<S: Sink>(
+    w: &mut Out<S>,
+    slots: usize,
+    offsets: impl Iterator<Item = usize>,
+) {
     let mut words = vec![0u64; slots / 64];
     for o in offsets {
         words[o / 64] |= 1 << (o % 64);
@@ -396,7 +439,7 @@ enum Meta<'a> {
 }
 
 /// A MetaMap (MetaMap.cc writeMeta), entries in name order as its `std::map` keeps them.
-fn write_meta(w: &mut Out, entries: &mut [(&str, Meta)]) {
+fn write_meta<S: Sink>(w: &mut Out<S>, entries: &mut [(&str, Meta)]) {
     entries.sort_by(|a, b| a.0.cmp(b.0));
     w.u32(entries.len() as u32);
     for (name, value) in entries.iter() {
@@ -425,10 +468,11 @@ fn write_meta(w: &mut Out, entries: &mut [(&str, Meta)]) {
     }
 }
 
-/// A 36-character UUID-shaped tag from two 64-bit hashes of `bytes` (and their length),
-/// taken a word at a time: byte by byte (FNV-1a, one pass a hash) they took a tenth of
-/// the output thread's time, a core's share the run loses on two.
-fn uuid_of(bytes: &[u8]) -> String {
+/// A 36-character UUID-shaped tag from two 64-bit hashes of what the file holds (sizes,
+/// voxel size, precision, the density's bits and the velocity's where there is smog),
+/// taken a word at a time: byte by byte
+/// (FNV-1a, one pass a hash) they took a tenth of the output thread's time.
+fn uuid_of(smog: &SmogVdb) -> String {
     let mut h: [u64; 2] = [0xcbf2_9ce4_8422_2325, 0x6c62_272e_07bb_0142];
     let mut mix = |w: u64| {
         h[0] = (h[0] ^ w)
@@ -438,14 +482,21 @@ fn uuid_of(bytes: &[u8]) -> String {
             .wrapping_mul(0x9e37_79b9_7f4a_7c15)
             .rotate_left(31);
     };
-    let mut words = bytes.chunks_exact(8);
-    for w in &mut words {
-        mix(u64::from_le_bytes(w.try_into().expect("8 bytes")));
+    smog.dims.iter().for_each(|&d| mix(d as u64));
+    mix(smog.cell_size.to_bits());
+    mix(smog.half as u64 | (smog.velocity.is_some() as u64) << 1);
+    let mut pairs = |values: &mut dyn Iterator<Item = f32>| {
+        while let Some(a) = values.next() {
+            let b = values.next().map_or(0, f32::to_bits);
+            mix(a.to_bits() as u64 | (b as u64) << 32);
+        }
+    };
+    pairs(&mut smog.density.iter().copied());
+    if let Some(v) = smog.velocity {
+        // Where the file holds it: the voxels with smog.
+        let held = smog.density.iter().enumerate().filter(|(_, &r)| r != 0.0);
+        pairs(&mut held.flat_map(|(c, _)| v(c)));
     }
-    let mut last = [0u8; 8];
-    last[..words.remainder().len()].copy_from_slice(words.remainder());
-    mix(u64::from_le_bytes(last));
-    mix(bytes.len() as u64);
     let hex = format!("{:016x}{:016x}", h[0], h[1]);
     format!(
         "{}-{}-{}-{}-{}",
@@ -457,16 +508,87 @@ fn uuid_of(bytes: &[u8]) -> String {
     )
 }
 
-/// Little-endian output, as OpenVDB writes on every platform it supports.
-#[derive(Default)]
-struct Out(Vec<u8>);
+/// Where the encoder's bytes go: memory, a count of them, or a file.
+trait Sink {
+    /// Only the positions matter: voxel values need not be made, just counted.
+    const COUNTS: bool = false;
+    fn put(&mut self, b: &[u8]);
+}
 
-impl Out {
+impl Sink for Vec<u8> {
+    fn put(&mut self, b: &[u8]) {
+        self.extend_from_slice(b);
+    }
+}
+
+/// Nothing kept: the counting pass only needs the positions.
+struct Count;
+
+impl Sink for Count {
+    const COUNTS: bool = true;
+    fn put(&mut self, _: &[u8]) {}
+}
+
+/// Into a writer, through a buffer of its own (values come 2 or 4 bytes at a time); the
+/// first error stops the writing and is kept for `finish`.
+struct Stream<'a> {
+    w: &'a mut dyn Write,
+    buf: Vec<u8>,
+    error: Option<std::io::Error>,
+}
+
+impl<'a> Stream<'a> {
+    const CHUNK: usize = 1 << 16;
+
+    fn new(w: &'a mut dyn Write) -> Self {
+        Self {
+            w,
+            buf: Vec::with_capacity(Self::CHUNK),
+            error: None,
+        }
+    }
+
+    fn flush(&mut self) {
+        if self.error.is_none() {
+            self.error = self.w.write_all(&self.buf).err();
+        }
+        self.buf.clear();
+    }
+
+    fn finish(&mut self) -> std::io::Result<()> {
+        self.flush();
+        self.error.take().map_or(Ok(()), Err)
+    }
+}
+
+impl Sink for Stream<'_> {
+    fn put(&mut self, b: &[u8]) {
+        self.buf.extend_from_slice(b);
+        if self.buf.len() >= Self::CHUNK {
+            self.flush();
+        }
+    }
+}
+
+/// Little-endian output, as OpenVDB writes on every platform it supports, into `sink`.
+struct Out<S> {
+    sink: S,
+    /// Bytes written: the file position.
+    at: usize,
+    /// Per grid, the file positions of its grid, buffers and end: known from the counting
+    /// pass, or recorded by it.
+    offsets: Vec<[i64; 3]>,
+    /// Grids begun.
+    grids: usize,
+}
+
+impl<S: Sink> Out<S> {
     fn bytes(&mut self, b: &[u8]) {
-        self.0.extend_from_slice(b);
+        self.sink.put(b);
+        self.at += b.len();
     }
     fn u8(&mut self, v: u8) {
-        self.0.push(v);
+        self.bytes(&[v]);
     }
     fn u32(&mut self, v: u32) {
         self.bytes(&v.to_le_bytes());
@@ -542,6 +664,38 @@ pub fn f32_to_f16(x: f32) -> u16 {
 mod tests {
     use super::*;
 
+    /// A write that fails stops the stream, and `finish` reports it: the bytes before it
+    /// went out whole, nothing after it was tried.
+    #[test]
+    fn a_failed_write_is_reported_and_ends_the_stream() {
+        struct Fails {
+            taken: usize,
+            calls: usize,
+        }
+        impl Write for Fails {
+            fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+                self.calls += 1;
+                if self.taken + b.len() > 100_000 {
+                    return Err(std::io::Error::other("disk full"));
+                }
+                self.taken += b.len();
+                Ok(b.len())
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                Ok(())
+            }
+        }
+        let mut w = Fails { taken: 0, calls: 0 };
+        let mut s = Stream::new(&mut w);
+        for _ in 0..50_000 {
+            s.put(&[7; 10]);
+        }
+        let e = s.finish().expect_err("the error is kept");
+        assert_eq!(e.to_string(), "disk full");
+        // One chunk (the first put past 64 KiB sends it), then the failed one.
+        assert_eq!((w.taken, w.calls), (65_540, 2));
+    }
+
     #[test]
     fn half_conversion_rounds_to_nearest_even() {
         assert_eq!(f32_to_f16(0.0), 0x0000);
@@ -601,12 +755,6 @@ mod tests {
         .is_err());
         assert!(encode_vdb(&SmogVdb {
             cell_size: f64::NAN,
-            ..ok
-        })
-        .is_err());
-        let v = [[0.0f32; 3]; 7];
-        assert!(encode_vdb(&SmogVdb {
-            velocity: Some(&v),
             ..ok
         })
         .is_err());

@@ -150,11 +150,12 @@ struct Case {
 fn check_with_openvdb(py: &str, case: &Case, rho: &[f32], vel: &[[f32; 3]]) {
     let dir = scratch(&format!("vdb-{}", case.name));
     let path = dir.join("0001.vdb");
+    let at = |c: usize| vel[c];
     let smog = SmogVdb {
         dims: case.dims,
         cell_size: case.dx,
         density: rho,
-        velocity: case.velocity.then_some(vel),
+        velocity: case.velocity.then_some(&at),
         half: case.half,
     };
     write_vdb(&path, &smog).unwrap();
@@ -323,7 +324,7 @@ fn vdb_print_lists_the_grids() {
         dims,
         cell_size: 0.01,
         density: &rho,
-        velocity: Some(&vel),
+        velocity: Some(&|c| vel[c]),
         half: false,
     };
     write_vdb(&path, &smog).unwrap();
@@ -406,7 +407,7 @@ fn same_smog_same_bytes() {
         dims,
         cell_size: 0.01,
         density: &rho,
-        velocity: Some(&vel),
+        velocity: Some(&|c| vel[c]),
         half: false,
     };
     let a = encode_vdb(&smog).unwrap();
@@ -421,6 +422,65 @@ fn same_smog_same_bytes() {
     .unwrap();
     assert_ne!(a[21..57], b[21..57]);
     assert_eq!(a[..8], 0x5644_4220i64.to_le_bytes());
+    // ...and so does a different velocity where the density is the same (in a voxel
+    // with smog: elsewhere the file holds no velocity).
+    let held = rho.iter().rposition(|&r| r != 0.0).unwrap();
+    let mut vel2 = vel.clone();
+    vel2[held][2] += 1.0;
+    let c = encode_vdb(&SmogVdb {
+        velocity: Some(&|c| vel2[c]),
+        ..smog
+    })
+    .unwrap();
+    assert_ne!(a[21..57], c[21..57]);
+    assert_eq!(a.len(), c.len());
+    // The file streamed to disk is the one made in memory, byte for byte.
+    let path = scratch("vdb-same").join("0001.vdb");
+    write_vdb(&path, &smog).unwrap();
+    assert!(
+        std::fs::read(&path).unwrap() == a,
+        "the streamed file differs"
+    );
+}
+
+/// Each grid's descriptor gives its own start (right after the descriptor) and its end,
+/// where the next grid's descriptor or the file ends: the counting pass found the
+/// positions that the writing pass then filled, at full and half precision.
+#[test]
+fn the_offsets_point_at_each_grid_and_the_end() {
+    let dims = [150, 40, 140];
+    let (rho, vel) = sample(dims);
+    for half in [false, true] {
+        let bytes = encode_vdb(&SmogVdb {
+            dims,
+            cell_size: 0.01,
+            density: &rho,
+            velocity: Some(&|c| vel[c]),
+            half,
+        })
+        .unwrap();
+        let u32_at = |p: usize| u32::from_le_bytes(bytes[p..p + 4].try_into().unwrap()) as usize;
+        let i64_at = |p: usize| i64::from_le_bytes(bytes[p..p + 8].try_into().unwrap()) as usize;
+        // A descriptor: name, type name, instance parent (strings), then 3 offsets.
+        let descriptor = |name: &str| {
+            let mut tag = (name.len() as u32).to_le_bytes().to_vec();
+            tag.extend_from_slice(name.as_bytes());
+            let start = bytes.windows(tag.len()).position(|w| w == tag).unwrap();
+            let mut p = start + tag.len();
+            p += 4 + u32_at(p); // type name
+            p += 4 + u32_at(p); // instance parent
+            let offsets = [i64_at(p), i64_at(p + 8), i64_at(p + 16)];
+            (start, p + 24, offsets)
+        };
+        let (_, after_d, [grid_d, block_d, end_d]) = descriptor("density");
+        let (start_v, after_v, [grid_v, block_v, end_v]) = descriptor("velocity");
+        assert_eq!(grid_d, after_d, "half {half}");
+        assert!(grid_d < block_d && block_d < end_d, "half {half}");
+        assert_eq!(end_d, start_v, "half {half}");
+        assert_eq!(grid_v, after_v, "half {half}");
+        assert!(grid_v < block_v && block_v < end_v, "half {half}");
+        assert_eq!(end_v, bytes.len(), "half {half}");
+    }
 }
 
 #[test]
