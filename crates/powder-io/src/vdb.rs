@@ -470,8 +470,8 @@ fn write_meta<S: Sink>(w: &mut Out<S>, entries: &mut [(&str, Meta)]) {
 
 /// A 36-character UUID-shaped tag from two 64-bit hashes of what the file holds (sizes,
 /// voxel size, precision, the density's bits and the velocity's where there is smog),
-/// taken a word at a time: byte by byte
-/// (FNV-1a, one pass a hash) they took a tenth of the output thread's time.
+/// taken a word at a time: byte by byte (FNV-1a, one pass a hash) they took a tenth of
+/// the output thread's time.
 fn uuid_of(smog: &SmogVdb) -> String {
     let mut h: [u64; 2] = [0xcbf2_9ce4_8422_2325, 0x6c62_272e_07bb_0142];
     let mut mix = |w: u64| {
