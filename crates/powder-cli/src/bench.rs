@@ -234,8 +234,12 @@ impl ScratchCheckpoint {
 
     fn write(&self, sim: &Simulation) -> Result<(), Failure> {
         use std::io::Write;
-        let fail =
-            |e: std::io::Error| Failure::Run(format!("cannot write `{}`: {e}", self.0.display()));
+        let fail = |e: std::io::Error| {
+            Failure::Run(format!(
+                "cannot write `{}`: {e}; the benchmark rolls failed substeps back from this checkpoint, as runs do from theirs: set TMPDIR to a writable folder with room",
+                self.0.display()
+            ))
+        };
         let file = std::fs::File::create(&self.0).map_err(fail)?;
         let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
         sim.write_checkpoint(0, &mut w).map_err(fail)?;
