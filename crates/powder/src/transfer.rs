@@ -32,7 +32,8 @@ pub struct SortScratch {
     parts: Vec<(u32, Vec<u32>)>,
     /// Per chunk: where its next particle of each key goes.
     cursors: Vec<Vec<u32>>,
-    /// The sorted order, written by the chunks in parallel (each slot once).
+    /// The sorted order, written by the chunks in parallel (each slot once); after a
+    /// removal, the kept particles in order (see `remove_marked`).
     slots: Slots,
     /// Whether the last sort moved any particle: `slots` holds its order only then.
     moved: bool,
