@@ -218,6 +218,17 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
     use powder::transfer::{self, P2gScratch, SortScratch};
     let want = |k: &str| only.is_none_or(|o| o == k);
     let report = |k: &str, t: f64| println!("{k:>16}: {t:8.2} ms");
+    // The grid stages work on the runs of the Material cells (one per row, first to last):
+    // scattered dust makes them longer than the cells, and a large grid slower per cell.
+    let g = &sim.grid;
+    println!(
+        "grains: {} Material cells, {} in their runs",
+        g.label
+            .iter()
+            .filter(|&&l| l == powder::grid::Label::Fluid)
+            .count(),
+        g.material.cells().count()
+    );
     if want("advect") {
         // Alg. 1 line 1 of the next substep, on this one's particles and solids.
         let time = sim.time as f32;
