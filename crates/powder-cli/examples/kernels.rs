@@ -218,8 +218,8 @@ fn grain_stages(sim: &Simulation, dt: f32, only: Option<&str>) {
     use powder::transfer::{self, P2gScratch, SortScratch};
     let want = |k: &str| only.is_none_or(|o| o == k);
     let report = |k: &str, t: f64| println!("{k:>16}: {t:8.2} ms");
-    // The grid stages work on the runs of the Material cells (one per row, first to last):
-    // scattered dust makes them longer than the cells, and a large grid slower per cell.
+    // The grain stages' grid passes cover one run per row, from its first Material cell to
+    // its last: scattered dust makes the runs longer than the cells (BENCHMARKS, session 19).
     let g = &sim.grid;
     println!(
         "grains: {} Material cells, {} in their runs",
