@@ -379,6 +379,23 @@ impl FaceRow {
         [side(self.above(i)), side(self.below(i))]
     }
 
+    /// Whether none of faces `i..i + m` has a grouped cell on either side (`groups` is
+    /// `[NO_GROUP; 2]` for each), tested over the cells' slices at once.
+    #[inline]
+    fn none_grouped(&self, group: &[u32], i: usize, m: usize) -> bool {
+        let free = |cells: &[u32]| cells.iter().fold(true, |f, &g| f & (g == NO_GROUP));
+        if self.a == 0 {
+            // The faces' cells along x: `i - 1` (from face 1 on) to `i + m - 1` (to the
+            // last cell).
+            let (lo, hi) = (i.saturating_sub(1), (i + m).min(self.n_a));
+            return lo >= hi || free(&group[self.base + lo..self.base + hi]);
+        }
+        let above = self.along < self.n_a;
+        let below = self.along > 0;
+        (!above || free(&group[self.base + i..][..m]))
+            && (!below || free(&group[self.base + i - self.step..][..m]))
+    }
+
     /// [`face_group`] of face `i`.
     #[inline]
     pub(crate) fn group(&self, g: &MacGrid, group: &[u32], i: usize) -> u32 {
@@ -443,6 +460,9 @@ struct RigidFace {
 
 /// z-slabs per block of the group sums.
 const SUM_BLOCK: usize = 4;
+/// Faces per chunk of a row that the group sums pass over at once when no cell beside them
+/// is in a group.
+const GROUP_CHUNK: usize = 16;
 /// Up to this many groups, each block sums into its own dense table.
 const DENSE_GROUPS: usize = 512;
 
@@ -503,7 +523,14 @@ fn sum_faces(
             let (lo, hi) = fluid.row(Some(a), j, k);
             let row = FaceRow::new(grid, a, j, k);
             let row_idx = grid.vel[a].idx(0, j, k);
-            for i in lo.max(r.lo[0])..hi.min(r.hi[0]) {
+            let (i0, i1) = (lo.max(r.lo[0]), hi.min(r.hi[0]));
+            // Scattered rigid cells (the Explosion's dust) leave most of a run without
+            // groups: chunks of such faces go at once.
+            let busy = (i0..i1)
+                .step_by(GROUP_CHUNK)
+                .filter(|&c| !row.none_grouped(group, c, GROUP_CHUNK.min(i1 - c)))
+                .flat_map(|c| c..(c + GROUP_CHUNK).min(i1));
+            for i in busy {
                 // A face with no rigid side is neither in a group nor a contact.
                 let ids = row.groups(group, i);
                 if ids == [NO_GROUP; 2] {
@@ -948,13 +975,16 @@ impl FaceLanes<'_> {
     /// Whether a face with cells `lo` and `hi` either side and their groups is left alone:
     /// it touches a solid, has no Material side, or has a rigid side (a group's faces move
     /// with the group).
+    ///
+    /// Without short circuits, so that a run of faces can test by lanes: with `||` the
+    /// tests took more of `lanes`' instructions than its stresses (in the Explosion).
     #[inline(always)]
     fn skipped(lo: Label, hi: Label, g_lo: u32, g_hi: u32) -> bool {
-        lo == Label::Solid
-            || hi == Label::Solid
-            || (lo != Label::Fluid && hi != Label::Fluid)
-            || g_hi != NO_GROUP
-            || g_lo != NO_GROUP
+        (lo == Label::Solid)
+            | (hi == Label::Solid)
+            | ((lo != Label::Fluid) & (hi != Label::Fluid))
+            | (g_hi != NO_GROUP)
+            | (g_lo != NO_GROUP)
     }
 
     /// Face `q` of the row, whose high cell is `h`.
@@ -1051,6 +1081,7 @@ impl FaceLanes<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::params::Domain;
 
     /// `FaceLanes::lanes` gives the bits of `FaceLanes::one` face by face, on every run of
     /// faces between two cells whose x neighbours are inside, with Solid, Air and rigid
@@ -1128,5 +1159,54 @@ mod tests {
         }
         // The stress moved faces on every lattice (not a test of empty rows).
         assert!(checked > 300, "{checked} faces moved");
+    }
+
+    /// `FaceRow::none_grouped` holds exactly when every face of the chunk has no grouped
+    /// cell either side, on every lattice, row and chunk (the walls' rows and the row's
+    /// ends included), with groups sparse enough that both answers come up.
+    #[test]
+    fn a_chunk_without_groups_is_one_whose_faces_have_none() {
+        let n = [23, 5, 4];
+        let domain = Domain {
+            resolution: n,
+            cell_size: 0.1,
+            open: [false; 6],
+        };
+        let g = MacGrid::new(&domain, &[], 0.5);
+        let mut s = 5u64;
+        let group: Vec<u32> = (0..g.cell_count())
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                if (s >> 33).is_multiple_of(9) {
+                    (s >> 40) as u32 % 3
+                } else {
+                    NO_GROUP
+                }
+            })
+            .collect();
+        let mut seen = [0; 2];
+        for a in 0..3 {
+            let dims = face_dims(n, a);
+            for k in 0..dims[2] {
+                for j in 0..dims[1] {
+                    let row = FaceRow::new(&g, a, j, k);
+                    for i in 0..dims[0] {
+                        for m in 1..=(dims[0] - i).min(GROUP_CHUNK) {
+                            let none = (i..i + m).all(|f| row.groups(&group, f) == [NO_GROUP; 2]);
+                            assert_eq!(
+                                row.none_grouped(&group, i, m),
+                                none,
+                                "lattice {a}, row {j} {k}, faces {i}..{}",
+                                i + m
+                            );
+                            seen[usize::from(none)] += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(seen[0] > 1000 && seen[1] > 1000, "{seen:?}");
     }
 }
