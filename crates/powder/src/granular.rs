@@ -524,8 +524,8 @@ fn sum_faces(
             let row = FaceRow::new(grid, a, j, k);
             let row_idx = grid.vel[a].idx(0, j, k);
             let (i0, i1) = (lo.max(r.lo[0]), hi.min(r.hi[0]));
-            // Scattered rigid cells (the Explosion's dust) leave most of a run without
-            // groups: chunks of such faces go at once.
+            // A run across scattered dust (the Explosion's) has long stretches without a
+            // group: chunks of such faces go at once.
             let busy = (i0..i1)
                 .step_by(GROUP_CHUNK)
                 .filter(|&c| !row.none_grouped(group, c, GROUP_CHUNK.min(i1 - c)))
