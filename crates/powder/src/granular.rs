@@ -185,7 +185,10 @@ pub fn apply(
         apply_frictional_stress(grid, fluid, &scratch.sigma, &scratch.group, k);
     }
     GranularReport {
-        rigid_cells: fluid.cells().filter(|&c| scratch.rigid[c]).count() as u32,
+        rigid_cells: fluid
+            .par_runs()
+            .map(|(c, m)| scratch.rigid[c..c + m].iter().filter(|&&r| r).count())
+            .sum::<usize>() as u32,
         groups,
     }
 }

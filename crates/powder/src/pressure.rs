@@ -131,18 +131,9 @@ pub fn project(
 
 /// Largest `|p|` on the cells of the Material runs.
 fn peak_on_runs(grid: &MacGrid, p: &[f64]) -> f64 {
-    let n = grid.n;
-    (0..n[2])
-        .into_par_iter()
-        .map(|k| {
-            let mut peak = 0.0f64;
-            for j in 0..n[1] {
-                let (lo, hi) = grid.material.row(None, j, k);
-                let c0 = cell_index(n, [0, j, k]);
-                peak = p[c0 + lo..c0 + hi].iter().fold(peak, |m, p| m.max(p.abs()));
-            }
-            peak
-        })
+    grid.material
+        .par_runs()
+        .map(|(c, m)| p[c..c + m].iter().fold(0.0f64, |top, p| top.max(p.abs())))
         .reduce(|| 0.0, f64::max)
 }
 

@@ -409,6 +409,17 @@ impl RowSpans {
             })
     }
 
+    /// The runs as `(index of the first cell, cells)`, in parallel and in no set order: for
+    /// reductions whose result does not depend on it (a largest value, a count).
+    pub fn par_runs(&self) -> impl ParallelIterator<Item = (usize, usize)> + '_ {
+        let nx = self.n[0];
+        self.rows
+            .par_iter()
+            .enumerate()
+            .filter(|(_, s)| s[0] < s[1])
+            .map(move |(r, &[lo, hi])| (nx * r + lo as usize, (hi - lo) as usize))
+    }
+
     /// Calls `f(cell index, value)` on the covered cells of `data` (a cell array), in
     /// parallel over z slabs.
     pub fn for_each_cell<T: Send>(&self, data: &mut [T], f: impl Fn(usize, &mut T) + Sync) {
@@ -480,6 +491,19 @@ impl RowSpans {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `par_runs` covers the cells `cells` does, each once.
+    #[test]
+    fn the_parallel_runs_are_the_cells() {
+        let n = [9, 7, 6];
+        let mut spans = RowSpans::new(n);
+        spans.exact_where(Region::all(n), |c| c % 7 == 3 || c % 11 == 0);
+        let mut from_runs: Vec<usize> = spans.par_runs().flat_map(|(c, m)| c..c + m).collect();
+        from_runs.sort_unstable();
+        let cells: Vec<usize> = spans.cells().collect();
+        assert!(cells.len() > 100);
+        assert_eq!(from_runs, cells);
+    }
 
     /// Every cell next to a marked one is in its row's run, and every face of a covered
     /// cell is in the run of its face row.
