@@ -1084,7 +1084,7 @@ impl FaceLanes<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::params::Domain;
+    use crate::Rng;
 
     /// `FaceLanes::lanes` gives the bits of `FaceLanes::one` face by face, on every run of
     /// faces between two cells whose x neighbours are inside, with Solid, Air and rigid
@@ -1170,20 +1170,12 @@ mod tests {
     #[test]
     fn a_chunk_without_groups_is_one_whose_faces_have_none() {
         let n = [23, 5, 4];
-        let domain = Domain {
-            resolution: n,
-            cell_size: 0.1,
-            open: [false; 6],
-        };
-        let g = MacGrid::new(&domain, &[], 0.5);
-        let mut s = 5u64;
+        let g = MacGrid::closed(n);
+        let mut rng = Rng::new(5);
         let group: Vec<u32> = (0..g.cell_count())
             .map(|_| {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                if (s >> 33).is_multiple_of(9) {
-                    (s >> 40) as u32 % 3
+                if rng.next_f32() < 0.11 {
+                    (rng.next_u64() % 3) as u32
                 } else {
                     NO_GROUP
                 }

@@ -230,30 +230,22 @@ fn apply_pressure_gradient(grid: &mut MacGrid, density: f32, dt: f32) {
 mod tests {
     use super::*;
     use crate::grid::region::Region;
-    use crate::params::Domain;
+    use crate::Rng;
 
     /// `peak_on_runs` is the largest `|p|` over the cells of the Material runs, as the
     /// cells one by one give it, and sees nothing beyond them.
     #[test]
     fn the_peak_is_over_the_material_runs_only() {
         let n = [9, 4, 3];
-        let domain = Domain {
-            resolution: n,
-            cell_size: 0.1,
-            open: [false; 6],
-        };
-        let mut g = MacGrid::new(&domain, &[], 0.5);
+        let mut g = MacGrid::closed(n);
         let cells = g.cell_count();
-        let mut s = 3u64;
-        let mut next = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 33) as u32
-        };
-        let material: Vec<bool> = (0..cells).map(|_| next() % 5 == 0).collect();
+        let mut rng = Rng::new(3);
+        let material: Vec<bool> = (0..cells).map(|_| rng.next_f32() < 0.2).collect();
         g.material.exact_where(Region::all(n), |c| material[c]);
-        let mut p: Vec<f64> = (0..cells).map(|_| next() as f64 / 4e6 - 500.0).collect();
+        // Mostly below zero, as where a solve pulls: the largest `|p|` is a negative `p`.
+        let mut p: Vec<f64> = (0..cells)
+            .map(|_| rng.next_f32() as f64 * 1e3 - 800.0)
+            .collect();
         let covered: Vec<usize> = g.material.cells().collect();
         let one_by_one = |p: &[f64]| covered.iter().map(|&c| p[c].abs()).fold(0.0, f64::max);
         assert_eq!(peak_on_runs(&g, &p), one_by_one(&p));

@@ -144,6 +144,17 @@ pub struct MacGrid {
 pub const ACTIVE_MARGIN: usize = 2;
 
 impl MacGrid {
+    /// A closed grid of `n` cells of 10 cm, for tests.
+    #[cfg(test)]
+    pub(crate) fn closed(n: [usize; 3]) -> Self {
+        let domain = crate::params::Domain {
+            resolution: n,
+            cell_size: 0.1,
+            open: [false; 6],
+        };
+        Self::new(&domain, &[], 0.5)
+    }
+
     pub fn new(domain: &Domain, colliders: &[Collider], wall_friction: f32) -> Self {
         let n = domain.resolution;
         let cells = n[0] * n[1] * n[2];
