@@ -151,12 +151,25 @@ pub fn apply(
     // Clear what the last step set (everything the first time), then work on the
     // Material cells only.
     let mut fluid = scratch.last.take().unwrap_or_else(|| RowSpans::new(grid.n));
-    let last = scratch.fluid.as_ref();
-    reset(last, &mut scratch.rigid, false);
-    for s in &mut scratch.sigma {
-        reset(last, s, 0.0);
+    match scratch.fluid.as_ref() {
+        // The flags and stresses in one pass over the old runs: one pass an array took
+        // 2.0-2.4 ms a substep in the Explosion, these two 1.5-1.6.
+        Some(last) => {
+            let sigma = scratch.sigma.each_mut().map(|s| &mut s[..]);
+            last.for_each_cell_row_n(&mut scratch.rigid, sigma, |_, _, rigid, sigma| {
+                rigid.fill(false);
+                sigma.into_iter().for_each(|s| s.fill(0.0));
+            });
+            last.for_each_cell(&mut scratch.group, |_, g| *g = NO_GROUP);
+        }
+        None => {
+            scratch.rigid.par_iter_mut().for_each(|r| *r = false);
+            for s in &mut scratch.sigma {
+                s.par_iter_mut().for_each(|v| *v = 0.0);
+            }
+            scratch.group.par_iter_mut().for_each(|g| *g = NO_GROUP);
+        }
     }
-    reset(last, &mut scratch.group, NO_GROUP);
     fluid.copy_from(&grid.material);
     scratch.last = scratch.fluid.replace(fluid);
     let fluid = scratch.fluid.as_ref().expect("set above");
@@ -242,15 +255,6 @@ fn stresses(
             }
         }
     });
-}
-
-/// Sets `data` to `value` on the cells of `last` (where the last step wrote), everywhere
-/// without one.
-fn reset<T: Copy + Send + Sync>(last: Option<&RowSpans>, data: &mut [T], value: T) {
-    match last {
-        Some(last) => last.for_each_cell(data, |_, v| *v = value),
-        None => data.par_iter_mut().for_each(|v| *v = value),
-    }
 }
 
 /// Labels 6-connected rigid cells with group ids; returns the count and each group's
