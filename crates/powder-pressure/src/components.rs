@@ -13,6 +13,7 @@
 use crate::grid::{
     Box3, Layout, Span, SyncPtr, AIR_BIT, FLUID_BIT, ROW_AIR, ROW_FLUID, ROW_ONE_RUN,
 };
+use crate::union_find::union;
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Default)]
@@ -53,26 +54,6 @@ pub(crate) struct Components {
 }
 
 const ITEM_RUNS: u32 = 64;
-
-fn find(parent: &mut [u32], mut a: u32) -> u32 {
-    while parent[a as usize] != a {
-        // Path halving.
-        let g = parent[parent[a as usize] as usize];
-        parent[a as usize] = g;
-        a = g;
-    }
-    a
-}
-
-fn union(parent: &mut [u32], a: u32, b: u32) {
-    let (ra, rb) = (find(parent, a), find(parent, b));
-    // The smaller index becomes the root: the result does not depend on merge order.
-    if ra < rb {
-        parent[rb as usize] = ra;
-    } else if rb < ra {
-        parent[ra as usize] = rb;
-    }
-}
 
 /// `f(first, len, air)` for each maximal run of Fluid cells of `codes` (offsets into it).
 #[inline]

@@ -29,6 +29,7 @@
 mod components;
 mod grid;
 mod mg;
+pub mod union_find;
 
 /// The tests' random numbers (xorshift64), the same stream in every module.
 #[cfg(test)]

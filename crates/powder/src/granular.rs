@@ -6,6 +6,7 @@ use crate::grid::region::RowSpans;
 use crate::grid::{cell_index, face_dims, inner_faces, Label, MacGrid};
 use crate::params::Material;
 use glam::Vec3;
+use powder_pressure::union_find::{find, union};
 use rayon::prelude::*;
 
 /// Symmetric 3x3 as `[xx, yy, zz, xy, xz, yz]`.
@@ -51,7 +52,11 @@ pub struct GranularScratch {
     /// whole into the lanes of the friction's face loop.
     sigma: [Vec<f32>; 6],
     group: Vec<u32>,
-    stack: Vec<usize>,
+    /// The runs of rigid cells along x, per z plane (`find_groups`).
+    rigid_runs: Vec<PlaneRigidRuns>,
+    /// Per rigid run (in index order), its union-find parent, and its group.
+    parent: Vec<u32>,
+    run_group: Vec<u32>,
     /// Runs of this step's Material cells, and of the last step's (`None` before the
     /// first): only those cells hold a nonzero `rigid`, `sigma` or `group`.
     fluid: Option<RowSpans>,
@@ -184,7 +189,7 @@ pub fn apply(
         dt,
         true,
     );
-    let (groups, refs) = flood_fill(grid, scratch);
+    let (groups, refs) = find_groups(grid, scratch);
     let fluid = scratch.fluid.as_ref().expect("set above");
     project_rigid_groups(grid, fluid, &scratch.group, groups, &refs);
     // Eq. 12 in `FRICTION_SUBSTEPS` steps, the yielding cells' stress taken again before
@@ -257,54 +262,160 @@ fn stresses(
     });
 }
 
+/// One z plane's runs of rigid cells along x, row after row: row `j`'s are
+/// `runs[start[j]..start[j + 1]]`, each `[lo, hi)`.
+#[derive(Clone, Default)]
+struct PlaneRigidRuns {
+    start: Vec<u32>,
+    runs: Vec<[u32; 2]>,
+}
+
+impl PlaneRigidRuns {
+    fn row(&self, j: usize) -> &[[u32; 2]] {
+        &self.runs[self.start[j] as usize..self.start[j + 1] as usize]
+    }
+}
+
 /// Labels 6-connected rigid cells with group ids; returns the count and each group's
 /// reference point (mean cell centre), m.
-fn flood_fill(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
+///
+/// Groups are numbered in the order of their first cell (by index), and their centres
+/// summed in integers, exact in any order. Runs of rigid cells along x are joined where
+/// they overlap a run of the row before along y or z: the runs are found and the groups
+/// written plane by plane in parallel, and only the joins (one per touching pair of runs)
+/// go on one thread. A flood fill cell by cell, all on one thread, took 3.9-7.5 ms a
+/// substep in the Explosion (this 0.7-0.9 on two), and summed the centres in f32 in its order of
+/// visit, which is exact only below 2^23 half-cells: the Explosion's largest group (210k
+/// cells) had its centre 0.06 mm off.
+fn find_groups(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
     // `group` is `NO_GROUP` everywhere (see `apply`); rigid cells are Material cells.
-    let mut refs = Vec::new();
     let n = grid.n;
+    let (nx, ny) = (n[0], n[1]);
     let fluid = s.fluid.as_ref().expect("set by apply");
-    for seed in fluid.cells() {
-        if !s.rigid[seed] || s.group[seed] != NO_GROUP {
-            continue;
-        }
-        let id = refs.len() as u32;
-        let mut sum = Vec3::ZERO;
-        let mut count = 0u32;
-        s.stack.clear();
-        s.stack.push(seed);
-        s.group[seed] = id;
-        while let Some(c) = s.stack.pop() {
-            let [i, j, k] = grid.cell_coords(c);
-            sum += Vec3::new(i as f32, j as f32, k as f32) + 0.5;
-            count += 1;
-            let mut visit = |q: usize| {
-                if s.rigid[q] && s.group[q] == NO_GROUP {
-                    s.group[q] = id;
-                    s.stack.push(q);
+    s.rigid_runs.resize_with(n[2], Default::default);
+    let rigid = &s.rigid;
+    s.rigid_runs
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(k, plane)| {
+            plane.start.clear();
+            plane.runs.clear();
+            for j in 0..ny {
+                plane.start.push(plane.runs.len() as u32);
+                let (lo, hi) = fluid.row(None, j, k);
+                let row = &rigid[nx * (j + ny * k)..][..nx];
+                let mut i = lo;
+                while i < hi {
+                    if !row[i] {
+                        i += 1;
+                        continue;
+                    }
+                    let first = i;
+                    while i < hi && row[i] {
+                        i += 1;
+                    }
+                    plane.runs.push([first as u32, i as u32]);
                 }
-            };
-            if i > 0 {
-                visit(c - 1);
             }
-            if i + 1 < n[0] {
-                visit(c + 1);
+            plane.start.push(plane.runs.len() as u32);
+        });
+    // Runs in index order: plane `k`'s are `first[k]..first[k + 1]`.
+    let mut first = Vec::with_capacity(n[2] + 1);
+    first.push(0usize);
+    for plane in &s.rigid_runs {
+        first.push(first[first.len() - 1] + plane.runs.len());
+    }
+    let parent = &mut s.parent;
+    parent.clear();
+    parent.extend(0..first[n[2]] as u32);
+    let overlap = |a: [u32; 2], b: [u32; 2]| a[0] < b[1] && b[0] < a[1];
+    // Joins each run of `row` (its runs from index `at`) with the runs of `beside` (from
+    // `at_beside`) that it overlaps; both lists are in order of `i`.
+    let mut join = |row: &[[u32; 2]], at: usize, beside: &[[u32; 2]], at_beside: usize| {
+        let mut q = 0;
+        for (p, &r) in row.iter().enumerate() {
+            while q < beside.len() && beside[q][1] <= r[0] {
+                q += 1;
             }
+            let mut t = q;
+            while t < beside.len() && overlap(r, beside[t]) {
+                union(parent, (at + p) as u32, (at_beside + t) as u32);
+                t += 1;
+            }
+        }
+    };
+    for (k, plane) in s.rigid_runs.iter().enumerate() {
+        for j in 0..ny {
+            let row = plane.row(j);
+            if row.is_empty() {
+                continue;
+            }
+            let at = first[k] + plane.start[j] as usize;
             if j > 0 {
-                visit(c - n[0]);
-            }
-            if j + 1 < n[1] {
-                visit(c + n[0]);
+                join(
+                    row,
+                    at,
+                    plane.row(j - 1),
+                    first[k] + plane.start[j - 1] as usize,
+                );
             }
             if k > 0 {
-                visit(c - n[0] * n[1]);
-            }
-            if k + 1 < n[2] {
-                visit(c + n[0] * n[1]);
+                let below = &s.rigid_runs[k - 1];
+                join(
+                    row,
+                    at,
+                    below.row(j),
+                    first[k - 1] + below.start[j] as usize,
+                );
             }
         }
-        refs.push(sum / count as f32 * grid.dx);
     }
+    // Groups in the order of their first run, which holds their first cell and is their
+    // root (`union` keeps the smallest); the sums of their cells' coordinates, exactly.
+    let mut sums: Vec<[u64; 4]> = Vec::new();
+    let run_group = &mut s.run_group;
+    run_group.clear();
+    for (k, plane) in s.rigid_runs.iter().enumerate() {
+        for j in 0..ny {
+            let at = first[k] + plane.start[j] as usize;
+            for (p, &[lo, hi]) in plane.row(j).iter().enumerate() {
+                let root = find(parent, (at + p) as u32) as usize;
+                let id = if root == at + p {
+                    sums.push([0; 4]);
+                    sums.len() as u32 - 1
+                } else {
+                    run_group[root]
+                };
+                run_group.push(id);
+                let (len, [lo, hi]) = ((hi - lo) as u64, [lo as u64, hi as u64]);
+                let sum = &mut sums[id as usize];
+                sum[0] += len;
+                sum[1] += (lo + hi - 1) * len / 2;
+                sum[2] += j as u64 * len;
+                sum[3] += k as u64 * len;
+            }
+        }
+    }
+    let (run_group, runs) = (&s.run_group, &s.rigid_runs);
+    s.group
+        .par_chunks_mut(nx * ny)
+        .zip(runs)
+        .enumerate()
+        .for_each(|(k, (cells, plane))| {
+            for j in 0..ny {
+                let at = first[k] + plane.start[j] as usize;
+                for (p, &[lo, hi]) in plane.row(j).iter().enumerate() {
+                    cells[nx * j + lo as usize..nx * j + hi as usize].fill(run_group[at + p]);
+                }
+            }
+        });
+    let refs = sums
+        .iter()
+        .map(|&[count, i, j, k]| {
+            let mean = |sum: u64| ((sum as f64 / count as f64 + 0.5) * grid.dx as f64) as f32;
+            Vec3::new(mean(i), mean(j), mean(k))
+        })
+        .collect::<Vec<_>>();
     (refs.len() as u32, refs)
 }
 
@@ -1088,7 +1199,75 @@ impl FaceLanes<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grid::region::Region;
     use crate::Rng;
+
+    /// The groups are the 6-connected sets of rigid cells, numbered in the order of their
+    /// first cell, as a flood fill cell by cell finds them; each reference point is the
+    /// mean of its cells' centres.
+    #[test]
+    fn groups_are_the_connected_rigid_cells_in_order_of_their_first_cell() {
+        let n = [23, 9, 8];
+        let grid = MacGrid::closed(n);
+        let cells = n.iter().product::<usize>();
+        let mut rng = Rng::new(3);
+        for density in [0.2, 0.45, 0.7] {
+            let rigid: Vec<bool> = (0..cells).map(|_| rng.next_f32() < density).collect();
+            let mut fluid = RowSpans::new(n);
+            fluid.exact_where(Region::all(n), |c| rigid[c] || c % 7 == 0);
+            let mut s = GranularScratch {
+                rigid: rigid.clone(),
+                group: vec![NO_GROUP; cells],
+                fluid: Some(fluid),
+                ..Default::default()
+            };
+            let (count, refs) = find_groups(&grid, &mut s);
+            // Cell by cell from each seed in index order, the centres summed in f64.
+            let (mut want, mut sums) = (vec![NO_GROUP; cells], Vec::<[f64; 4]>::new());
+            for seed in 0..cells {
+                if !rigid[seed] || want[seed] != NO_GROUP {
+                    continue;
+                }
+                let id = sums.len() as u32;
+                sums.push([0.0; 4]);
+                let mut stack = vec![seed];
+                want[seed] = id;
+                while let Some(c) = stack.pop() {
+                    let ijk = grid.cell_coords(c);
+                    let sum = &mut sums[id as usize];
+                    sum[0] += 1.0;
+                    for a in 0..3 {
+                        sum[a + 1] += ijk[a] as f64 + 0.5;
+                        for up in [false, true] {
+                            let mut q = ijk;
+                            match up {
+                                true if q[a] + 1 < n[a] => q[a] += 1,
+                                false if q[a] > 0 => q[a] -= 1,
+                                _ => continue,
+                            }
+                            let q = grid.cell(q[0], q[1], q[2]);
+                            if rigid[q] && want[q] == NO_GROUP {
+                                want[q] = id;
+                                stack.push(q);
+                            }
+                        }
+                    }
+                }
+            }
+            assert_eq!(s.group, want, "density {density}");
+            assert_eq!(count as usize, sums.len());
+            assert!(count >= 2, "{count} groups at {density}");
+            for (r, sum) in refs.iter().zip(&sums) {
+                for a in 0..3 {
+                    let mean = (sum[a + 1] / sum[0] * grid.dx as f64) as f32;
+                    assert!(
+                        (r[a] - mean).abs() <= 2.0 * f32::EPSILON * mean,
+                        "{r} {sum:?}"
+                    );
+                }
+            }
+        }
+    }
 
     /// `FaceLanes::lanes` gives the bits of `FaceLanes::one` face by face, on every run of
     /// faces between two cells whose x neighbours are inside, with Solid, Air and rigid
