@@ -54,8 +54,9 @@ pub struct GranularScratch {
     group: Vec<u32>,
     /// The runs of rigid cells along x, per z plane (`find_groups`).
     rigid_runs: Vec<PlaneRigidRuns>,
-    /// Per rigid run (in index order), its union-find parent, and its group.
+    /// Per rigid run (in index order), its union-find parent.
     parent: Vec<u32>,
+    /// Per rigid run, its group.
     run_group: Vec<u32>,
     /// Runs of this step's Material cells, and of the last step's (`None` before the
     /// first): only those cells hold a nonzero `rigid`, `sigma` or `group`.
@@ -284,9 +285,9 @@ impl PlaneRigidRuns {
 /// they overlap a run of the row before along y or z: the runs are found and the groups
 /// written plane by plane in parallel, and only the joins (one per touching pair of runs)
 /// go on one thread. A flood fill cell by cell, all on one thread, took 3.9-7.5 ms a
-/// substep in the Explosion (this 0.7-0.9 on two), and summed the centres in f32 in its order of
-/// visit, which is exact only below 2^23 half-cells: the Explosion's largest group (210k
-/// cells) had its centre 0.06 mm off.
+/// substep in the Explosion (this 0.7-0.9 on two), and summed the centres in f32 in its
+/// order of visit, exact only while a sum stays below 2^23 half cells: the Explosion's
+/// largest group (210k cells) had its centre 0.06 mm off.
 fn find_groups(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
     // `group` is `NO_GROUP` everywhere (see `apply`); rigid cells are Material cells.
     let n = grid.n;
