@@ -275,6 +275,11 @@ impl PlaneRigidRuns {
     fn row(&self, j: usize) -> &[[u32; 2]] {
         &self.runs[self.start[j] as usize..self.start[j + 1] as usize]
     }
+
+    /// Each row `j` as `(j, place of its first run in the plane, its runs)`.
+    fn rows(&self) -> impl Iterator<Item = (usize, usize, &[[u32; 2]])> {
+        (0..self.start.len() - 1).map(|j| (j, self.start[j] as usize, self.row(j)))
+    }
 }
 
 /// Labels 6-connected rigid cells with group ids; returns the count and each group's
@@ -346,12 +351,11 @@ fn find_groups(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
         }
     };
     for (k, plane) in s.rigid_runs.iter().enumerate() {
-        for j in 0..ny {
-            let row = plane.row(j);
+        for (j, at, row) in plane.rows() {
             if row.is_empty() {
                 continue;
             }
-            let at = first[k] + plane.start[j] as usize;
+            let at = first[k] + at;
             if j > 0 {
                 join(
                     row,
@@ -377,9 +381,9 @@ fn find_groups(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
     let run_group = &mut s.run_group;
     run_group.clear();
     for (k, plane) in s.rigid_runs.iter().enumerate() {
-        for j in 0..ny {
-            let at = first[k] + plane.start[j] as usize;
-            for (p, &[lo, hi]) in plane.row(j).iter().enumerate() {
+        for (j, at, row) in plane.rows() {
+            let at = first[k] + at;
+            for (p, &[lo, hi]) in row.iter().enumerate() {
                 let root = find(parent, (at + p) as u32) as usize;
                 let id = if root == at + p {
                     sums.push([0; 4]);
@@ -403,10 +407,10 @@ fn find_groups(grid: &MacGrid, s: &mut GranularScratch) -> (u32, Vec<Vec3>) {
         .zip(runs)
         .enumerate()
         .for_each(|(k, (cells, plane))| {
-            for j in 0..ny {
-                let at = first[k] + plane.start[j] as usize;
-                for (p, &[lo, hi]) in plane.row(j).iter().enumerate() {
-                    cells[nx * j + lo as usize..nx * j + hi as usize].fill(run_group[at + p]);
+            for (j, at, row) in plane.rows() {
+                for (p, &[lo, hi]) in row.iter().enumerate() {
+                    let id = run_group[first[k] + at + p];
+                    cells[nx * j + lo as usize..nx * j + hi as usize].fill(id);
                 }
             }
         });
