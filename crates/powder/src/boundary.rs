@@ -465,9 +465,9 @@ pub fn cell_centre(g: &MacGrid, axis: usize, c: [usize; 3]) -> f32 {
     0.5 * (f.at(c[0], c[1], c[2]) + f.at(hi[0], hi[1], hi[2]))
 }
 
-/// One layer of velocity extrapolation: faces with neither a Material nor a Solid side take
-/// the mean of their valid neighbours on the same lattice, so particles at the free
-/// surface sample solved velocities only.
+/// Velocity extrapolation in [`EXTRAPOLATION_LAYERS`] layers: a face with neither a Material
+/// nor a Solid side takes the mean of its valid neighbours on the same lattice, and is
+/// valid for the next layer; so particles at the free surface sample solved velocities only.
 pub fn extrapolate_velocity(grid: &mut MacGrid) {
     // Only faces next to the particles' cells can have a valid neighbour that moves: every
     // other face and its neighbours are at rest.
@@ -475,7 +475,7 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
     wide.dilate_from(&grid.near);
     for a in 0..3 {
         let g = &*grid;
-        let (n, near, label) = (g.n, &g.near, &g.label);
+        let (n, label) = (g.n, &g.label);
         let dims = g.vel[a].dims;
         let faces = g.active_faces(a);
         let cs = cell_stride(n, a);
@@ -499,89 +499,111 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
                 run[q] = lo != Label::Air || hi != Label::Air;
             }
         });
-        let valid = &valid[..];
-        let src = &g.vel[a].data[..];
-        let slab = dims[0] * dims[1];
-        // A face that changes is not valid and reads only valid ones: found (slab by slab),
-        // then made. Row by row, each neighbour row added to every face's sum at once
-        // (which vectorises; an invalid neighbour adds +0.0, which leaves the sum as it
-        // is: it starts at +0.0 and so is never -0.0), in the order x, y, z, the one below
-        // first.
-        let changes: Vec<Vec<(usize, f32)>> = faces
-            .slabs()
-            .into_par_iter()
-            .map(|k| {
-                let (mut out, mut sums, mut counts) = (Vec::new(), Vec::new(), Vec::new());
-                for j in faces.lo[1]..faces.hi[1] {
-                    let (lo, hi) = near.row(Some(a), j, k);
-                    let (lo, hi) = (lo.max(faces.lo[0]), hi.min(faces.hi[0]));
-                    if lo >= hi {
-                        continue;
+        for _ in 0..EXTRAPOLATION_LAYERS {
+            let changes = extrapolation_layer(grid, a, &valid);
+            let slab = dims[0] * dims[1];
+            let slabs = faces.slabs();
+            // The faces set in this layer are valid in the next.
+            grid.vel[a].data[slabs.start * slab..slabs.end * slab]
+                .par_chunks_mut(slab)
+                .zip(valid[slabs.start * slab..slabs.end * slab].par_chunks_mut(slab))
+                .zip(&changes)
+                .enumerate()
+                .for_each(|(dk, ((plane, valid), changes))| {
+                    let first = (slabs.start + dk) * slab;
+                    for &(idx, u) in changes {
+                        (plane[idx - first], valid[idx - first]) = (u, true);
                     }
-                    // From the row's first face that is not valid to its last (inside a
-                    // heap, none).
-                    let row = &valid[g.vel[a].idx(lo, j, k)..][..hi - lo];
-                    let Some(q0) = row.iter().position(|&v| !v) else {
-                        continue;
-                    };
-                    let q1 = row.iter().rposition(|&v| !v).map_or(q0, |q| q + 1);
-                    let (lo, hi) = (lo + q0, lo + q1);
-                    let (first, m) = (g.vel[a].idx(lo, j, k), hi - lo);
-                    sums.clear();
-                    sums.resize(m, 0.0f32);
-                    counts.clear();
-                    counts.resize(m, 0u8);
-                    // Adds to the faces `q` of `range` their neighbours, that of the first
-                    // at `at0` and the next ones after it.
-                    let mut add = |at0: usize, range: std::ops::Range<usize>| {
-                        let at = at0..at0 + range.len();
-                        let (s, c) = (&mut sums[range.clone()], &mut counts[range]);
-                        let (ok, u) = (&valid[at.clone()], &src[at]);
-                        for (((s, c), &ok), &u) in s.iter_mut().zip(c).zip(ok).zip(u) {
-                            *s += if ok { u } else { 0.0 };
-                            *c += u8::from(ok);
-                        }
-                    };
-                    // Along x, none below face 0 (face 1's is at `first`) nor above the last.
-                    if lo > 0 {
-                        add(first - 1, 0..m);
-                    } else {
-                        add(first, 1..m);
-                    }
-                    add(first + 1, 0..m - usize::from(hi == dims[0]));
-                    if j > 0 {
-                        add(first - dims[0], 0..m);
-                    }
-                    if j + 1 < dims[1] {
-                        add(first + dims[0], 0..m);
-                    }
-                    if k > 0 {
-                        add(first - slab, 0..m);
-                    }
-                    if k + 1 < dims[2] {
-                        add(first + slab, 0..m);
-                    }
-                    for q in 0..m {
-                        if !valid[first + q] && counts[q] > 0 {
-                            out.push((first + q, sums[q] / counts[q] as f32));
-                        }
-                    }
-                }
-                out
-            })
-            .collect();
-        let slabs = faces.slabs();
-        grid.vel[a].data[slabs.start * slab..slabs.end * slab]
-            .par_chunks_mut(slab)
-            .zip(changes)
-            .enumerate()
-            .for_each(|(dk, (plane, changes))| {
-                let first = (slabs.start + dk) * slab;
-                for (idx, u) in changes {
-                    plane[idx - first] = u;
-                }
-            });
+                });
+        }
     }
+}
+
+/// Layers of [`extrapolate_velocity`]. A particle's stencil reaches the faces of the cells
+/// beside its own, diagonal ones included: those of lattice `a` lie up to two faces from
+/// a valid one, one step along each axis across `a`. With one layer, the faces off a heap's
+/// edges kept the velocity the transfer and gravity gave them, unprojected: a resting
+/// block's corner particles kept 0.9 mm/s at CFL 1 and up to 2 cm/s at 1.3.
+const EXTRAPOLATION_LAYERS: usize = 2;
+
+/// One layer of [`extrapolate_velocity`] on lattice `a`: the faces of `grid.near`'s rows
+/// that are not `valid` and have a valid neighbour, each with the mean of those, per slab
+/// of the active faces.
+fn extrapolation_layer(grid: &MacGrid, a: usize, valid: &[bool]) -> Vec<Vec<(usize, f32)>> {
+    let g = grid;
+    let near = &g.near;
+    let dims = g.vel[a].dims;
+    let faces = g.active_faces(a);
+    let src = &g.vel[a].data[..];
+    let slab = dims[0] * dims[1];
+    // A face that changes is not valid and reads only valid ones: found (slab by slab),
+    // then made. Row by row, each neighbour row added to every face's sum at once
+    // (which vectorises; an invalid neighbour adds +0.0, which leaves the sum as it
+    // is: it starts at +0.0 and so is never -0.0), in the order x, y, z, the one below
+    // first.
+    faces
+        .slabs()
+        .into_par_iter()
+        .map(|k| {
+            let (mut out, mut sums, mut counts) = (Vec::new(), Vec::new(), Vec::new());
+            for j in faces.lo[1]..faces.hi[1] {
+                let (lo, hi) = near.row(Some(a), j, k);
+                let (lo, hi) = (lo.max(faces.lo[0]), hi.min(faces.hi[0]));
+                if lo >= hi {
+                    continue;
+                }
+                // From the row's first face that is not valid to its last (inside a
+                // heap, none).
+                let row = &valid[g.vel[a].idx(lo, j, k)..][..hi - lo];
+                let Some(q0) = row.iter().position(|&v| !v) else {
+                    continue;
+                };
+                let q1 = row.iter().rposition(|&v| !v).map_or(q0, |q| q + 1);
+                let (lo, hi) = (lo + q0, lo + q1);
+                let (first, m) = (g.vel[a].idx(lo, j, k), hi - lo);
+                sums.clear();
+                sums.resize(m, 0.0f32);
+                counts.clear();
+                counts.resize(m, 0u8);
+                // Adds to the faces `q` of `range` their neighbours, that of the first
+                // at `at0` and the next ones after it.
+                let mut add = |at0: usize, range: std::ops::Range<usize>| {
+                    let at = at0..at0 + range.len();
+                    let (s, c) = (&mut sums[range.clone()], &mut counts[range]);
+                    let (ok, u) = (&valid[at.clone()], &src[at]);
+                    for (((s, c), &ok), &u) in s.iter_mut().zip(c).zip(ok).zip(u) {
+                        *s += if ok { u } else { 0.0 };
+                        *c += u8::from(ok);
+                    }
+                };
+                // Along x, none below face 0 (face 1's is at `first`) nor above the last.
+                if lo > 0 {
+                    add(first - 1, 0..m);
+                } else {
+                    add(first, 1..m);
+                }
+                add(first + 1, 0..m - usize::from(hi == dims[0]));
+                if j > 0 {
+                    add(first - dims[0], 0..m);
+                }
+                if j + 1 < dims[1] {
+                    add(first + dims[0], 0..m);
+                }
+                if k > 0 {
+                    add(first - slab, 0..m);
+                }
+                if k + 1 < dims[2] {
+                    add(first + slab, 0..m);
+                }
+                for q in 0..m {
+                    if !valid[first + q] && counts[q] > 0 {
+                        out.push((first + q, sums[q] / counts[q] as f32));
+                    }
+                }
+            }
+            out
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -740,15 +762,16 @@ mod tests {
         );
     }
 
-    /// The extrapolation face by face: a face of the rows of `near` (within the active
-    /// faces) with neither a Material nor a Solid side takes the mean of the faces beside
-    /// it on its lattice that have one (and lie within the active faces), in the order x,
-    /// y, z, the one below first. Random labels, velocities with signed zeros, walls and
-    /// open sides, an active box short of the grid; to the bit.
+    /// The extrapolation face by face, layer by layer: a face of the rows of `near` (within
+    /// the active faces) that is not valid takes the mean of the faces beside it on its
+    /// lattice that are (and lie within the active faces), in the order x, y, z, the one
+    /// below first; valid are the faces with a Material or a Solid side, and those set by
+    /// an earlier layer. Random labels, velocities with signed zeros, walls and open sides,
+    /// an active box short of the grid; to the bit.
     #[test]
     fn extrapolation_by_rows_is_extrapolation_face_by_face() {
         let n = [13, 8, 7];
-        let mut changed = 0;
+        let mut changed = [0; EXTRAPOLATION_LAYERS];
         for seed in 0..6u64 {
             let mut rng = Rng::new(seed);
             let active = (seed % 2 == 1).then_some(Region {
@@ -767,41 +790,50 @@ mod tests {
             for a in 0..3 {
                 let (dims, r) = (g.vel[a].dims, g.active_faces(a));
                 let inside = |f: [usize; 3]| (0..3).all(|d| f[d] >= r.lo[d] && f[d] < r.hi[d]);
-                let valid = |f: [usize; 3]| {
-                    let (lo, hi) = g.face_sides(a, f);
-                    inside(f) && (lo != Label::Air || hi != Label::Air)
-                };
-                for k in 0..dims[2] {
-                    for j in 0..dims[1] {
-                        let (lo, hi) = g.near.row(Some(a), j, k);
-                        for i in lo..hi {
-                            let f = [i, j, k];
-                            if !inside(f) || valid(f) {
-                                continue;
-                            }
-                            let (mut sum, mut count) = (0.0f32, 0);
-                            for d in 0..3 {
-                                for up in [false, true] {
-                                    let mut h = f;
-                                    if up && f[d] + 1 < dims[d] {
-                                        h[d] += 1;
-                                    } else if !up && f[d] > 0 {
-                                        h[d] -= 1;
-                                    } else {
-                                        continue;
-                                    }
-                                    if valid(h) {
-                                        sum += g.vel[a].at(h[0], h[1], h[2]);
-                                        count += 1;
+                let mut valid: Vec<bool> = (0..g.vel[a].data.len())
+                    .map(|q| {
+                        let f = crate::grid::node_coords(dims, q);
+                        let (lo, hi) = g.face_sides(a, f);
+                        inside(f) && (lo != Label::Air || hi != Label::Air)
+                    })
+                    .collect();
+                let idx = |f: [usize; 3]| g.vel[a].idx(f[0], f[1], f[2]);
+                for changed in changed.iter_mut() {
+                    let mut set = Vec::new();
+                    for k in 0..dims[2] {
+                        for j in 0..dims[1] {
+                            let (lo, hi) = g.near.row(Some(a), j, k);
+                            for i in lo..hi {
+                                let f = [i, j, k];
+                                if !inside(f) || valid[idx(f)] {
+                                    continue;
+                                }
+                                let (mut sum, mut count) = (0.0f32, 0);
+                                for d in 0..3 {
+                                    for up in [false, true] {
+                                        let mut h = f;
+                                        if up && f[d] + 1 < dims[d] {
+                                            h[d] += 1;
+                                        } else if !up && f[d] > 0 {
+                                            h[d] -= 1;
+                                        } else {
+                                            continue;
+                                        }
+                                        if valid[idx(h)] {
+                                            sum += expect.vel[a].data[idx(h)];
+                                            count += 1;
+                                        }
                                     }
                                 }
-                            }
-                            if count > 0 {
-                                let idx = g.vel[a].idx(i, j, k);
-                                expect.vel[a].data[idx] = sum / count as f32;
-                                changed += 1;
+                                if count > 0 {
+                                    set.push((idx(f), sum / count as f32));
+                                }
                             }
                         }
+                    }
+                    *changed += set.len();
+                    for (q, u) in set {
+                        (expect.vel[a].data[q], valid[q]) = (u, true);
                     }
                 }
             }
@@ -817,7 +849,55 @@ mod tests {
                 }
             }
         }
-        assert!(changed > 500, "only {changed} faces extrapolated");
+        assert!(
+            changed.iter().all(|&c| c > 100),
+            "faces extrapolated by layer: {changed:?}"
+        );
+    }
+
+    /// Every face a particle's stencil reads is solved or extrapolated: on sparse random
+    /// labels (many edges and corners), with every face that has no Material or Solid side
+    /// NaN before the extrapolation, particles anywhere in the Material cells read no NaN.
+    #[test]
+    fn particles_read_only_solved_or_extrapolated_faces() {
+        use crate::grid::kernel::{gather8, MacKernel};
+        let n = [12, 9, 8];
+        let mut read = 0;
+        for seed in 0..6u64 {
+            let mut rng = Rng::new(seed);
+            let open = |s: usize| (seed + s as u64).is_multiple_of(3);
+            let full = [0.1, 0.25, 0.5][seed as usize % 3];
+            let mut g = random_grid(n, &mut rng, open, (0.05, full), |_, _, _| {}, None);
+            for a in 0..3 {
+                let dims = g.vel[a].dims;
+                for q in 0..g.vel[a].data.len() {
+                    let (lo, hi) = g.face_sides(a, crate::grid::node_coords(dims, q));
+                    let valid = lo != Label::Air || hi != Label::Air;
+                    g.vel[a].data[q] = if valid { rng.next_f32() } else { f32::NAN };
+                }
+            }
+            extrapolate_velocity(&mut g);
+            let dims = [0, 1, 2].map(|a| g.vel[a].dims);
+            let kernel = MacKernel::new(1.0 / g.dx, dims);
+            for c in (0..g.cell_count()).filter(|&c| g.label[c] == Label::Fluid) {
+                let [i, j, k] = g.cell_coords(c);
+                for _ in 0..8 {
+                    let x = (Vec3::new(i as f32, j as f32, k as f32)
+                        + Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()))
+                        * g.dx;
+                    let st = kernel.stencil(x);
+                    for a in 0..3 {
+                        let nodes = gather8(&g.vel[a].data, dims[a], st.lattice(a).0);
+                        assert!(
+                            nodes.iter().all(|u| u.is_finite()),
+                            "seed {seed}: a particle at {x} reads an unset face of lattice {a}"
+                        );
+                        read += 1;
+                    }
+                }
+            }
+        }
+        assert!(read > 10_000, "{read} stencils read");
     }
 
     /// Eq. 18 acts on a Material cell whose solid lies inside its row's run of Material

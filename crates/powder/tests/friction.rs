@@ -52,7 +52,9 @@ fn block_decelerates_at_mu_g_and_stops() {
     run_for(&mut s, 1.0);
     let v = max_speed(&s.particles);
     println!("after 1 s: max speed {v:.2e}");
-    assert!(v < 1e-3, "the block should have stopped, max speed {v}");
+    // With one layer of extrapolation its corner particles kept 0.9 mm/s (2 cm/s at CFL
+    // 1.3); with two, 3e-6 to 5e-5 m/s at CFL 0.7 to 1.3.
+    assert!(v < 1e-4, "the block should have stopped, max speed {v}");
 }
 
 #[test]
