@@ -72,9 +72,8 @@ pub struct SubstepReport {
 }
 
 /// Largest stable step, s: the fastest particle moves at most `cfl * dx`, counting the
-/// speed gravity adds within the step, so a body at rest still starts slowly. With
-/// `u = |v|max + g dt` and `dt = cfl dx / u`, `u <= |v|max + sqrt(cfl g dx)` (Bridson,
-/// Fluid Simulation for Computer Graphics, §3.3).
+/// speed gravity adds within the step, so a body at rest still starts slowly: the `dt`
+/// with `(|v|max + g dt) dt = cfl dx`.
 ///
 /// The smog's speed does not count (DESIGN §2 says it should): its advection is stable at
 /// any step (semi-Lagrangian velocity, density in as many flux passes as its Courant
@@ -91,9 +90,14 @@ pub fn cfl_dt(sim: &Simulation) -> f32 {
     stable_dt(p.time.cfl, p.domain.cell_size, p.gravity.length(), vmax)
 }
 
-/// [`cfl_dt`] for the fastest speed `vmax` (m/s), cells of `dx` (m) and gravity `g` (m/s^2).
+/// [`cfl_dt`] for the fastest speed `vmax` (m/s), cells of `dx` (m) and gravity `g` (m/s^2):
+/// the positive root of `g dt^2 + vmax dt - cfl dx = 0`, in the form that does not cancel.
+/// Bridson's `dt = cfl dx / (vmax + sqrt(cfl g dx))` (Fluid Simulation for Computer
+/// Graphics, §3.3) meets the same bound with room to spare: at Throwing's 2 m/s its steps
+/// were 13% shorter than they need be, and its frames took 6 substeps instead of 5.
 pub fn stable_dt(cfl: f32, dx: f32, g: f32, vmax: f32) -> f32 {
-    cfl * dx / (vmax + (cfl * g * dx).sqrt()).max(1e-6)
+    let reach = cfl * dx;
+    2.0 * reach / (vmax + (vmax * vmax + 4.0 * g * reach).sqrt()).max(1e-6)
 }
 
 /// Advances the state by `dt` seconds.
@@ -375,9 +379,9 @@ fn emit(
 mod tests {
     use super::stable_dt;
 
-    /// A particle at `vmax` that gravity speeds up through the whole step still moves at
-    /// most `cfl` cells, at any CFL number (with `sqrt(g dx)` alone, at CFL 5 a body at
-    /// rest would fall 25 cells in its first step).
+    /// A particle at `vmax` that gravity speeds up through the whole step moves `cfl`
+    /// cells, no more and hardly less, at any CFL number (with `sqrt(g dx)` alone, at CFL
+    /// 5 a body at rest would fall 25 cells in its first step).
     #[test]
     fn the_step_keeps_gravitys_gain_within_the_cfl_number() {
         let g = 9.81;
@@ -391,8 +395,12 @@ mod tests {
                         "cfl {cfl}, dx {dx}, vmax {vmax}: {} cells",
                         travel / dx
                     );
-                    // And no needlessly short step: at least half the bound.
-                    assert!(travel >= 0.5 * cfl * dx, "cfl {cfl}, dx {dx}, vmax {vmax}");
+                    // And no needlessly short step.
+                    assert!(
+                        travel >= cfl * dx * (1.0 - 1e-5),
+                        "cfl {cfl}, dx {dx}, vmax {vmax}: {} cells",
+                        travel / dx
+                    );
                 }
             }
         }
