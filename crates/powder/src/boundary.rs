@@ -232,6 +232,51 @@ pub fn enforce_solid_faces(grid: &mut MacGrid) {
     }
 }
 
+/// Lets the sand leave the domain's walls: a wall face whose cell's other face along the
+/// same axis moves away from the wall takes that face's velocity, for the particles' G2P
+/// only (the next transfer and the smog set walls anew). A wall's face holds 0, and a
+/// grain up against it puts most of its stencil there: a grain thrown against the ceiling
+/// kept only its cell's lower face's share of each step's fall, about `-0.14 g dt`, and
+/// crept off for the best part of a second (the Explosion's grains hung up to frame 32).
+/// The wall still stops what moves into it: `u . n <= 0` rather than `u . n = 0`.
+///
+/// Only faces of `near`'s rows within the active faces change, as everywhere else: the
+/// next transfer clears those.
+pub fn separate_at_walls(grid: &mut MacGrid) {
+    let n = grid.n;
+    for a in 0..3 {
+        let faces = grid.active_faces(a);
+        let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+        for (side, wall, inner) in [(0, 0, 1), (1, n[a], n[a] - 1)] {
+            if grid.open[2 * a + side] || n[a] < 2 {
+                continue;
+            }
+            // The cell between the wall and the inner face.
+            let cell = if side == 0 { 0 } else { n[a] - 1 };
+            for q in 0..n[c] {
+                for p in 0..n[b] {
+                    let mut f = [0; 3];
+                    (f[a], f[b], f[c]) = (cell, p, q);
+                    if grid.label[grid.cell(f[0], f[1], f[2])] == Label::Solid {
+                        continue;
+                    }
+                    let field = &mut grid.vel[a];
+                    f[a] = inner;
+                    let u = field.data[field.idx(f[0], f[1], f[2])];
+                    f[a] = wall;
+                    let (lo, hi) = grid.near.row(Some(a), f[1], f[2]);
+                    let inside = (0..3).all(|d| f[d] >= faces.lo[d] && f[d] < faces.hi[d]);
+                    let leaves = if side == 0 { u > 0.0 } else { u < 0.0 };
+                    if leaves && inside && (lo..hi).contains(&f[0]) {
+                        let at = field.idx(f[0], f[1], f[2]);
+                        field.data[at] = u;
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Eq. 18, the Coulomb frictional boundary: on the faces of every Material cell that
 /// touches a solid, the tangential velocity (relative to the solid) loses at most `mu`
 /// times the normal velocity the solid removed in this step:

@@ -214,10 +214,12 @@ pub fn substep(sim: &mut Simulation, dt: f32) -> SubstepReport {
             )
         });
     }
-    // Line 9: frictional boundary (Eq. 18), then grid to particles (Eq. 5-6).
+    // Line 9: frictional boundary (Eq. 18), then grid to particles (Eq. 5-6) through the
+    // extrapolated faces and walls that the sand may leave.
     timed(&mut t.g2p, || {
         boundary::apply_friction(grid, scratch.granular.groups(), rho, dt);
         boundary::extrapolate_velocity(grid);
+        boundary::separate_at_walls(grid);
         transfer::grid_to_particles(particles, grid, &params.solver);
     });
     let mut smog_stats = SolveStats::default();
