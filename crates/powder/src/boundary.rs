@@ -241,20 +241,21 @@ pub fn enforce_solid_faces(grid: &mut MacGrid) {
 /// The wall still stops what moves into it: `u . n <= 0` rather than `u . n = 0`.
 ///
 /// Only faces of `near`'s rows within the active faces change, as everywhere else: the
-/// next transfer clears those.
+/// next transfer clears those. Only the active faces' part of each wall is visited.
 pub fn separate_at_walls(grid: &mut MacGrid) {
     let n = grid.n;
     for a in 0..3 {
         let faces = grid.active_faces(a);
         let (b, c) = ((a + 1) % 3, (a + 2) % 3);
         for (side, wall, inner) in [(0, 0, 1), (1, n[a], n[a] - 1)] {
-            if grid.open[2 * a + side] || n[a] < 2 {
+            let active = (faces.lo[a]..faces.hi[a]).contains(&wall);
+            if grid.open[2 * a + side] || n[a] < 2 || !active {
                 continue;
             }
             // The cell between the wall and the inner face.
             let cell = if side == 0 { 0 } else { n[a] - 1 };
-            for q in 0..n[c] {
-                for p in 0..n[b] {
+            for q in faces.lo[c]..faces.hi[c].min(n[c]) {
+                for p in faces.lo[b]..faces.hi[b].min(n[b]) {
                     let mut f = [0; 3];
                     (f[a], f[b], f[c]) = (cell, p, q);
                     if grid.label[grid.cell(f[0], f[1], f[2])] == Label::Solid {
@@ -265,9 +266,8 @@ pub fn separate_at_walls(grid: &mut MacGrid) {
                     let u = field.data[field.idx(f[0], f[1], f[2])];
                     f[a] = wall;
                     let (lo, hi) = grid.near.row(Some(a), f[1], f[2]);
-                    let inside = (0..3).all(|d| f[d] >= faces.lo[d] && f[d] < faces.hi[d]);
                     let leaves = if side == 0 { u > 0.0 } else { u < 0.0 };
-                    if leaves && inside && (lo..hi).contains(&f[0]) {
+                    if leaves && (lo..hi).contains(&f[0]) {
                         let at = field.idx(f[0], f[1], f[2]);
                         field.data[at] = u;
                     }
