@@ -544,10 +544,9 @@ pub fn extrapolate_velocity(grid: &mut MacGrid) {
                 run[q] = lo != Label::Air || hi != Label::Air;
             }
         });
+        let (slab, slabs) = (dims[0] * dims[1], faces.slabs());
         for _ in 0..EXTRAPOLATION_LAYERS {
             let changes = extrapolation_layer(grid, a, &valid);
-            let slab = dims[0] * dims[1];
-            let slabs = faces.slabs();
             // The faces set in this layer are valid in the next.
             grid.vel[a].data[slabs.start * slab..slabs.end * slab]
                 .par_chunks_mut(slab)

@@ -60,7 +60,7 @@ fn column_with_friction_comes_to_rest_and_spreads_less_than_without() {
     // (Rigid everywhere, it stays a 0.05 m column at 72 degrees, which the bounds above
     // allow.)
     assert!(r2 > 0.1, "the column did not collapse: runout {r2}");
-    // Its foot creeps (README, "How it departs from real sand"): 6-7 mm from 1 s to 1.5 s.
+    // Its foot creeps (README, "How it departs from real sand"): 6-8 mm from 1 s to 1.5 s.
     assert!(r2 - r1 < 0.01, "the heap is still spreading: {r1} -> {r2}");
     // The bulk is rigid and still; a thin toe of single grains can creep at a few cm/s
     // (free-surface cells carry almost no pressure, hence almost no friction).
